@@ -1,0 +1,78 @@
+"""Pitch angle / gyro bias Kalman filter of spec section 6, on filterpy.
+
+x = [angle, bias], x' = A x + B u with u the gyro rate, z = the accelerometer's tilt angle.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from filterpy.kalman import KalmanFilter
+
+
+@dataclass(frozen=True)
+class KalmanTuning:
+    q_angle: float
+    q_bias: float
+    r: float
+    p0_angle: float = 0.5
+    p0_bias: float = 0.5
+
+    def __post_init__(self) -> None:
+        if min(self.q_angle, self.q_bias, self.p0_angle, self.p0_bias) < 0 or self.r <= 0:
+            raise ValueError("Kalman Q and P0 must be >= 0 and R > 0")
+
+
+# The values of the paper's extraction: Q = diag(1e-5, 0.1), R = 0.03, P0 = diag(0.5, 0.5).
+PAPER_TUNING = KalmanTuning(q_angle=1e-5, q_bias=0.1, r=0.03)
+# The firmware's default: the same but a bias random walk 1e5 times smaller, so the bias state
+# cannot soak up the accelerometer's acceleration error (spec section 8).
+FIRMWARE_TUNING = KalmanTuning(q_angle=1e-5, q_bias=1e-6, r=0.03)
+
+
+class PitchKalman:
+    """Angle/bias filter. ``step(dt, gyro_rate, accel_angle)`` runs one predict + update."""
+
+    def __init__(self, dt: float, tuning: KalmanTuning = FIRMWARE_TUNING, angle0: float = 0.0):
+        self.tuning = tuning
+        kf = KalmanFilter(dim_x=2, dim_z=1, dim_u=1)
+        kf.x = np.array([[angle0], [0.0]])
+        kf.H = np.array([[1.0, 0.0]])
+        kf.Q = np.diag([tuning.q_angle, tuning.q_bias])
+        kf.R = np.array([[tuning.r]])
+        kf.P = np.diag([tuning.p0_angle, tuning.p0_bias])
+        # S is 1x1: a reciprocal instead of numpy's general inverse (about 20 us less per step).
+        kf.inv = np.reciprocal
+        self._kf = kf
+        self._z = np.zeros((1, 1))
+        self._u = np.zeros((1, 1))
+        self._dt = None
+        self._set_dt(dt)
+
+    def _set_dt(self, dt: float) -> None:
+        if dt != self._dt:
+            self._kf.F = np.array([[1.0, -dt], [0.0, 1.0]])
+            self._kf.B = np.array([[dt], [0.0]])
+            self._dt = dt
+
+    def step(self, dt: float, gyro_rate: float, accel_angle: float) -> float:
+        self._set_dt(dt)
+        self._u[0, 0] = gyro_rate
+        self._z[0, 0] = accel_angle
+        kf = self._kf
+        kf.predict(u=self._u)
+        kf.update(self._z, H=kf.H)
+        return float(kf.x[0, 0])
+
+    @property
+    def angle(self) -> float:
+        return float(self._kf.x[0, 0])
+
+    @property
+    def bias(self) -> float:
+        return float(self._kf.x[1, 0])
+
+    @property
+    def covariance(self) -> np.ndarray:
+        return self._kf.P.copy()

@@ -1,0 +1,58 @@
+"""Build-time configuration of the master firmware: rates, tunings, vehicle constants.
+
+Vehicle constants are what the firmware is built with (nominal scooter of Table 1, no rider),
+not the plant's truth: the adaptive controller is meant to cope with the difference.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from firmware.app.backstepping import BacksteppingGains
+from firmware.app.kalman import FIRMWARE_TUNING, KalmanTuning
+from firmware.app.yaw_pd import YawTuning
+
+CONTROL_RATE_RANGE_HZ = (100.0, 1000.0)
+DEFAULT_CONTROL_RATE_HZ = 500.0
+
+# Nominal vehicle (paper Table 1): wheel radius, track width, and C3 = 6 / ((9 M_W + M_B) R D).
+WHEEL_RADIUS_M = 0.2
+TRACK_WIDTH_M = 0.6
+NOMINAL_C3 = 6.0 / ((9 * 7.0 + 26.0) * WHEEL_RADIUS_M * TRACK_WIDTH_M)
+
+
+def check_control_rate(rate_hz: float) -> float:
+    lo, hi = CONTROL_RATE_RANGE_HZ
+    if not (lo <= rate_hz <= hi):
+        raise ValueError(f"control rate must be in [{lo:g}, {hi:g}] Hz, got {rate_hz:g}")
+    return float(rate_hz)
+
+
+@dataclass(frozen=True)
+class MasterConfig:
+    control_rate_hz: float = DEFAULT_CONTROL_RATE_HZ
+    kalman: KalmanTuning = FIRMWARE_TUNING
+    gains: BacksteppingGains = field(default_factory=BacksteppingGains)
+    yaw: YawTuning = field(default_factory=YawTuning)
+    torque_limit_nm: float = 50.0  # per wheel, the hub motors' rating
+    # Gyro zero-rate offset: averaged over calibration_s while the scooter is held still.
+    gyro_calibration: bool = True
+    calibration_s: float = 0.5
+    # Subtract the axle acceleration (from the wheel speeds) and the IMU's own tangential and
+    # centripetal acceleration from the accelerometer before taking its tilt.
+    accel_compensation: bool = True
+    imu_height_m: float = 0.3
+    accel_comp_filter_s: float = 0.02  # low-pass on the differentiated wheel speed
+    handlebar_yaw_gain: float = 1.0  # delta_ref = gain * handlebar angle (the paper: pot -> yaw)
+    tilt_cutoff_rad: float = 0.5  # beyond this the scooter is down: torque off (FAULT)
+
+    def __post_init__(self) -> None:
+        check_control_rate(self.control_rate_hz)
+        if self.torque_limit_nm <= 0:
+            raise ValueError("torque_limit_nm must be > 0")
+        if not (0.05 <= self.calibration_s <= 10):
+            raise ValueError("calibration_s must be in [0.05, 10] s")
+
+    @property
+    def period_s(self) -> float:
+        return 1.0 / self.control_rate_hz

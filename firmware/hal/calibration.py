@@ -1,0 +1,45 @@
+"""ADC counts -> SI units, with the calibration constants the firmware is built with.
+
+These are the datasheet figures of the parts (the firmware cannot read the plant): zero-input
+voltage and sensitivity per channel. ``tests/test_sensors.py`` checks they match the parts that
+``plant.sensors`` emulates, so counts invert to the true quantity within one count.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+ADC_VREF_V = 3.3
+ADC_BITS = 12
+ADC_LSB_V = ADC_VREF_V / (1 << ADC_BITS)
+G_STANDARD = 9.80665
+DEG = math.pi / 180.0
+
+
+@dataclass(frozen=True)
+class ChannelCalibration:
+    """Linear calibration of one ADC channel: SI = (counts*LSB - zero_v) / volts_per_si."""
+
+    zero_v: float
+    volts_per_si: float
+
+    def to_si(self, counts: int) -> float:
+        return (counts * ADC_LSB_V - self.zero_v) / self.volts_per_si
+
+    @property
+    def si_per_count(self) -> float:
+        return ADC_LSB_V / self.volts_per_si
+
+
+# accelerometer: 300 mV/g, 1.65 V at 0 g; gyro: 2.5 mV/(deg/s), 1.23 V at rest;
+# handlebar pot: 10 mV/deg, 1.65 V centred; hall tacho: 40 mV/(rad/s), 1.65 V at standstill.
+ACCEL = ChannelCalibration(zero_v=1.65, volts_per_si=0.300 / G_STANDARD)
+GYRO = ChannelCalibration(zero_v=1.23, volts_per_si=0.0025 / DEG)
+HANDLEBAR = ChannelCalibration(zero_v=1.65, volts_per_si=0.010 / DEG)
+HALL = ChannelCalibration(zero_v=1.65, volts_per_si=0.040)
+
+
+def accel_tilt(f_fwd: float, f_up: float) -> float:
+    """Pitch seen by the accelerometer: atan2(-f_fwd, f_up); exact when it feels gravity only."""
+    return math.atan2(-f_fwd, f_up)

@@ -1,0 +1,1 @@
+"""Harness around the boards: scenarios, lockstep and real-time runners, transports, CLI."""

@@ -1,0 +1,113 @@
+"""Direct coupling of plant and firmware algorithms, without boards or CAN.
+
+This is the algorithm testbench of the physics issue: ideal sensors (the controller reads the
+true state) or the full ADC path (sensors -> counts -> calibration -> Kalman), one control period
+per step, zero transport delay. The boards and the bus (``hil.lockstep``) add CAN on top.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from firmware.app.balance import BalanceController
+from firmware.app.pitch_estimator import GyroCalibrator, PitchEstimator
+from firmware.app.yaw_pd import YawOdometry
+from firmware.config import TRACK_WIDTH_M, WHEEL_RADIUS_M, MasterConfig
+from firmware.hal import calibration as cal
+from firmware.hal.motor_drive import BldcDrive, BldcParams
+from plant.dynamics import wheel_speeds
+from plant.integrator import Plant
+from plant.params import ScooterParams
+from plant.profiles import Profile
+from plant.sensors import SensorConfig, SensorSuite
+
+TRACE_COLUMNS = ("t", "theta", "theta_dot", "x", "x_dot", "delta", "delta_dot",
+                 "C_L", "C_R", "theta_hat", "g1_hat", "tau_hat")
+
+
+@dataclass
+class Trace:
+    """Per-period samples after release (t = 0 at release), plus the fall report."""
+
+    columns: dict[str, np.ndarray]
+    fell: bool
+    fall_time_s: float | None
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.columns[name]
+
+
+@dataclass
+class DirectSetup:
+    params: ScooterParams = field(default_factory=ScooterParams)
+    master: MasterConfig = field(default_factory=MasterConfig)
+    sensors: SensorConfig | None = None  # None: ideal sensors, the controller reads the truth
+    motor: BldcParams | None = None  # None: torques applied as commanded
+    theta0: float = 0.0
+    duration_s: float = 2.0
+    seed: int = 0
+    handlebar: Profile = field(default_factory=lambda: Profile.constant(0.0))  # rad
+
+
+def run_direct(setup: DirectSetup) -> Trace:
+    cfg = setup.master
+    dt = cfg.period_s
+    plant = Plant(setup.params, (setup.theta0, 0, 0, 0, 0, 0))
+    controller = BalanceController(cfg)
+    suite = SensorSuite(setup.sensors, setup.seed, setup.params.gravity) if setup.sensors else None
+    motors = (BldcDrive(setup.motor), BldcDrive(setup.motor)) if setup.motor else None
+    estimator = PitchEstimator(dt, cfg.kalman, cfg.accel_compensation, cfg.imu_height_m,
+                               WHEEL_RADIUS_M, cfg.accel_comp_filter_s)
+    odometry = YawOdometry(WHEEL_RADIUS_M, TRACK_WIDTH_M)
+    u = (0.0, 0.0)
+
+    def measure() -> tuple[float, float, float, float, float]:
+        """(theta, theta_dot, delta, delta_dot, delta_ref) as the firmware sees them."""
+        x = plant.x
+        if suite is None:
+            return x[0], x[1], x[4], x[5], cfg.handlebar_yaw_gain * setup.handlebar(plant.t)
+        raw = suite.sample(x, plant.derivative(u), setup.handlebar(plant.t))
+        w_l, w_r = (cal.HALL.to_si(suite.hall_counts(w)) for w in wheel_speeds(x, setup.params))
+        th, th_dot = estimator.step(dt, cal.ACCEL.to_si(raw.accel_fwd), cal.ACCEL.to_si(raw.accel_up),
+                                    cal.GYRO.to_si(raw.gyro), 0.5 * (w_l + w_r))
+        delta, delta_dot = odometry.step(dt, w_l, w_r)
+        return th, th_dot, delta, delta_dot, cfg.handlebar_yaw_gain * cal.HANDLEBAR.to_si(raw.handlebar)
+
+    if suite is not None:
+        # Held still while the gyro offset is averaged and the filter converges (CALIBRATE).
+        plant.held = True
+        plant.t = -cfg.calibration_s
+        calibrator = GyroCalibrator()
+        while plant.t < -1e-9:
+            raw = suite.sample(plant.x, plant.derivative(u), setup.handlebar(plant.t))
+            if cfg.gyro_calibration:
+                calibrator.add(cal.GYRO.to_si(raw.gyro))
+                estimator.gyro_offset = calibrator.offset
+            estimator.step(dt, cal.ACCEL.to_si(raw.accel_fwd), cal.ACCEL.to_si(raw.accel_up),
+                           cal.GYRO.to_si(raw.gyro))
+            plant.advance(u, dt)
+        plant.t = 0.0
+        plant.held = False
+
+    n = int(round(setup.duration_s / dt))
+    rows = np.zeros((n, len(TRACE_COLUMNS)))
+    for k in range(n):
+        th, th_dot, delta, delta_dot, delta_ref = measure()
+        cmd = controller.step(dt, th, th_dot, delta, delta_dot, delta_ref)
+        if motors is None:
+            u = (cmd.c_left, cmd.c_right)
+        else:
+            w_l, w_r = wheel_speeds(plant.x, setup.params)
+            u = (motors[0].step(dt, cmd.c_left, w_l), motors[1].step(dt, cmd.c_right, w_r))
+        rows[k, 0] = plant.t
+        rows[k, 1:7] = plant.x
+        rows[k, 7:9] = u
+        rows[k, 9:] = (th, controller.pitch.g1_hat, controller.pitch.tau_hat)
+        plant.advance(u, dt)
+        if plant.fall.fell:
+            rows = rows[: k + 1]
+            break
+    columns = {name: rows[:, i] for i, name in enumerate(TRACE_COLUMNS)}
+    return Trace(columns, plant.fall.fell, plant.fall.time_s)

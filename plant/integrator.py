@@ -1,0 +1,79 @@
+"""Fixed-step RK4 and the plant simulator that advances the scooter one control period at a time."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from plant.dynamics import f
+from plant.params import ScooterParams
+
+# Largest RK4 sub-step. The fastest closed-loop pitch pole is about 30 rad/s, so h*|lambda| <= 0.03
+# and RK4's local error (~(h*lambda)^5/120) is far below sensor noise.
+MAX_SUBSTEP_S = 1e-3
+
+
+def rk4_step(fun, t: float, x, u, params, h: float) -> tuple[float, ...]:
+    """One classical Runge-Kutta step of size h, input u held constant (zero-order hold)."""
+    k1 = fun(t, x, u, params)
+    half = 0.5 * h
+    k2 = fun(t + half, [xi + half * ki for xi, ki in zip(x, k1)], u, params)
+    k3 = fun(t + half, [xi + half * ki for xi, ki in zip(x, k2)], u, params)
+    k4 = fun(t + h, [xi + h * ki for xi, ki in zip(x, k3)], u, params)
+    h6 = h / 6.0
+    # List comprehensions rather than tuple(generator): cheaper in this hot loop.
+    return tuple([xi + h6 * (a + 2.0 * (b + c) + d) for xi, a, b, c, d in zip(x, k1, k2, k3, k4)])
+
+
+def substeps_for(period_s: float, max_substep_s: float = MAX_SUBSTEP_S) -> int:
+    """Smallest number of equal sub-steps per control period that keeps each <= max_substep_s."""
+    return max(1, math.ceil(period_s / max_substep_s - 1e-9))
+
+
+@dataclass
+class FallReport:
+    fell: bool = False
+    time_s: float | None = None
+    theta_rad: float | None = None
+
+
+class Plant:
+    """The scooter's rigid-body state, advanced by RK4 with the wheel torques held per period.
+
+    ``held`` models the stand (or a helper's hands) that keeps the scooter still at its initial
+    state while the master calibrates; releasing it starts the dynamics.
+    """
+
+    def __init__(self, params: ScooterParams, x0, t0: float = 0.0, max_substep_s=MAX_SUBSTEP_S):
+        self.params = params
+        self.x = tuple(float(v) for v in x0)
+        if len(self.x) != 6:
+            raise ValueError("the plant state has 6 entries (theta, theta_dot, x, x_dot, delta, delta_dot)")
+        self.t = t0
+        self.max_substep_s = max_substep_s
+        self.held = False
+        self.fall = FallReport()
+
+    def advance(self, u, dt: float) -> tuple[float, ...]:
+        """Integrate over dt with torques u = (C_L, C_R); stops for good at a fall."""
+        if self.fall.fell or self.held:
+            self.t += dt
+            return self.x
+        n = substeps_for(dt, self.max_substep_s)
+        h = dt / n
+        x, t, p = self.x, self.t, self.params
+        for _ in range(n):
+            x = rk4_step(f, t, x, u, p, h)
+            t += h
+            if abs(x[0]) > p.fall_angle:
+                self.fall = FallReport(True, t, x[0])
+                break
+        self.x = x
+        self.t = self.t + dt
+        return x
+
+    def derivative(self, u) -> tuple[float, ...]:
+        """x' at the current state and input: the accelerations an accelerometer feels."""
+        if self.held or self.fall.fell:
+            return (0.0,) * 6
+        return f(self.t, self.x, u, self.params)

@@ -1,0 +1,58 @@
+"""Kalman filter of spec section 6: matrices, convergence of angle and bias."""
+
+import math
+import random
+
+import numpy as np
+import pytest
+
+from firmware.app.kalman import FIRMWARE_TUNING, PAPER_TUNING, PitchKalman
+
+
+def test_paper_matrices():
+    k = PitchKalman(0.002, PAPER_TUNING)
+    kf = k._kf
+    assert np.array_equal(kf.F, [[1, -0.002], [0, 1]])
+    assert np.array_equal(kf.B, [[0.002], [0]])
+    assert np.array_equal(kf.H, [[1, 0]])
+    assert np.array_equal(kf.Q, np.diag([1e-5, 0.1]))
+    assert np.array_equal(kf.R, [[0.03]])
+    assert np.array_equal(kf.P, np.diag([0.5, 0.5]))
+
+
+def test_one_step_matches_hand_computed_update():
+    dt, u, z = 0.002, 0.3, 0.05
+    k = PitchKalman(dt, PAPER_TUNING)
+    k.step(dt, u, z)
+    a = np.array([[1, -dt], [0, 1]])
+    p_prior = a @ np.diag([0.5, 0.5]) @ a.T + np.diag([1e-5, 0.1])
+    x_prior = np.array([dt * u, 0.0])
+    gain = p_prior[:, 0] / (p_prior[0, 0] + 0.03)
+    x = x_prior + gain * (z - x_prior[0])
+    assert k.angle == pytest.approx(x[0], rel=1e-12)
+    assert k.bias == pytest.approx(x[1], rel=1e-12)
+
+
+# Tolerances from runs over several seeds: the firmware tuning's bias estimate has a 5 s spread of
+# 0.3 mrad/s and its angle stays within 3.4 mrad; the paper's Q_bias = 0.1 lets the bias estimate
+# wander by 40 mrad/s (twice the bias itself), so only its 5 s mean converges, within 0.7 mrad/s,
+# and its angle within 9.6 mrad.
+@pytest.mark.parametrize(
+    "tuning,bias_tol,angle_tol", [(FIRMWARE_TUNING, 0.0005, 0.005), (PAPER_TUNING, 0.002, 0.015)]
+)
+def test_angle_and_bias_converge_with_constant_gyro_bias(tuning, bias_tol, angle_tol):
+    rng = random.Random(11)
+    dt, angle, bias = 0.002, 0.05, 0.02
+    k = PitchKalman(dt, tuning)
+    angles, biases = [], []
+    for _ in range(15000):  # 30 s
+        gyro = bias + rng.gauss(0, 0.005)  # body still: the gyro reads its bias plus noise
+        accel = angle + rng.gauss(0, 0.01)  # 0.01 g accelerometer noise ~ 0.01 rad of tilt
+        k.step(dt, gyro, accel)
+        angles.append(k.angle)
+        biases.append(k.bias)
+    last = slice(-2500, None)  # the last 5 s
+    assert abs(np.mean(angles[last]) - angle) < 0.001
+    assert np.max(np.abs(np.array(angles[last]) - angle)) < angle_tol
+    assert abs(np.mean(biases[last]) - bias) < bias_tol
+    assert abs(biases[0] - bias) > abs(np.mean(biases[last]) - bias)
