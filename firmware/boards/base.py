@@ -1,0 +1,75 @@
+"""Base class of every board: a fixed periodic loop with two hooks, like python-can's BusABC.
+
+A runner (lockstep scheduler or real-time process) calls ``tick(now, frames)`` once per period
+with the frames its CAN controller received since the last tick. ``tick`` is fixed: it hands
+every frame the board listens to (per the DBC) to ``on_frame`` and then calls ``step``, whose
+returned frames the runner sends. Subclasses fill ``on_frame`` and ``step``; they get the time
+only through ``now``, own all their state, and never touch the bus themselves.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Iterable
+
+import can
+import cantools
+
+from firmware.hal.can_port import CanPort
+from firmware.hal.timer import Every
+
+HEARTBEAT_INTERVAL_S = 0.1
+
+
+class Board(ABC):
+    #: DBC node name of the board; also the name used on the command line (lower-case, dashed).
+    node: str = ""
+
+    def __init__(self, db: cantools.database.Database, period_s: float, phase: float = 0.0):
+        if period_s <= 0:
+            raise ValueError("board period must be > 0")
+        self.period_s = period_s
+        #: offset of this board's tick inside the period, as a fraction (lockstep schedule)
+        self.phase = phase
+        self.port = CanPort(db, self.node)
+        self._heartbeat = Every(HEARTBEAT_INTERVAL_S)
+        self._heartbeat_name = f"{self.node}_HEARTBEAT"
+        self._alive = 0
+        self.ticks = 0
+
+    # -- fixed public loop ------------------------------------------------------------------
+    def tick(self, now: float, frames: Iterable[can.Message] = ()) -> list[can.Message]:
+        decode = self.port.decode
+        for frame in frames:
+            decoded = decode(frame)
+            if decoded is not None:
+                self.on_frame(decoded[0], decoded[1], now)
+        out = self.step(now)
+        if self._heartbeat.due(now):
+            out.append(self.port.encode(self._heartbeat_name,
+                                        {"NodeState": self.node_state(), "AliveCounter": self._alive},
+                                        now))
+            self._alive = (self._alive + 1) % 256
+        self.ticks += 1
+        return out
+
+    @property
+    def rx_ids(self) -> frozenset[int]:
+        return self.port.rx_ids
+
+    # -- hooks ------------------------------------------------------------------------------
+    @abstractmethod
+    def on_frame(self, name: str, signals: dict, now: float) -> None:
+        """A received, E2E-checked frame of a message this board listens to."""
+
+    @abstractmethod
+    def step(self, now: float) -> list[can.Message]:
+        """The periodic task: returns the frames to send this period."""
+
+    def node_state(self) -> int:
+        """Value of NodeState in this board's heartbeat."""
+        return 0
+
+    def shutdown(self, now: float) -> list[can.Message]:
+        """Frames to send before the board stops (e.g. zero torque); nothing by default."""
+        return []

@@ -1,0 +1,170 @@
+"""The dsPIC master: sensor frames -> ADC to SI -> Kalman -> backstepping + PD -> torque commands.
+
+State machine::
+
+    BOOT --(sensor frames and both motor statuses seen)--> CALIBRATE
+    CALIBRATE --(calibration_s of gyro samples, scooter held still)--> BALANCE
+    any --(sensor or motor timeout, motor fault, tilt beyond cutoff, gyro moved)--> FAULT
+
+In FAULT the torque commands go out with Enable = 0 and an EMERGENCY frame every 100 ms; the
+master stays there until reset (a real scooter needs the rider to step off and on again).
+"""
+
+from __future__ import annotations
+
+import math
+from enum import IntEnum
+
+import cantools
+
+from firmware.app.balance import BalanceController
+from firmware.app.pitch_estimator import GyroCalibrator, PitchEstimator
+from firmware.app.yaw_pd import YawOdometry
+from firmware.boards.base import Board
+from firmware.config import TRACK_WIDTH_M, WHEEL_RADIUS_M, MasterConfig
+from firmware.hal import calibration as cal
+from firmware.hal.timer import Every, Timeout
+
+MOTOR_FAULT_MASK = 0x03  # over-speed, over-temperature: the motor can no longer hold torque
+SENSOR_TIMEOUT_PERIODS = 10  # 20 ms at 500 Hz: the scooter tips ~0.3 deg in that time
+MOTOR_TIMEOUT_S = 0.05
+CALIBRATION_MAX_RATE = 0.2  # rad/s: a gyro reading above this while "held still" is motion
+
+
+class MasterState(IntEnum):
+    BOOT = 0
+    CALIBRATE = 1
+    BALANCE = 2
+    FAULT = 3
+
+
+class FaultCode(IntEnum):
+    NONE = 0
+    SENSOR_TIMEOUT = 1
+    MOTOR_TIMEOUT = 2
+    MOTOR_FAULT = 3
+    TILT_LIMIT = 4
+    BAD_FRAMES = 5
+    CALIBRATION_MOVED = 6
+
+
+class MasterBoard(Board):
+    node = "MASTER"
+
+    def __init__(self, db: cantools.database.Database, config: MasterConfig = MasterConfig(),
+                 phase: float = 0.25):
+        super().__init__(db, config.period_s, phase)
+        self.config = config
+        self.state = MasterState.BOOT
+        self.fault = FaultCode.NONE
+        self.estimator = PitchEstimator(config.period_s, config.kalman, config.accel_compensation,
+                                        config.imu_height_m, WHEEL_RADIUS_M, config.accel_comp_filter_s)
+        self.controller = BalanceController(config)
+        self.odometry = YawOdometry(WHEEL_RADIUS_M, TRACK_WIDTH_M)
+        self.calibrator = GyroCalibrator()
+        self._calibration_end: float | None = None
+        self._raw: dict | None = None
+        self._sensor_watchdog = Timeout(SENSOR_TIMEOUT_PERIODS * config.period_s)
+        self._motor_watchdogs = {"L": Timeout(MOTOR_TIMEOUT_S), "R": Timeout(MOTOR_TIMEOUT_S)}
+        self._wheel_speed = {"L": 0.0, "R": 0.0}
+        self._motor_faults = {"L": 0, "R": 0}
+        self._telemetry = Every(0.01)
+        self._hmi = Every(0.1)
+        self._emergency = Every(0.1)
+        self.last_command = (0.0, 0.0)
+
+    # -- inputs -------------------------------------------------------------------------------
+    def on_frame(self, name: str, signals: dict, now: float) -> None:
+        if name == "PLANT_SENSORS":
+            self._raw = signals
+            self._sensor_watchdog.kick(now)
+        elif name in ("MOTOR_L_STATUS", "MOTOR_R_STATUS"):
+            side = name[6]
+            self._wheel_speed[side] = signals["WheelSpeed"]
+            self._motor_faults[side] = signals["Faults"]
+            self._motor_watchdogs[side].kick(now)
+
+    # -- periodic task ------------------------------------------------------------------------
+    def step(self, now: float) -> list:
+        dt = self.period_s
+        self._supervise(now)
+        c_left = c_right = 0.0
+        raw = self._raw  # a period without a new sensor frame reuses the last one (watchdog-bounded)
+        if raw is not None and self.state in (MasterState.CALIBRATE, MasterState.BALANCE):
+            f_fwd = cal.ACCEL.to_si(raw["AccelFwd"])
+            f_up = cal.ACCEL.to_si(raw["AccelUp"])
+            rate = cal.GYRO.to_si(raw["Gyro"])
+            w_l, w_r = self._wheel_speed["L"], self._wheel_speed["R"]
+            if self.state == MasterState.CALIBRATE:
+                self._calibrate(now, rate, f_fwd, f_up)
+            else:
+                theta, theta_dot = self.estimator.step(dt, f_fwd, f_up, rate, 0.5 * (w_l + w_r))
+                delta, delta_dot = self.odometry.step(dt, w_l, w_r)
+                delta_ref = self.config.handlebar_yaw_gain * cal.HANDLEBAR.to_si(raw["Handlebar"])
+                cmd = self.controller.step(dt, theta, theta_dot, delta, delta_dot, delta_ref)
+                c_left, c_right = cmd.c_left, cmd.c_right
+                if abs(theta) > self.config.tilt_cutoff_rad:
+                    self._enter_fault(FaultCode.TILT_LIMIT)
+                    c_left = c_right = 0.0
+        enable = int(self.state == MasterState.BALANCE)
+        self.last_command = (c_left, c_right)
+        port = self.port
+        out = [
+            port.encode("MASTER_TORQUE_CMD_L", {"TorqueCmd": c_left, "Enable": enable}, now),
+            port.encode("MASTER_TORQUE_CMD_R", {"TorqueCmd": c_right, "Enable": enable}, now),
+        ]
+        if self._telemetry.due(now):
+            est, adapt = self.estimator, self.controller.pitch
+            out.append(port.encode("MASTER_TELEMETRY", {
+                "ThetaHat": est.theta, "ThetaDotHat": est.theta_dot,
+                "G1Hat": adapt.g1_hat, "TauHat": adapt.tau_hat}, now))
+        if self._hmi.due(now):
+            out.append(port.encode("MASTER_HMI", {
+                "Speed": self.speed_m_s, "Pitch": math.degrees(self.estimator.theta),
+                "State": int(self.state), "FaultCode": int(self.fault)}, now))
+        if self.state == MasterState.FAULT and self._emergency.due(now):
+            out.append(port.encode("EMERGENCY", {"FaultCode": int(self.fault),
+                                                 "MasterState": int(self.state)}, now))
+        return out
+
+    def node_state(self) -> int:
+        return int(self.state)
+
+    @property
+    def speed_m_s(self) -> float:
+        """Forward speed from the wheels: R * (mean rotor-to-stator speed + body pitch rate)."""
+        mean = 0.5 * (self._wheel_speed["L"] + self._wheel_speed["R"])
+        return WHEEL_RADIUS_M * (mean + self.estimator.theta_dot)
+
+    # -- internals ----------------------------------------------------------------------------
+    def _supervise(self, now: float) -> None:
+        if self.state == MasterState.FAULT:
+            return
+        if self.state == MasterState.BOOT:
+            if self._raw is not None and all(w.started for w in self._motor_watchdogs.values()):
+                self.state = MasterState.CALIBRATE
+                self._calibration_end = now + self.config.calibration_s
+            return
+        if self._sensor_watchdog.expired(now):
+            self._enter_fault(FaultCode.SENSOR_TIMEOUT)
+        elif any(w.expired(now) for w in self._motor_watchdogs.values()):
+            self._enter_fault(FaultCode.MOTOR_TIMEOUT)
+        elif any(f & MOTOR_FAULT_MASK for f in self._motor_faults.values()):
+            self._enter_fault(FaultCode.MOTOR_FAULT)
+
+    def _calibrate(self, now: float, rate: float, f_fwd: float, f_up: float) -> None:
+        if abs(rate) > CALIBRATION_MAX_RATE:
+            self._enter_fault(FaultCode.CALIBRATION_MOVED)
+            return
+        if self.config.gyro_calibration:
+            self.calibrator.add(rate)
+            self.estimator.gyro_offset = self.calibrator.offset
+        # The filter runs during calibration so the angle has converged at release.
+        self.estimator.step(self.period_s, f_fwd, f_up, rate)
+        if now >= self._calibration_end - 1e-9:
+            self.controller.reset()
+            self.state = MasterState.BALANCE
+
+    def _enter_fault(self, code: FaultCode) -> None:
+        self.state = MasterState.FAULT
+        self.fault = code

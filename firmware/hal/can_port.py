@@ -1,0 +1,129 @@
+"""The board's CAN peripheral as the application sees it: DBC encode/decode plus E2E checks.
+
+Messages are resolved once from the DBC at construction; the hot path calls
+``encode(..., strict=False)``, and a value beyond a signal's raw range is saturated to the DBC
+range rather than wrapped (firmware saturates). In this DBC every declared range is the full raw
+range, except TorqueCmd (bounded upstream by the torque limit) and the enum signals. Received frames of E2E-protected messages (those with ``Counter`` and
+``CRC`` signals) are rejected on a bad CRC or a bad counter, and counted in ``stats``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import can
+import cantools
+
+from firmware.hal.e2e import COUNTER_MODULO, CounterCheck, frame_crc
+
+
+def is_protected(msg: cantools.database.Message) -> bool:
+    names = {s.name for s in msg.signals}
+    return {"Counter", "CRC"} <= names
+
+
+@dataclass
+class RxStats:
+    accepted: int = 0
+    crc_errors: int = 0
+    counter_errors: int = 0  # repeated or out-of-sequence counters
+    lost: int = 0  # frames missing between two accepted ones (counter gaps)
+
+    @property
+    def rejected(self) -> int:
+        return self.crc_errors + self.counter_errors
+
+
+class _Tx:
+    __slots__ = ("msg", "protected", "counter", "limits", "frame_id")
+
+    def __init__(self, msg):
+        self.msg = msg
+        self.frame_id = msg.frame_id
+        self.protected = is_protected(msg)
+        self.counter = 0
+        self.limits = {s.name: (s.minimum, s.maximum) for s in msg.signals}
+
+
+class _Rx:
+    __slots__ = ("msg", "name", "length", "protected", "sequence")
+
+    def __init__(self, msg):
+        self.msg = msg
+        self.name = msg.name
+        self.length = msg.length
+        self.protected = is_protected(msg)
+        self.sequence = CounterCheck()
+
+
+class CanPort:
+    """One board's view of the bus: the messages it sends and the ones it listens to."""
+
+    def __init__(self, db: cantools.database.Database, node: str):
+        if node not in {n.name for n in db.nodes}:
+            raise ValueError(f"node {node!r} is not in the DBC (nodes: {[n.name for n in db.nodes]})")
+        self.node = node
+        self._tx = {m.name: _Tx(m) for m in db.messages if node in m.senders}
+        self._rx = {m.frame_id: _Rx(m) for m in db.messages if node in m.receivers}
+        self.stats = RxStats()
+
+    @property
+    def rx_ids(self) -> frozenset[int]:
+        """IDs for the controller's acceptance filters."""
+        return frozenset(self._rx)
+
+    @property
+    def tx_names(self) -> tuple[str, ...]:
+        return tuple(self._tx)
+
+    def stop_listening(self, name: str) -> None:
+        """Drop a message from this board's receive list (frames of it are ignored from now on)."""
+        self._rx = {fid: rx for fid, rx in self._rx.items() if rx.name != name}
+
+    def encode(self, name: str, signals: dict, timestamp: float = 0.0) -> can.Message:
+        """Frame of message ``name``; takes ownership of ``signals`` (adds Counter and CRC)."""
+        tx = self._tx[name]
+        if tx.protected:
+            signals["Counter"] = tx.counter
+            signals["CRC"] = 0
+            tx.counter = (tx.counter + 1) % COUNTER_MODULO
+        try:
+            data = tx.msg.encode(signals, strict=False)
+        except (OverflowError, ValueError):
+            # Slow path, rare: saturate to the DBC range (NaN -> 0) and encode again.
+            data = tx.msg.encode(self._saturated(tx, signals), strict=False)
+        if tx.protected:
+            data = bytearray(data)
+            data[-1] = frame_crc(tx.frame_id, data)
+        return can.Message(arbitration_id=tx.frame_id, data=data, is_extended_id=False,
+                           timestamp=timestamp)
+
+    @staticmethod
+    def _saturated(tx: _Tx, signals: dict) -> dict:
+        out = {}
+        for key, value in signals.items():
+            lo, hi = tx.limits[key]
+            out[key] = 0 if value != value else lo if value < lo else hi if value > hi else value
+        return out
+
+    def decode(self, frame: can.Message) -> tuple[str, dict] | None:
+        """(message name, physical signal values) or None if not ours or rejected."""
+        rx = self._rx.get(frame.arbitration_id)
+        if rx is None or frame.is_error_frame or frame.is_remote_frame:
+            return None
+        data = frame.data
+        if len(data) != rx.length:
+            self.stats.crc_errors += 1  # wrong DLC: treat as corrupted
+            return None
+        if rx.protected and frame_crc(frame.arbitration_id, data) != data[-1]:
+            self.stats.crc_errors += 1
+            return None
+        signals = rx.msg.decode(data, decode_choices=False)
+        if rx.protected:
+            verdict, lost = rx.sequence.check(signals["Counter"])
+            if verdict != "ok":
+                self.stats.counter_errors += 1
+                return None
+            self.stats.lost += lost
+        self.stats.accepted += 1
+        return rx.name, signals

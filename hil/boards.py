@@ -1,0 +1,42 @@
+"""Builds each board from a scenario: the one place that wires configuration to board code.
+
+Lockstep (one process) and real-time nodes (one process per board) both build boards here, so
+the code that runs is the same in both modes.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from firmware.boards.base import Board
+from firmware.boards.hmi import HmiBoard
+from firmware.boards.master import MasterBoard
+from firmware.boards.motor import MotorBoard
+from firmware.hal.display import Display
+from hil.scenario import Scenario
+from plant.board import PlantBoard
+
+# Command-line name -> DBC node. Order = tick order within a period in lockstep.
+BOARD_NAMES = {"plant": "PLANT", "master": "MASTER", "motor-left": "MOTOR_L",
+               "motor-right": "MOTOR_R", "hmi": "HMI"}
+
+
+def build_board(name: str, scenario: Scenario, db, on_state: Callable[[tuple], None] | None = None,
+                display: Display | None = None) -> Board:
+    master_cfg = scenario.master_config()
+    period = master_cfg.period_s
+    if name == "plant":
+        return PlantBoard(db, period, scenario.scooter_params(), (scenario.theta0, 0, 0, 0, 0, 0),
+                          scenario.sensor_config(), scenario.seed, scenario.handlebar_profile(),
+                          scenario.duration_s, on_state)
+    if name == "master":
+        return MasterBoard(db, master_cfg)
+    if name in ("motor-left", "motor-right"):
+        return MotorBoard(db, "L" if name == "motor-left" else "R", period, scenario.bldc_params())
+    if name == "hmi":
+        return HmiBoard(db, display=display)
+    raise ValueError(f"unknown board {name!r}; boards: {', '.join(BOARD_NAMES)}")
+
+
+def build_all(scenario: Scenario, db, on_state=None, display=None) -> dict[str, Board]:
+    return {name: build_board(name, scenario, db, on_state, display) for name in BOARD_NAMES}

@@ -1,0 +1,55 @@
+"""Nominal bus load of the CAN matrix: frame lengths with worst-case bit stuffing.
+
+A classic frame with an 11-bit ID and n data bytes has 8n + 47 bits on the wire (SOF, ID, RTR,
+IDE, r0, DLC, data, CRC, delimiters, ACK, EOF, 3 bits interframe space). Of them 34 + 8n bits
+(SOF through CRC) are subject to stuffing, which at worst adds one bit per four after the first:
+floor((34 + 8n - 1) / 4) (Davis, Burns, Bril, Lukkien 2007). At 1 Mbit/s an 8-byte frame takes
+135 bits worst case (7 407 frames/s) and 111 without stuffing (9 009 frames/s).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+def frame_bits(dlc: int, worst_case_stuffing: bool = True) -> int:
+    bits = 8 * dlc + 47
+    if worst_case_stuffing:
+        bits += (34 + 8 * dlc - 1) // 4
+    return bits
+
+
+def is_control_loop(msg) -> bool:
+    """Frames sent once per control period (DBC attribute SilControlLoop = 1)."""
+    attr = msg.dbc.attributes.get("SilControlLoop") if msg.dbc else None
+    return bool(attr and attr.value)
+
+
+def cycle_s(msg, control_rate_hz: float | None = None) -> float | None:
+    """The message's period: GenMsgCycleTime, or the control period for control-loop frames."""
+    if control_rate_hz is not None and is_control_loop(msg):
+        return 1.0 / control_rate_hz
+    return msg.cycle_time / 1000.0 if msg.cycle_time else None
+
+
+@dataclass(frozen=True)
+class MessageLoad:
+    msg: object
+    period_s: float | None
+    bits: int
+
+    @property
+    def frames_per_s(self) -> float:
+        return 1.0 / self.period_s if self.period_s else 0.0
+
+    @property
+    def bits_per_s(self) -> float:
+        return self.frames_per_s * self.bits
+
+
+def bus_load(db, control_rate_hz: float | None = None, bitrate: int = 1_000_000,
+             worst_case_stuffing: bool = True) -> tuple[list[MessageLoad], float]:
+    """(per-message loads, total load as a fraction of the bitrate)."""
+    rows = [MessageLoad(m, cycle_s(m, control_rate_hz), frame_bits(m.length, worst_case_stuffing))
+            for m in sorted(db.messages, key=lambda m: m.frame_id)]
+    return rows, sum(r.bits_per_s for r in rows) / bitrate

@@ -1,0 +1,1 @@
+"""``escooter-sil`` command line: one module per subcommand (cantools style)."""

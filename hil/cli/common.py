@@ -1,0 +1,38 @@
+"""Helpers shared by the subcommands."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import can_dbc
+from hil.errors import DbcError
+
+REQUIRED_MESSAGES = ("PLANT_SENSORS", "PLANT_HALL_L", "PLANT_HALL_R", "MASTER_TORQUE_CMD_L",
+                     "MASTER_TORQUE_CMD_R", "MOTOR_L_STATUS", "MOTOR_R_STATUS", "MASTER_TELEMETRY",
+                     "MASTER_HMI", "EMERGENCY", "MASTER_HEARTBEAT", "MOTOR_L_HEARTBEAT",
+                     "MOTOR_R_HEARTBEAT", "HMI_HEARTBEAT", "PLANT_HEARTBEAT")
+
+
+def add_dbc_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--dbc", metavar="FILE", type=Path, default=None,
+                        help=f"CAN matrix to use (default: the shipped {can_dbc.DBC_PATH.name})")
+
+
+def load_dbc(path: Path | None, for_boards: bool = True):
+    """Load a DBC strictly; a file cantools rejects, or one lacking the boards' messages, is a
+    ``DbcError`` naming the file and the problem."""
+    where = str(path or can_dbc.DBC_PATH)
+    if path is not None and not Path(path).is_file():
+        raise DbcError(f"{where}: no such DBC file")
+    try:
+        db = can_dbc.default_database() if path is None else can_dbc.load(path, strict=True)
+    except Exception as exc:  # cantools raises several types (ParseError, UnsupportedDatabaseFormatError...)
+        detail = " ".join(str(exc).split())
+        raise DbcError(f"{where}: not a valid DBC ({detail})") from None
+    if for_boards:
+        names = {m.name for m in db.messages}
+        missing = [n for n in REQUIRED_MESSAGES if n not in names]
+        if missing:
+            raise DbcError(f"{where}: lacks the messages the boards exchange: {', '.join(missing)}")
+    return db

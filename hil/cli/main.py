@@ -1,0 +1,50 @@
+"""Entry point of ``escooter-sil``: dispatches to one module per subcommand.
+
+Each subcommand module has ``NAME``, ``HELP``, ``add_arguments(parser)`` and ``main(args) -> int``.
+Errors the user can fix (``EscooterError``) print one line and exit with status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from hil.errors import EscooterError
+
+SUBCOMMANDS = ("run", "dbc")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="escooter-sil",
+        description="Software-in-the-loop emulator of a self-balancing two-wheel e-scooter "
+                    "whose boards talk over CAN.")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in SUBCOMMANDS:
+        module = importlib.import_module(f"hil.cli.{name}")
+        p = sub.add_parser(name, help=module.HELP, description=module.__doc__,
+                           formatter_class=argparse.RawDescriptionHelpFormatter)
+        module.add_arguments(p)
+        p.set_defaults(_main=module.main)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "_main", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args._main(args) or 0)
+    except EscooterError as exc:
+        print(f"escooter-sil {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"escooter-sil {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,73 @@
+"""Run a scenario and record bus.log, states.csv and summary.json.
+
+With --lockstep the five boards run in one process on a simulated clock, as fast as the CPU
+allows, bit-identical for one seed. A scenario with a [sweep] runs once per combination, each
+into its own sub-folder of --out.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from hil import scenario as scenario_mod
+from hil.cli.common import add_dbc_argument, load_dbc
+from hil.errors import EscooterError
+from hil.outputs import SUMMARY_JSON, format_table, new_run_dir
+from hil.progress import Progress
+
+NAME = "run"
+HELP = "run a scenario (real time, or --lockstep on a simulated clock)"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--scenario", metavar="FILE", default=None,
+                   help="scenario TOML file, or the name of a shipped one such as push_recovery "
+                        "(default: scenarios/default.toml)")
+    p.add_argument("--lockstep", action="store_true",
+                   help="run all boards in one process on a simulated clock (default: off, real time)")
+    p.add_argument("--out", metavar="DIR", type=Path, default=None,
+                   help="output folder (default: a new folder under runs/)")
+    p.add_argument("--seed", type=int, default=None, help="override the scenario's seed (default: the scenario's)")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="override the simulated time after release, s (default: the scenario's)")
+    p.add_argument("--rate", type=float, default=None, metavar="HZ",
+                   help="override the control rate, 100-1000 Hz (default: the scenario's, 500)")
+    p.add_argument("--record", metavar="FILE", type=Path, default=None,
+                   help="also record the bus to FILE; its suffix picks python-can's writer "
+                        "(.log candump, .asc, .blf, .csv, .trc; default: only bus.log)")
+    add_dbc_argument(p)
+
+
+def load_scenario(args: argparse.Namespace) -> scenario_mod.Scenario:
+    sc = scenario_mod.load(args.scenario) if args.scenario else scenario_mod.default()
+    return sc.with_overrides(seed=args.seed, duration_s=args.duration, control_rate_hz=args.rate)
+
+
+def main(args: argparse.Namespace) -> int:
+    # Validate everything before anything runs or any folder is made.
+    sc = load_scenario(args)
+    db = load_dbc(args.dbc)
+    if not args.lockstep:
+        raise EscooterError("real-time multi-process mode is not available yet; use --lockstep")
+    from hil.lockstep import run_lockstep
+
+    out = args.out or new_run_dir("runs", sc.name)
+    variants = sc.variants()
+    summaries = []
+    for v in variants:
+        vdir = out if len(variants) == 1 else out / v.label.replace(",", "_")
+        record = None
+        if args.record is not None:
+            record = args.record if args.record.is_absolute() or len(variants) == 1 else vdir / args.record.name
+        label = f"{sc.name}{' [' + v.label + ']' if v.label else ''}"
+        summary = run_lockstep(v, vdir, db, record, Progress(v.duration_s, label))
+        print(f"\n{label}: {vdir}")
+        print(format_table(summary))
+        summaries.append(summary)
+    if len(variants) > 1:
+        (out / SUMMARY_JSON).write_text(json.dumps({"scenario": sc.name, "variants": summaries},
+                                                   indent=2) + "\n", encoding="utf-8")
+    return 0

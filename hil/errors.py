@@ -1,0 +1,28 @@
+"""One exception root for what a user can get wrong; each also inherits the matching built-in.
+
+The CLI turns any ``EscooterError`` into one line on stderr and exit status 2 (no traceback).
+"""
+
+
+class EscooterError(Exception):
+    """Root of the errors escooter-sil reports to its user."""
+
+
+class ScenarioError(EscooterError, ValueError):
+    """A scenario file that cannot be read or does not validate."""
+
+
+class DbcError(EscooterError, ValueError):
+    """A DBC file that cannot be loaded or lacks what the boards need."""
+
+
+class BusError(EscooterError, OSError):
+    """A bus that cannot be opened (unknown spec, missing or down interface, permissions)."""
+
+
+class LogReadError(EscooterError, OSError):
+    """A recorded log that cannot be read."""
+
+
+class RunError(EscooterError, RuntimeError):
+    """A run that could not complete (a board died, the master never balanced...)."""

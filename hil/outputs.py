@@ -1,0 +1,148 @@
+"""What every run leaves in its output folder: bus.log, states.csv, summary.json.
+
+- ``bus.log``: every frame in candump ``-L`` format, written by python-can's ``Logger`` (the
+  ``--record FILE`` option adds a second log whose suffix picks python-can's writer: .asc, .blf,
+  .csv, .trc...).
+- ``states.csv``: plant truth and applied torques per control period, beside the master's
+  estimates from MASTER_TELEMETRY (held between telemetry frames, which come every 10 ms).
+- ``summary.json``: the figures of merit (see ``summarise``); also printed as a short table.
+
+Files are flushed and closed on every exit path, so an interrupted run keeps what it recorded.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import math
+from collections import Counter
+from pathlib import Path
+
+import can
+import numpy as np
+
+from hil import metrics
+from plant.board import STATE_COLUMNS
+
+BUS_LOG = "bus.log"
+STATES_CSV = "states.csv"
+SUMMARY_JSON = "summary.json"
+
+
+def new_run_dir(base: str | Path = "runs", name: str = "run") -> Path:
+    """A fresh folder runs/<UTC time>-<name>[-n]."""
+    stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%d-%H%M%S")
+    base = Path(base)
+    for n in range(1000):
+        p = base / (f"{stamp}-{name}" + (f"-{n}" if n else ""))
+        if not p.exists():
+            return p
+    raise FileExistsError(f"no free run folder under {base}")
+
+
+class RunRecorder:
+    """Receives every frame and every state row of a run and writes them out."""
+
+    def __init__(self, out_dir: Path, db, record: Path | None = None):
+        self.out_dir = Path(out_dir)
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        self._names = {m.frame_id: m.name for m in db.messages}
+        self._counts: Counter[int] = Counter()
+        self.rows: list[tuple] = []
+        self._writers: list[can.Listener] = [can.Logger(self.out_dir / BUS_LOG)]
+        if record is not None:
+            self._writers.append(can.Logger(record))
+        self._csv = open(self.out_dir / STATES_CSV, "w", encoding="ascii", newline="")
+        self._csv.write(",".join(STATE_COLUMNS) + "\n")
+        self._closed = False
+
+    def on_frame(self, msg: can.Message) -> None:
+        for w in self._writers:
+            w.on_message_received(msg)
+        self._counts[msg.arbitration_id] += 1
+
+    @property
+    def frame_counts(self) -> dict[str, int]:
+        """Frames seen per DBC message name (unknown IDs as hex)."""
+        return {self._names.get(i, f"0x{i:03X}"): n for i, n in sorted(self._counts.items())}
+
+    @property
+    def frames(self) -> int:
+        return sum(self._counts.values())
+
+    def on_state(self, row: tuple) -> None:
+        self.rows.append(row)
+        # repr() is the shortest round-tripping form, so the file is exact and deterministic.
+        self._csv.write(",".join(map(repr, row)) + "\n")
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        for w in self._writers:
+            w.stop()
+        self._csv.close()
+
+    def __enter__(self) -> RunRecorder:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def summarise(rows: list[tuple], **extra) -> dict:
+    """Figures of merit of the released part of a run (t = 0 at release)."""
+    arr = np.array(rows, dtype=float) if rows else np.zeros((0, len(STATE_COLUMNS)))
+    col = {name: arr[:, i] for i, name in enumerate(STATE_COLUMNS)}
+    t, theta = col["t"], col["theta"]
+    have = t.size > 0
+    summary = {
+        "fell": bool(extra.pop("fell", False)),
+        "max_abs_pitch_rad": float(np.abs(theta).max()) if have else None,
+        "final_abs_pitch_rad": float(abs(theta[-1])) if have else None,
+        "settle_time_s": metrics.settle_time(t, theta) if have else None,
+        "pitch_rms_deg": math.degrees(metrics.rms(theta)) if have else None,
+        "peak_abs_torque_nm": float((np.abs(col["C_L"]) + np.abs(col["C_R"])).max()) if have else None,
+    }
+    summary.update(extra)
+    return summary
+
+
+def push_recovery(rows: list[tuple], pushes) -> float | None:
+    """Time from the first push until |theta| stays within 0.5 deg (the paper's Fig. 19 sway)."""
+    if not pushes or not rows:
+        return None
+    t0 = min(p.t_start for p in pushes)
+    arr = np.array(rows, dtype=float)
+    sel = arr[:, 0] >= t0
+    settle = metrics.settle_time(arr[sel, 0], arr[sel, 1])
+    return None if settle is None else settle - t0
+
+
+def write_summary(out_dir: Path, summary: dict) -> Path:
+    path = Path(out_dir) / SUMMARY_JSON
+    path.write_text(json.dumps(summary, indent=2, sort_keys=False) + "\n", encoding="utf-8")
+    return path
+
+
+def format_table(summary: dict) -> str:
+    """The summary as a short two-column table for the terminal."""
+    def show(v):
+        if isinstance(v, float):
+            return f"{v:.4g}"
+        if v is None:
+            return "-"
+        return str(v)
+
+    rows = []
+    for key, value in summary.items():
+        if isinstance(value, dict):
+            if key == "frames_by_message":
+                total = sum(value.values())
+                rows.append((key, f"{total} frames in {len(value)} messages"))
+            else:
+                rows.append((key, ", ".join(f"{k}={show(v)}" for k, v in value.items())))
+        else:
+            rows.append((key, show(value)))
+    width = max(len(k) for k, _ in rows)
+    return "\n".join(f"  {k:<{width}}  {v}" for k, v in rows)

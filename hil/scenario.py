@@ -1,0 +1,403 @@
+"""Scenario files (TOML): what to run, validated before anything runs.
+
+Every key is declared in ``SCHEMA`` with its type, range, unit and default; an unknown key, a
+wrong type or a value out of range raises ``ScenarioError`` naming the file, the key and what is
+allowed. Times in profiles and pushes count from the release (t = 0 when the master starts to
+balance). ``[sweep]`` lists keys with several values: the run repeats once per combination
+(``paper_fig11`` sweeps the yaw damping).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import tomllib
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+from firmware.app.backstepping import BacksteppingGains
+from firmware.app.kalman import FIRMWARE_TUNING, PAPER_TUNING, KalmanTuning
+from firmware.app.yaw_pd import YawTuning
+from firmware.config import CONTROL_RATE_RANGE_HZ, MasterConfig
+from firmware.hal.motor_drive import BldcParams
+from hil.errors import ScenarioError
+from plant.params import Push, ScooterParams
+from plant.profiles import Profile
+from plant.sensors import ACCEL_MODELS, SensorConfig
+
+SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
+
+
+@dataclass(frozen=True)
+class Field:
+    kind: str  # float, int, bool, str, choice, profile
+    default: Any = None
+    lo: float | None = None
+    hi: float | None = None
+    unit: str = ""
+    help: str = ""
+    choices: tuple[str, ...] = ()
+
+    def describe(self) -> str:
+        if self.kind == "choice":
+            return "one of " + ", ".join(repr(c) for c in self.choices)
+        if self.kind in ("float", "int"):
+            rng = f"{self.lo:g} .. {self.hi:g}"
+            return f"a number in {rng}{' ' + self.unit if self.unit else ''}"
+        if self.kind == "profile":
+            return (f"a list of [t_s, value] pairs with t_s >= 0 and values in {self.lo:g} .. "
+                    f"{self.hi:g} {self.unit}")
+        return {"bool": "true or false", "str": "a string"}[self.kind]
+
+
+F = Field
+SCHEMA: dict[str, dict[str, Field]] = {
+    "": {
+        "name": F("str", help="short name (default: the file name)"),
+        "description": F("str", "", help="what the scenario shows"),
+        "duration_s": F("float", 5.0, 0.1, 600, "s", "simulated time after release"),
+        "seed": F("int", 0, 0, 2**32 - 1, "", "seeds every random choice (sensor noise)"),
+        "control_rate_hz": F("float", 500.0, *CONTROL_RATE_RANGE_HZ, "Hz", "control loop rate"),
+    },
+    "initial": {
+        "theta_deg": F("float", None, -28.0, 28.0, "deg", "pitch while held (alternative to theta_rad)"),
+        "theta_rad": F("float", None, -0.49, 0.49, "rad", "pitch while held, + forward"),
+    },
+    "rider": {
+        "mass_kg": F("float", 0.0, 0, 120, "kg", "rider mass, merged into the body"),
+        "cog_height_m": F("float", 0.9, 0.1, 2.5, "m", "rider's CoG above the axle"),
+        "gyration_radius_m": F("float", 0.3, 0, 1.0, "m", "rider's radius of gyration (pitch)"),
+        "lean_deg": F("profile", None, -20, 20, "deg", "rider lean vs. the platform over time"),
+        "lean_kind": F("choice", "linear", choices=("linear", "step"), help="lean interpolation"),
+    },
+    "handlebar": {
+        "angle_deg": F("profile", None, -60, 60, "deg", "handlebar angle over time (-> yaw ref)"),
+        "kind": F("choice", "step", choices=("linear", "step"), help="handlebar interpolation"),
+    },
+    "push": {  # array of tables [[push]]
+        "t_s": F("float", None, 0, 600, "s", "start, after release"),
+        "duration_s": F("float", 0.1, 0.001, 10, "s", "how long the force acts"),
+        "force_n": F("float", None, -2000, 2000, "N", "horizontal force, + forward"),
+        "height_m": F("float", None, 0, 2.5, "m", "height above the axle (default: body CoG)"),
+    },
+    "sensors": {
+        "accel_model": F("choice", "specific_force", choices=ACCEL_MODELS,
+                         help="gravity = the paper's simulation; specific_force = physical"),
+        "mount_height_m": F("float", 0.3, 0, 2.0, "m", "IMU above the axle"),
+        "accel_noise_g": F("float", 0.01, 0, 1, "g", "accelerometer noise, 1 sigma"),
+        "gyro_noise_rad_s": F("float", 0.005, 0, 1, "rad/s", "gyro noise, 1 sigma"),
+        "gyro_bias_rad_s": F("float", 0.02, -1, 1, "rad/s", "gyro zero-rate offset"),
+        "pot_noise_v": F("float", 0.001, 0, 0.5, "V", "handlebar pot noise"),
+        "hall_noise_rad_s": F("float", 0.0, 0, 5, "rad/s", "hall tachometer noise"),
+    },
+    "controller": {
+        "kalman": F("choice", "firmware", choices=("firmware", "paper"),
+                    help="Kalman preset: firmware Q=diag(1e-5,1e-6), paper Q=diag(1e-5,0.1)"),
+        "q_angle": F("float", None, 0, 10, "", "override Q[0,0]"),
+        "q_bias": F("float", None, 0, 10, "", "override Q[1,1]"),
+        "r": F("float", None, 1e-9, 100, "", "override R"),
+        "gyro_calibration": F("bool", True, help="average the gyro offset while held"),
+        "calibration_s": F("float", 0.5, 0.05, 10, "s", "calibration time"),
+        "accel_compensation": F("bool", True, help="remove axle acceleration from the accelerometer"),
+        "imu_height_m": F("float", 0.3, 0, 2.0, "m", "IMU height the firmware assumes"),
+        "k1": F("float", 15.0, 0.01, 1000, "", "backstepping gain"),
+        "k2": F("float", 26.4, 0.01, 1000, "", "backstepping gain"),
+        "c1": F("float", 0.001, 0, 100, "", "integral gain"),
+        "k4": F("float", 0.001, 1e-9, 100, "", "tau_hat adaptation gain (> 0)"),
+        "k5": F("float", -0.95, -100, -1e-9, "", "g1_hat adaptation gain (< 0)"),
+        "g1_hat0": F("float", -2.0, -49, -0.2, "", "initial g1_hat"),
+        "yaw_zeta": F("float", 1.0, 0.05, 10, "", "yaw PD damping"),
+        "yaw_omega_n": F("float", 10.0, 0.1, 100, "rad/s", "yaw PD natural frequency"),
+        "torque_limit_nm": F("float", 50.0, 1, 100, "N m", "per-wheel command limit"),
+        "handlebar_yaw_gain": F("float", 1.0, 0, 10, "", "delta_ref per handlebar angle"),
+    },
+    "plant": {
+        "body_mass_kg": F("float", 26.0, 1, 500, "kg", "M_B"),
+        "wheel_mass_kg": F("float", 7.0, 0.1, 100, "kg", "M_W"),
+        "wheel_radius_m": F("float", 0.2, 0.02, 1, "m", "R"),
+        "cog_distance_m": F("float", 0.6, 0.05, 3, "m", "L [choice]"),
+        "track_width_m": F("float", 0.6, 0.1, 3, "m", "D"),
+        "fall_angle_rad": F("float", 0.5, 0.05, 1.5, "rad", "|theta| that counts as a fall"),
+    },
+    "motor": {
+        "torque_limit_nm": F("float", 50.0, 1, 200, "N m", "motor torque rating"),
+        "current_limit_a": F("float", 40.0, 1, 500, "A", "power stage current limit"),
+        "torque_constant": F("float", 1.2, 0.01, 20, "N m/A", "Kt = Ke"),
+        "bus_voltage_v": F("float", 36.0, 1, 200, "V", "battery voltage"),
+        "phase_resistance_ohm": F("float", 0.25, 0.001, 10, "ohm", "winding resistance"),
+        "torque_tau_s": F("float", 0.002, 0, 0.1, "s", "current-loop time constant"),
+    },
+    "paper": {
+        "figure": F("str", None, help="the paper's figure this reproduces"),
+        "settle_time_s": F("float", None, 0, 60, "s", "the paper's settling (or sway) time"),
+        "note": F("str", None, help="what the paper shows"),
+    },
+}
+SECTIONS_AS_ARRAY = {"push"}
+
+
+def _fmt_key(section: str, key: str) -> str:
+    return f"[{section}] {key}" if section else key
+
+
+@dataclass(frozen=True)
+class Scenario:
+    path: Path | None
+    values: dict[tuple[str, str], Any]
+    pushes: tuple[Push, ...] = ()
+    sweep: tuple[tuple[tuple[str, str], tuple[Any, ...]], ...] = ()
+    label: str = ""
+
+    # -- access -------------------------------------------------------------------------------
+    def get(self, section: str, key: str) -> Any:
+        if (section, key) in self.values:
+            return self.values[(section, key)]
+        return SCHEMA[section][key].default
+
+    @property
+    def name(self) -> str:
+        return self.get("", "name") or (self.path.stem if self.path else "default")
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.get("", "duration_s"))
+
+    @property
+    def seed(self) -> int:
+        return int(self.get("", "seed"))
+
+    @property
+    def control_rate_hz(self) -> float:
+        return float(self.get("", "control_rate_hz"))
+
+    @property
+    def theta0(self) -> float:
+        deg, rad = self.get("initial", "theta_deg"), self.get("initial", "theta_rad")
+        return math.radians(deg) if deg is not None else float(rad or 0.0)
+
+    @property
+    def paper(self) -> dict[str, Any]:
+        return {k: v for (s, k), v in self.values.items() if s == "paper"}
+
+    # -- builders for the boards --------------------------------------------------------------
+    def scooter_params(self) -> ScooterParams:
+        g = self.get
+        lean = g("rider", "lean_deg")
+        lean_profile = (Profile.from_points([(t, math.radians(v)) for t, v in lean],
+                                            g("rider", "lean_kind")) if lean else Profile.constant(0.0))
+        return ScooterParams(
+            wheel_mass=g("plant", "wheel_mass_kg"), body_mass=g("plant", "body_mass_kg"),
+            wheel_radius=g("plant", "wheel_radius_m"), cog_distance=g("plant", "cog_distance_m"),
+            track_width=g("plant", "track_width_m"), fall_angle=g("plant", "fall_angle_rad"),
+            rider_mass=g("rider", "mass_kg"), rider_cog_height=g("rider", "cog_height_m"),
+            rider_gyration_radius=g("rider", "gyration_radius_m"), rider_lean=lean_profile,
+            pushes=self.pushes)
+
+    def handlebar_profile(self) -> Profile:
+        pts = self.get("handlebar", "angle_deg")
+        if not pts:
+            return Profile.constant(0.0)
+        return Profile.from_points([(t, math.radians(v)) for t, v in pts], self.get("handlebar", "kind"))
+
+    def sensor_config(self) -> SensorConfig:
+        g = self.get
+        return SensorConfig(
+            accel_model=g("sensors", "accel_model"), mount_height_m=g("sensors", "mount_height_m"),
+            accel_noise_g=g("sensors", "accel_noise_g"), gyro_noise_rad_s=g("sensors", "gyro_noise_rad_s"),
+            gyro_bias_rad_s=g("sensors", "gyro_bias_rad_s"), pot_noise_v=g("sensors", "pot_noise_v"),
+            hall_noise_rad_s=g("sensors", "hall_noise_rad_s"))
+
+    def master_config(self) -> MasterConfig:
+        g = self.get
+        base = PAPER_TUNING if g("controller", "kalman") == "paper" else FIRMWARE_TUNING
+        tuning = KalmanTuning(
+            q_angle=_or(g("controller", "q_angle"), base.q_angle),
+            q_bias=_or(g("controller", "q_bias"), base.q_bias),
+            r=_or(g("controller", "r"), base.r), p0_angle=base.p0_angle, p0_bias=base.p0_bias)
+        gains = BacksteppingGains(k1=g("controller", "k1"), k2=g("controller", "k2"),
+                                  c1=g("controller", "c1"), k4=g("controller", "k4"),
+                                  k5=g("controller", "k5"), g1_hat0=g("controller", "g1_hat0"))
+        return MasterConfig(
+            control_rate_hz=self.control_rate_hz, kalman=tuning, gains=gains,
+            yaw=YawTuning(zeta=g("controller", "yaw_zeta"), omega_n=g("controller", "yaw_omega_n")),
+            torque_limit_nm=g("controller", "torque_limit_nm"),
+            gyro_calibration=g("controller", "gyro_calibration"),
+            calibration_s=g("controller", "calibration_s"),
+            accel_compensation=g("controller", "accel_compensation"),
+            imu_height_m=g("controller", "imu_height_m"),
+            handlebar_yaw_gain=g("controller", "handlebar_yaw_gain"))
+
+    def bldc_params(self) -> BldcParams:
+        g = self.get
+        return BldcParams(
+            torque_limit_nm=g("motor", "torque_limit_nm"), current_limit_a=g("motor", "current_limit_a"),
+            torque_constant=g("motor", "torque_constant"), bus_voltage_v=g("motor", "bus_voltage_v"),
+            phase_resistance_ohm=g("motor", "phase_resistance_ohm"), torque_tau_s=g("motor", "torque_tau_s"))
+
+    # -- variants and overrides ---------------------------------------------------------------
+    def variants(self) -> list[Scenario]:
+        """One scenario per combination of the [sweep] values (just self without a sweep)."""
+        if not self.sweep:
+            return [self]
+        keys = [k for k, _ in self.sweep]
+        out = []
+        for combo in itertools.product(*(vals for _, vals in self.sweep)):
+            values = dict(self.values)
+            values.update(zip(keys, combo))
+            label = ",".join(f"{k[1]}={v:g}" if isinstance(v, (int, float)) else f"{k[1]}={v}"
+                             for k, v in zip(keys, combo))
+            out.append(replace(self, values=values, sweep=(), label=label))
+        return out
+
+    def with_overrides(self, **overrides: Any) -> Scenario:
+        """Top-level keys replaced (CLI --seed, --duration, --rate), validated like the file."""
+        values = dict(self.values)
+        for key, value in overrides.items():
+            if value is None:
+                continue
+            values[("", key)] = _check_value(SCHEMA[""][key], "", key, value, "command line")
+        return replace(self, values=values)
+
+
+def _or(value, default):
+    return default if value is None else value
+
+
+def _check_value(fld: Field, section: str, key: str, value: Any, where: str) -> Any:
+    where_key = f"{where}: {_fmt_key(section, key)}"
+    kind = fld.kind
+    if kind == "bool":
+        if not isinstance(value, bool):
+            raise ScenarioError(f"{where_key} = {value!r} has the wrong type; expected {fld.describe()}")
+        return value
+    if kind == "str":
+        if not isinstance(value, str):
+            raise ScenarioError(f"{where_key} = {value!r} has the wrong type; expected {fld.describe()}")
+        return value
+    if kind == "choice":
+        if value not in fld.choices:
+            raise ScenarioError(f"{where_key} = {value!r} is not allowed; expected {fld.describe()}")
+        return value
+    if kind in ("float", "int"):
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or (
+                kind == "int" and not isinstance(value, int)):
+            raise ScenarioError(f"{where_key} = {value!r} has the wrong type; expected {fld.describe()}")
+        if not (fld.lo <= value <= fld.hi) or (isinstance(value, float) and math.isnan(value)):
+            raise ScenarioError(f"{where_key} = {value!r} is out of range; allowed {fld.lo:g} .. "
+                                f"{fld.hi:g}{' ' + fld.unit if fld.unit else ''}")
+        return value
+    if kind == "profile":
+        ok = isinstance(value, list) and value and all(
+            isinstance(p, list) and len(p) == 2 and all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) for v in p) for p in value)
+        if not ok:
+            raise ScenarioError(f"{where_key} has the wrong type; expected {fld.describe()}")
+        times = [p[0] for p in value]
+        if any(t < 0 for t in times) or any(b < a for a, b in zip(times, times[1:])):
+            raise ScenarioError(f"{where_key}: times must be >= 0 and non-decreasing")
+        for t, v in value:
+            if not (fld.lo <= v <= fld.hi):
+                raise ScenarioError(f"{where_key}: value {v!r} at t = {t} s is out of range; "
+                                    f"allowed {fld.lo:g} .. {fld.hi:g} {fld.unit}")
+        return [(float(t), float(v)) for t, v in value]
+    raise AssertionError(kind)
+
+
+def _check_table(table: Any, section: str, where: str) -> dict[tuple[str, str], Any]:
+    if not isinstance(table, dict):
+        raise ScenarioError(f"{where}: [{section}] must be a table")
+    fields = SCHEMA[section]
+    out = {}
+    for key, value in table.items():
+        if key not in fields:
+            raise ScenarioError(f"{where}: unknown key {_fmt_key(section, key)!r}; allowed keys "
+                                f"{'at top level' if not section else f'in [{section}]'}: "
+                                + ", ".join(fields))
+        out[(section, key)] = _check_value(fields[key], section, key, value, where)
+    return out
+
+
+def parse(data: dict, where: str = "<scenario>", path: Path | None = None) -> Scenario:
+    values: dict[tuple[str, str], Any] = {}
+    pushes: list[Push] = []
+    sweep: list[tuple[tuple[str, str], tuple[Any, ...]]] = []
+    top = {}
+    for key, value in data.items():
+        if key == "sweep":
+            if not isinstance(value, dict):
+                raise ScenarioError(f"{where}: [sweep] must be a table of 'section.key' = [values]")
+            for dotted, options in value.items():
+                section, _, name = dotted.rpartition(".")
+                if section not in SCHEMA or section in SECTIONS_AS_ARRAY or name not in SCHEMA[section]:
+                    raise ScenarioError(f"{where}: [sweep] key {dotted!r} is not a scenario key "
+                                        "(write it as 'section.key', e.g. 'controller.yaw_zeta')")
+                if not isinstance(options, list) or not options:
+                    raise ScenarioError(f"{where}: [sweep] {dotted} must be a non-empty list of values")
+                checked = tuple(_check_value(SCHEMA[section][name], section, name, v, where)
+                                for v in options)
+                sweep.append(((section, name), checked))
+        elif key in SECTIONS_AS_ARRAY:
+            if not isinstance(value, list):
+                raise ScenarioError(f"{where}: '{key}' must be an array of tables ([[{key}]])")
+            for i, item in enumerate(value):
+                entry = _check_table(item, key, f"{where} ([[{key}]] #{i + 1})")
+                missing = [k for k in ("t_s", "force_n") if (key, k) not in entry]
+                if missing:
+                    raise ScenarioError(f"{where}: [[push]] #{i + 1} lacks {', '.join(missing)}")
+                g = {k: v for (_, k), v in entry.items()}
+                pushes.append(Push(g["t_s"], g.get("duration_s", SCHEMA["push"]["duration_s"].default),
+                                   g["force_n"], g.get("height_m")))
+        elif key in SCHEMA and key != "":
+            values.update(_check_table(value, key, where))
+        else:
+            top[key] = value
+    values.update(_check_table(top, "", where))
+    if ("initial", "theta_deg") in values and ("initial", "theta_rad") in values:
+        raise ScenarioError(f"{where}: give [initial] theta_deg or theta_rad, not both")
+    scenario = Scenario(path, values, tuple(pushes), tuple(sweep))
+    for variant in scenario.variants():  # cross-field checks the dataclasses make
+        try:
+            variant.scooter_params(), variant.master_config(), variant.bldc_params()
+            variant.sensor_config()
+        except ValueError as exc:
+            raise ScenarioError(f"{where}: {exc}") from None
+    return scenario
+
+
+def load(path: str | Path) -> Scenario:
+    """Read and validate a scenario file; a bare name is looked up in ``scenarios/``."""
+    p = resolve(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ScenarioError(f"{path}: cannot read scenario ({exc.strerror or exc})") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{p}: not valid TOML ({exc})") from None
+    return parse(data, str(p), p)
+
+
+def resolve(path: str | Path) -> Path:
+    """A path as given, or a bare name (``push_recovery``) from the shipped ``scenarios/``."""
+    p = Path(path)
+    if p.exists() or p.suffix:
+        return p
+    for folder in (SCENARIO_DIR, Path.cwd() / "scenarios"):
+        if (folder / f"{p.name}.toml").exists():
+            return folder / f"{p.name}.toml"
+    return p
+
+
+def shipped() -> list[Path]:
+    return sorted(SCENARIO_DIR.glob("*.toml"))
+
+
+DEFAULT_NAME = "default"
+
+
+def default() -> Scenario:
+    """``scenarios/default.toml`` when it is there, else the built-in defaults of SCHEMA."""
+    p = resolve(DEFAULT_NAME)
+    return load(p) if p.exists() else parse({}, "<default>")

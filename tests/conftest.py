@@ -1,0 +1,51 @@
+"""Shared fixtures: lockstep runs of the shipped scenarios, made once per test session."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import can_dbc
+from hil import scenario as scenario_mod
+from hil.lockstep import run_lockstep
+
+
+class RunResult:
+    def __init__(self, out: Path, summary: dict):
+        self.out = out
+        self.summary = summary
+        with open(out / "states.csv", newline="") as f:
+            rows = list(csv.reader(f))
+        self.columns = {name: np.array([float(r[i]) for r in rows[1:]]) for i, name in enumerate(rows[0])}
+
+    def __getitem__(self, name):
+        return self.columns[name]
+
+
+@pytest.fixture(scope="session")
+def lockstep_run(tmp_path_factory):
+    """lockstep_run(name, **overrides) -> RunResult (or a list for sweeps); cached per session."""
+    cache: dict = {}
+    db = can_dbc.default_database()
+
+    def run(name: str, **overrides):
+        key = (name, tuple(sorted(overrides.items())))
+        if key not in cache:
+            sc = scenario_mod.load(name).with_overrides(**overrides)
+            base = tmp_path_factory.mktemp(name)
+            results = []
+            for v in sc.variants():
+                out = base / (v.label or "run")
+                results.append(RunResult(out, run_lockstep(v, out, db)))
+            cache[key] = results if sc.sweep else results[0]
+        return cache[key]
+
+    return run
+
+
+def read_summary(out: Path) -> dict:
+    return json.loads((out / "summary.json").read_text())

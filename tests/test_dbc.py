@@ -1,0 +1,120 @@
+"""The CAN matrix: strict load, senders and cycle times, ranges, bus load, E2E rejection."""
+
+import cantools
+import can
+import pytest
+
+import can_dbc
+from firmware.boards.master import FaultCode, MasterBoard, MasterState
+from firmware.hal.can_port import CanPort, is_protected
+from firmware.hal.e2e import crc8_sae_j1850
+from hil.busload import bus_load, frame_bits
+
+DB = cantools.database.load_file(str(can_dbc.DBC_PATH), strict=True)
+NODES = {"MASTER", "MOTOR_L", "MOTOR_R", "HMI", "PLANT"}
+
+
+def test_nodes_bitrate_and_classic_11_bit_ids():
+    assert {n.name for n in DB.nodes} == NODES
+    assert DB.dbc.attributes["Baudrate"].value == 1_000_000
+    for m in DB.messages:
+        assert not m.is_extended_frame and m.frame_id <= 0x7FF and m.length <= 8
+        assert not m.is_fd
+
+
+def test_every_message_has_one_sender_a_cycle_time_and_receivers():
+    for m in DB.messages:
+        assert len(m.senders) == 1 and m.senders[0] in NODES, m.name
+        assert m.cycle_time and m.cycle_time > 0, m.name
+        assert m.receivers and m.receivers <= NODES, m.name
+
+
+def test_every_signal_has_scale_offset_unit_and_range():
+    for m in DB.messages:
+        for s in m.signals:
+            assert s.scale is not None and s.offset is not None, (m.name, s.name)
+            assert s.unit, (m.name, s.name)
+            assert s.minimum is not None and s.maximum is not None and s.minimum < s.maximum
+
+
+def test_ids_ordered_by_priority():
+    ids = {m.name: m.frame_id for m in DB.messages}
+    # Emergency first, then the control loop in data-path order, telemetry/HMI, heartbeats last.
+    order = ["EMERGENCY", "PLANT_SENSORS", "PLANT_HALL_L", "MASTER_TORQUE_CMD_L", "MOTOR_L_STATUS",
+             "MASTER_TELEMETRY", "MASTER_HMI", "MASTER_HEARTBEAT"]
+    assert [ids[n] for n in order] == sorted(ids[n] for n in order)
+    assert all(ids[m.name] >= 0x700 for m in DB.messages if m.name.endswith("_HEARTBEAT"))
+
+
+@pytest.mark.parametrize("msg", DB.messages, ids=lambda m: m.name)
+def test_round_trip_at_signal_minimum_and_maximum(msg):
+    for pick in (lambda s: s.minimum, lambda s: s.maximum):
+        values = {s.name: pick(s) for s in msg.signals}
+        data = msg.encode(values, strict=True)
+        back = msg.decode(data, decode_choices=False)
+        for name, v in values.items():
+            scale = msg.get_signal_by_name(name).scale
+            assert back[name] == pytest.approx(v, abs=scale / 2 + 1e-12), (msg.name, name)
+
+
+def test_control_critical_frames_are_e2e_protected():
+    protected = {m.name for m in DB.messages if is_protected(m)}
+    assert protected == {"PLANT_SENSORS", "PLANT_HALL_L", "PLANT_HALL_R", "MASTER_TORQUE_CMD_L",
+                         "MASTER_TORQUE_CMD_R", "MOTOR_L_STATUS", "MOTOR_R_STATUS"}
+    for name in protected:  # CRC is the last byte, counter 4 bits
+        m = DB.get_message_by_name(name)
+        assert m.get_signal_by_name("CRC").start == 8 * (m.length - 1)
+        assert m.get_signal_by_name("Counter").length == 4
+
+
+def test_crc8_sae_j1850_check_value():
+    assert crc8_sae_j1850(b"123456789") == 0x4B  # the catalogued check value of CRC-8/SAE-J1850
+
+
+def test_bus_load_at_default_rates_at_most_half():
+    # Worst-case stuffing: 8-byte frame 135 bits (7 407 frames/s at 1 Mbit/s), 111 without.
+    assert frame_bits(8) == 135 and frame_bits(8, worst_case_stuffing=False) == 111
+    assert frame_bits(0) == 55  # 47 + floor(33/4)
+    _, load = bus_load(DB, 500.0)
+    assert load <= 0.50
+    _, load_1k = bus_load(DB, 1000.0)
+    assert load_1k > load  # control-loop frames follow the rate
+
+
+def test_enums_match_dbc_value_tables():
+    hmi = DB.get_message_by_name("MASTER_HMI")
+    assert {v: str(k) for v, k in hmi.get_signal_by_name("State").choices.items()} == {
+        s.value: s.name for s in MasterState}
+    assert {v: str(k) for v, k in hmi.get_signal_by_name("FaultCode").choices.items()} == {
+        f.value: f.name for f in FaultCode}
+
+
+def _sensor_frame(port, gyro=1525):
+    return port.encode("PLANT_SENSORS", {"AccelFwd": 2048, "AccelUp": 2420, "Gyro": gyro,
+                                         "Handlebar": 2048}, 0.0)
+
+
+def test_receiving_board_rejects_flipped_bit_and_wrong_counter():
+    plant_port = CanPort(DB, "PLANT")
+    master = MasterBoard(DB)
+    good = _sensor_frame(plant_port)
+    master.tick(0.0, [good])
+    assert master.port.stats.accepted == 1 and master._raw["Gyro"] == 1525
+    # A flipped bit anywhere in the payload: CRC mismatch, frame dropped and counted.
+    corrupt = _sensor_frame(plant_port, gyro=1600)
+    data = bytearray(corrupt.data)
+    data[3] ^= 0x04
+    bad = can.Message(arbitration_id=corrupt.arbitration_id, data=data, is_extended_id=False)
+    master.tick(0.002, [bad])
+    assert master.port.stats.crc_errors == 1 and master._raw["Gyro"] == 1525
+    # The same (valid) frame again: repeated counter.
+    master.tick(0.004, [good])
+    assert master.port.stats.counter_errors == 1
+    # A frame from far ahead in the sequence: out of sequence, rejected, then resynchronised.
+    for _ in range(6):
+        skipped = _sensor_frame(plant_port)
+    master.tick(0.006, [skipped])
+    assert master.port.stats.counter_errors == 2
+    master.tick(0.008, [_sensor_frame(plant_port, gyro=1530)])
+    assert master.port.stats.accepted == 2 and master._raw["Gyro"] == 1530
+    assert master.port.stats.rejected == 3

@@ -1,0 +1,175 @@
+"""Lockstep through CAN against the paper, determinism, and the run outputs."""
+
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from hil.metrics import max_abs_after, rms, settle_time, value_at
+
+HALF_DEG = math.radians(0.5)
+
+
+@pytest.mark.parametrize("name,theta0", [("paper_fig7", 0.1), ("paper_fig9", -0.15)])
+def test_paper_fig7_fig9_through_can(lockstep_run, name, theta0):
+    # The physics issue's criteria, now with ADC quantisation, Kalman and CAN scaling in the loop.
+    r = lockstep_run(name)
+    t, th = r["t"], r["theta"]
+    assert not r.summary["fell"]
+    assert th[0] == pytest.approx(theta0)
+    assert abs(value_at(t, th, 0.5)) < 0.1 * abs(theta0)
+    assert max_abs_after(t, th, 1.0) < HALF_DEG
+    assert -10 < r["g1_hat"].min() and r["g1_hat"].max() < -1  # bounded, far from projection
+    assert np.abs(r["tau_hat"]).max() < 0.01
+    # The master's telemetry tracks the truth: the paper's noisy Kalman within 1 deg after 1 s.
+    late = t >= 1.0
+    assert np.abs(r["theta_hat"][late] - th[late]).max() < math.radians(1.0)
+
+
+def test_rest_10s_like_fig18(lockstep_run):
+    r = lockstep_run("rest_10s")
+    assert r.summary["pitch_rms_deg"] < 0.15
+    assert math.degrees(rms(r["theta"])) == pytest.approx(r.summary["pitch_rms_deg"])
+
+
+@pytest.mark.parametrize("name", ["start_minus3deg", "start_2p3deg"])
+def test_starts_settle_like_fig20_21(lockstep_run, name):
+    r = lockstep_run(name)
+    assert r.summary["settle_time_s"] is not None and r.summary["settle_time_s"] <= 2.0
+
+
+def test_push_recovery_like_fig19(lockstep_run):
+    r = lockstep_run("push_recovery")
+    s = r.summary
+    assert not s["fell"]
+    assert math.radians(2) < s["max_abs_pitch_rad"] < math.radians(6)  # "a few degrees"
+    assert s["push_recovery_s"] is not None and s["push_recovery_s"] <= 3.0
+    assert s["paper"]["settle_time_s"] == 0.7  # reported beside ours
+
+
+def test_paper_fig11_yaw_sweep(lockstep_run):
+    runs = {r.summary["scenario"].split("=")[-1].rstrip("]"): r for r in lockstep_run("paper_fig11")}
+    assert set(runs) == {"0.5", "1", "2"}
+    step, t_step = math.radians(20), 0.5
+    for zeta, r in runs.items():
+        t, y = r["t"], r["delta"] / step
+        after = t >= t_step
+        overshoot = y[after].max() - 1
+        if zeta == "1":
+            # Kd on delta' only: a critically damped loop; odometry and quantisation add < 2 %.
+            assert overshoot < 0.02
+            outside = np.flatnonzero(np.abs(y - 1) > 0.02)
+            assert t[outside[-1] + 1] - t_step <= 0.8
+        if zeta == "0.5":
+            assert 0.10 <= overshoot <= 0.25  # 16.3 % for an ideal second-order loop
+        if zeta == "2":
+            assert overshoot < 0.02 and value_at(t, y, t_step + 0.8) < 0.98  # slower, no overshoot
+
+
+def test_paper_fig12_ride(lockstep_run):
+    r = lockstep_run("paper_fig12")
+    assert not r.summary["fell"]
+    assert r["x_dot"].max() > 0.3 and r["x_dot"].min() < 0  # leaning forward then back drives
+    assert r["delta"].max() > 0.25 and r["delta"].min() < -0.25  # follows +/-20 deg handlebar
+    assert np.abs(r["C_L"]).max() <= 50.0 + 1e-9 and np.abs(r["C_R"]).max() <= 50.0 + 1e-9
+
+
+def test_summary_fields_and_frame_counts(lockstep_run):
+    r = lockstep_run("paper_fig7")
+    s = r.summary
+    for key in ("fell", "max_abs_pitch_rad", "final_abs_pitch_rad", "settle_time_s",
+                "peak_abs_torque_nm", "sim_time_s", "wall_time_s", "realtime_factor",
+                "frames_by_message", "seed"):
+        assert key in s
+    assert s["seed"] == 7 and s["sim_time_s"] == pytest.approx(3.0)
+    assert s["max_abs_pitch_rad"] == pytest.approx(np.abs(r["theta"]).max())
+    assert s["peak_abs_torque_nm"] == pytest.approx((np.abs(r["C_L"]) + np.abs(r["C_R"])).max())
+    assert s["settle_time_s"] == pytest.approx(settle_time(r["t"], r["theta"]))
+    # Frame counts follow the DBC cycle times over the whole simulated time (hold included).
+    total = s["total_sim_time_s"]
+    fbm = s["frames_by_message"]
+    assert fbm["PLANT_SENSORS"] == pytest.approx(total * 500, abs=2)
+    assert fbm["MOTOR_L_STATUS"] == pytest.approx(total * 500, abs=2)
+    assert fbm["MASTER_TELEMETRY"] == pytest.approx(total * 100, abs=2)
+    assert fbm["MASTER_HEARTBEAT"] == pytest.approx(total * 10, abs=2)
+    assert "EMERGENCY" not in fbm  # never in FAULT
+    log_lines = (r.out / "bus.log").read_text().splitlines()
+    assert len(log_lines) == sum(fbm.values())
+    assert log_lines[0].startswith("(0.000000) sil0 080#")
+
+
+def test_same_seed_is_bit_identical_other_seed_differs(lockstep_run, tmp_path):
+    a = lockstep_run("start_2p3deg", duration_s=1.0)
+    b_out = tmp_path / "again"
+    import can_dbc
+    from hil import scenario as sm
+    from hil.lockstep import run_lockstep
+
+    run_lockstep(sm.load("start_2p3deg").with_overrides(duration_s=1.0), b_out, can_dbc.default_database())
+    for f in ("bus.log", "states.csv"):
+        assert (a.out / f).read_bytes() == (b_out / f).read_bytes()
+    c = lockstep_run("start_2p3deg", duration_s=1.0, seed=999)
+    assert (a.out / "bus.log").read_bytes() != (c.out / "bus.log").read_bytes()
+    assert (a.out / "states.csv").read_bytes() != (c.out / "states.csv").read_bytes()
+
+
+def _cli(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "hil.cli.main", *args], capture_output=True,
+                          text=True, cwd=cwd, timeout=300)
+
+
+@pytest.mark.parametrize("body,expect", [
+    ("duraton_s = 3\n", ["unknown key 'duraton_s'", "duration_s"]),
+    ("[rider]\nmass_kg = 150\n", ["[rider] mass_kg = 150 is out of range", "0 .. 120 kg"]),
+    ("seed = 'seven'\n", ["seed = 'seven' has the wrong type", "a number in"]),
+    ("[sensors]\naccel_model = 'magic'\n", ["accel_model = 'magic' is not allowed", "'gravity'"]),
+    ("duration_s = = 3\n", ["not valid TOML"]),
+])
+def test_invalid_scenario_rejected_before_running(tmp_path, body, expect):
+    bad = tmp_path / "bad.toml"
+    bad.write_text(body)
+    out = tmp_path / "out"
+    res = _cli("run", "--lockstep", "--scenario", str(bad), "--out", str(out))
+    assert res.returncode == 2
+    assert "Traceback" not in res.stderr
+    assert str(bad) in res.stderr and all(e in res.stderr for e in expect), res.stderr
+    assert len(res.stderr.strip().splitlines()) == 1
+    assert not out.exists()  # nothing ran
+
+
+def test_cli_rate_override_out_of_range(tmp_path):
+    res = _cli("run", "--lockstep", "--rate", "50", "--out", str(tmp_path / "o"))
+    assert res.returncode == 2 and "control_rate_hz = 50" in res.stderr and "100 .. 1000 Hz" in res.stderr
+
+
+def test_cli_run_lockstep_writes_outputs_and_record(tmp_path):
+    out = tmp_path / "o"
+    res = _cli("run", "--lockstep", "--scenario", "start_2p3deg", "--duration", "0.5", "--out",
+               str(out), "--record", str(tmp_path / "bus.blf"), "--seed", "3")
+    assert res.returncode == 0, res.stderr
+    for f in ("bus.log", "states.csv", "summary.json"):
+        assert (out / f).stat().st_size > 0
+    assert "realtime_factor" in res.stdout and "settle_time_s" in res.stdout
+    import can
+
+    with can.LogReader(str(tmp_path / "bus.blf")) as reader:
+        n_blf = sum(1 for _ in reader)
+    assert n_blf == len((out / "bus.log").read_text().splitlines())
+
+
+def test_cli_dbc_prints_matrix_and_load():
+    res = _cli("dbc")
+    assert res.returncode == 0
+    assert "PLANT_SENSORS" in res.stdout and "bus load 40.2 %" in res.stdout
+    res = _cli("dbc", "--rate", "1000")
+    assert res.returncode == 1 and "ABOVE LIMIT" in res.stdout
+
+
+def test_cli_bad_dbc(tmp_path):
+    bad = tmp_path / "bad.dbc"
+    bad.write_text("BO_ nonsense")
+    res = _cli("dbc", "--dbc", str(bad))
+    assert res.returncode == 2 and str(bad) in res.stderr and "not a valid DBC" in res.stderr
+    assert "Traceback" not in res.stderr
