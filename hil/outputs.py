@@ -40,23 +40,42 @@ def new_run_dir(base: str | Path = "runs", name: str = "run") -> Path:
     raise FileExistsError(f"no free run folder under {base}")
 
 
-class RunRecorder:
-    """Receives every frame and every state row of a run and writes them out."""
+class StatesWriter:
+    """states.csv: one row per control period, floats in repr() form (exact, deterministic)."""
+
+    def __init__(self, path: Path):
+        self._file = open(path, "w", encoding="ascii", newline="")
+        self._file.write(",".join(STATE_COLUMNS) + "\n")
+
+    def write(self, row: tuple) -> None:
+        self._file.write(",".join(map(repr, row)) + "\n")
+
+    def close(self) -> None:
+        self._file.close()
+
+
+def read_states(path: Path) -> list[tuple]:
+    """Rows of a states.csv (as floats), e.g. the one a real-time plant process wrote."""
+    with open(path, encoding="ascii") as f:
+        next(f, None)
+        return [tuple(float(v) for v in line.split(",")) for line in f if line.strip()]
+
+
+class BusRecorder(can.Listener):
+    """Every frame into bus.log (and the --record file), counted per message.
+
+    A python-can Listener: lockstep calls it directly, real-time runs hang it on a Notifier.
+    """
 
     def __init__(self, out_dir: Path, db, record: Path | None = None):
-        self.out_dir = Path(out_dir)
-        self.out_dir.mkdir(parents=True, exist_ok=True)
         self._names = {m.frame_id: m.name for m in db.messages}
         self._counts: Counter[int] = Counter()
-        self.rows: list[tuple] = []
-        self._writers: list[can.Listener] = [can.Logger(self.out_dir / BUS_LOG)]
+        self._writers: list[can.Listener] = [can.Logger(Path(out_dir) / BUS_LOG)]
         if record is not None:
             self._writers.append(can.Logger(record))
-        self._csv = open(self.out_dir / STATES_CSV, "w", encoding="ascii", newline="")
-        self._csv.write(",".join(STATE_COLUMNS) + "\n")
-        self._closed = False
+        self._stopped = False
 
-    def on_frame(self, msg: can.Message) -> None:
+    def on_message_received(self, msg: can.Message) -> None:
         for w in self._writers:
             w.on_message_received(msg)
         self._counts[msg.arbitration_id] += 1
@@ -66,22 +85,39 @@ class RunRecorder:
         """Frames seen per DBC message name (unknown IDs as hex)."""
         return {self._names.get(i, f"0x{i:03X}"): n for i, n in sorted(self._counts.items())}
 
+    def stop(self) -> None:
+        if not self._stopped:
+            self._stopped = True
+            for w in self._writers:
+                w.stop()
+
+
+class RunRecorder:
+    """Lockstep: the bus recorder plus states.csv, with the rows kept for the summary."""
+
+    def __init__(self, out_dir: Path, db, record: Path | None = None):
+        self.out_dir = Path(out_dir)
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        self.bus = BusRecorder(self.out_dir, db, record)
+        self.on_frame = self.bus.on_message_received
+        self.rows: list[tuple] = []
+        self._states = StatesWriter(self.out_dir / STATES_CSV)
+        self._closed = False
+
     @property
-    def frames(self) -> int:
-        return sum(self._counts.values())
+    def frame_counts(self) -> dict[str, int]:
+        return self.bus.frame_counts
 
     def on_state(self, row: tuple) -> None:
         self.rows.append(row)
-        # repr() is the shortest round-tripping form, so the file is exact and deterministic.
-        self._csv.write(",".join(map(repr, row)) + "\n")
+        self._states.write(row)
 
     def close(self) -> None:
         if self._closed:
             return
         self._closed = True
-        for w in self._writers:
-            w.stop()
-        self._csv.close()
+        self.bus.stop()
+        self._states.close()
 
     def __enter__(self) -> RunRecorder:
         return self

@@ -81,6 +81,11 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "force_n": F("float", None, -2000, 2000, "N", "horizontal force, + forward"),
         "height_m": F("float", None, 0, 2.5, "m", "height above the axle (default: body CoG)"),
     },
+    "kill": {  # array of tables [[kill]]: an injected process death (real-time runs only)
+        "board": F("choice", None, choices=("plant", "master", "motor-left", "motor-right", "hmi"),
+                   help="board process to kill"),
+        "t_s": F("float", None, 0, 600, "s", "when, after release"),
+    },
     "sensors": {
         "accel_model": F("choice", "specific_force", choices=ACCEL_MODELS,
                          help="gravity = the paper's simulation; specific_force = physical"),
@@ -134,7 +139,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "note": F("str", None, help="what the paper shows"),
     },
 }
-SECTIONS_AS_ARRAY = {"push"}
+SECTIONS_AS_ARRAY = {"push", "kill"}
 
 
 def _fmt_key(section: str, key: str) -> str:
@@ -146,6 +151,7 @@ class Scenario:
     path: Path | None
     values: dict[tuple[str, str], Any]
     pushes: tuple[Push, ...] = ()
+    kills: tuple[tuple[str, float], ...] = ()  # (board, t_s after release)
     sweep: tuple[tuple[tuple[str, str], tuple[Any, ...]], ...] = ()
     label: str = ""
 
@@ -321,6 +327,7 @@ def _check_table(table: Any, section: str, where: str) -> dict[tuple[str, str], 
 def parse(data: dict, where: str = "<scenario>", path: Path | None = None) -> Scenario:
     values: dict[tuple[str, str], Any] = {}
     pushes: list[Push] = []
+    kills: list[tuple[str, float]] = []
     sweep: list[tuple[tuple[str, str], tuple[Any, ...]]] = []
     top = {}
     for key, value in data.items():
@@ -342,12 +349,16 @@ def parse(data: dict, where: str = "<scenario>", path: Path | None = None) -> Sc
                 raise ScenarioError(f"{where}: '{key}' must be an array of tables ([[{key}]])")
             for i, item in enumerate(value):
                 entry = _check_table(item, key, f"{where} ([[{key}]] #{i + 1})")
-                missing = [k for k in ("t_s", "force_n") if (key, k) not in entry]
-                if missing:
-                    raise ScenarioError(f"{where}: [[push]] #{i + 1} lacks {', '.join(missing)}")
                 g = {k: v for (_, k), v in entry.items()}
-                pushes.append(Push(g["t_s"], g.get("duration_s", SCHEMA["push"]["duration_s"].default),
-                                   g["force_n"], g.get("height_m")))
+                required = ("t_s", "force_n") if key == "push" else ("board", "t_s")
+                missing = [k for k in required if k not in g]
+                if missing:
+                    raise ScenarioError(f"{where}: [[{key}]] #{i + 1} lacks {', '.join(missing)}")
+                if key == "push":
+                    pushes.append(Push(g["t_s"], g.get("duration_s", SCHEMA["push"]["duration_s"].default),
+                                       g["force_n"], g.get("height_m")))
+                else:
+                    kills.append((g["board"], g["t_s"]))
         elif key in SCHEMA and key != "":
             values.update(_check_table(value, key, where))
         else:
@@ -355,7 +366,7 @@ def parse(data: dict, where: str = "<scenario>", path: Path | None = None) -> Sc
     values.update(_check_table(top, "", where))
     if ("initial", "theta_deg") in values and ("initial", "theta_rad") in values:
         raise ScenarioError(f"{where}: give [initial] theta_deg or theta_rad, not both")
-    scenario = Scenario(path, values, tuple(pushes), tuple(sweep))
+    scenario = Scenario(path, values, tuple(pushes), tuple(kills), tuple(sweep))
     for variant in scenario.variants():  # cross-field checks the dataclasses make
         try:
             variant.scooter_params(), variant.master_config(), variant.bldc_params()

@@ -8,7 +8,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from filterpy.kalman import KalmanFilter
 
 
 @dataclass(frozen=True)
@@ -35,6 +34,10 @@ class PitchKalman:
     """Angle/bias filter. ``step(dt, gyro_rate, accel_angle)`` runs one predict + update."""
 
     def __init__(self, dt: float, tuning: KalmanTuning = FIRMWARE_TUNING, angle0: float = 0.0):
+        # Imported here: filterpy pulls in scipy.stats (over 1 s; far more in an emulated VM),
+        # and only the master board needs it, not every board process.
+        from filterpy.kalman import KalmanFilter
+
         self.tuning = tuning
         kf = KalmanFilter(dim_x=2, dim_z=1, dim_u=1)
         kf.x = np.array([[angle0], [0.0]])

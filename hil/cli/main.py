@@ -12,7 +12,7 @@ import sys
 
 from hil.errors import EscooterError
 
-SUBCOMMANDS = ("run", "dbc")
+SUBCOMMANDS = ("run", "dbc", "node")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -14,7 +14,6 @@ from pathlib import Path
 
 from hil import scenario as scenario_mod
 from hil.cli.common import add_dbc_argument, load_dbc
-from hil.errors import EscooterError
 from hil.outputs import SUMMARY_JSON, format_table, new_run_dir
 from hil.progress import Progress
 
@@ -22,23 +21,32 @@ NAME = "run"
 HELP = "run a scenario (real time, or --lockstep on a simulated clock)"
 
 
-def add_arguments(p: argparse.ArgumentParser) -> None:
+def add_scenario_arguments(p: argparse.ArgumentParser) -> None:
+    """--scenario and the overrides, shared with `node`."""
     p.add_argument("--scenario", metavar="FILE", default=None,
                    help="scenario TOML file, or the name of a shipped one such as push_recovery "
                         "(default: scenarios/default.toml)")
-    p.add_argument("--lockstep", action="store_true",
-                   help="run all boards in one process on a simulated clock (default: off, real time)")
-    p.add_argument("--out", metavar="DIR", type=Path, default=None,
-                   help="output folder (default: a new folder under runs/)")
     p.add_argument("--seed", type=int, default=None, help="override the scenario's seed (default: the scenario's)")
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="override the simulated time after release, s (default: the scenario's)")
     p.add_argument("--rate", type=float, default=None, metavar="HZ",
                    help="override the control rate, 100-1000 Hz (default: the scenario's, 500)")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    add_scenario_arguments(p)
+    p.add_argument("--lockstep", action="store_true",
+                   help="run all boards in one process on a simulated clock (default: off: one "
+                        "real-time process per board on a CAN bus)")
+    p.add_argument("--out", metavar="DIR", type=Path, default=None,
+                   help="output folder (default: a new folder under runs/)")
     p.add_argument("--record", metavar="FILE", type=Path, default=None,
                    help="also record the bus to FILE; its suffix picks python-can's writer "
                         "(.log candump, .asc, .blf, .csv, .trc; default: only bus.log)")
     add_dbc_argument(p)
+    from hil.transport.spec import add_bus_arguments
+
+    add_bus_arguments(p)
 
 
 def load_scenario(args: argparse.Namespace) -> scenario_mod.Scenario:
@@ -46,24 +54,44 @@ def load_scenario(args: argparse.Namespace) -> scenario_mod.Scenario:
     return sc.with_overrides(seed=args.seed, duration_s=args.duration, control_rate_hz=args.rate)
 
 
+def _scenario_args(args: argparse.Namespace, variant: int) -> list[str]:
+    """The same scenario, overrides and DBC, spelled for the node processes."""
+    out = ["--scenario", str(args.scenario)] if args.scenario else []
+    for flag, value in (("--seed", args.seed), ("--duration", args.duration), ("--rate", args.rate)):
+        if value is not None:
+            out += [flag, repr(value)]
+    if args.dbc is not None:
+        out += ["--dbc", str(args.dbc.resolve())]
+    return out + ["--variant", str(variant)]
+
+
 def main(args: argparse.Namespace) -> int:
     # Validate everything before anything runs or any folder is made.
     sc = load_scenario(args)
     db = load_dbc(args.dbc)
+    spec = None
     if not args.lockstep:
-        raise EscooterError("real-time multi-process mode is not available yet; use --lockstep")
-    from hil.lockstep import run_lockstep
+        from hil.transport.spec import spec_from_args
 
+        spec = spec_from_args(args)
     out = args.out or new_run_dir("runs", sc.name)
     variants = sc.variants()
     summaries = []
-    for v in variants:
+    for i, v in enumerate(variants):
         vdir = out if len(variants) == 1 else out / v.label.replace(",", "_")
         record = None
         if args.record is not None:
             record = args.record if args.record.is_absolute() or len(variants) == 1 else vdir / args.record.name
         label = f"{sc.name}{' [' + v.label + ']' if v.label else ''}"
-        summary = run_lockstep(v, vdir, db, record, Progress(v.duration_s, label))
+        if args.lockstep:
+            from hil.lockstep import run_lockstep
+
+            summary = run_lockstep(v, vdir, db, record, Progress(v.duration_s, label))
+        else:
+            from hil.orchestrator import Orchestrator
+
+            print(f"{label}: real time on {spec}, output in {vdir}", file=sys.stderr)
+            summary = Orchestrator(v, _scenario_args(args, i), vdir, spec, db, record).run()
         print(f"\n{label}: {vdir}")
         print(format_table(summary))
         summaries.append(summary)

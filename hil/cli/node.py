@@ -1,0 +1,163 @@
+"""Run one board as an OS process in real time (the same board code as lockstep).
+
+Started by hand, a node aligns its periods to the next whole second of the monotonic clock, so
+nodes started separately still share one schedule, and runs until SIGINT or SIGTERM (the plant
+also stops when its scenario is over). `escooter-sil run` starts nodes with --supervised: they
+then report on stdout, wait for the orchestrator's start time and stop when it goes away.
+SIGINT/SIGTERM stop a node cleanly: motor slaves command zero torque first, logs are flushed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+
+from firmware.hal.display import LogDisplay, TerminalDisplay
+from hil.boards import BOARD_NAMES, build_board
+from hil.cli.common import add_dbc_argument, load_dbc
+from hil.cli.run import add_scenario_arguments, load_scenario
+from hil.errors import EscooterError
+from hil.outputs import STATES_CSV, StatesWriter
+from hil.realtime import NodeRunner
+from hil.transport.spec import add_bus_arguments, open_bus, spec_from_args
+
+NAME = "node"
+HELP = "run one board as a real-time process on a CAN bus"
+PROTOCOL_PREFIX = "@escooter"
+STATUS_INTERVAL_S = 1.0
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("board", choices=list(BOARD_NAMES), help="which board this process runs")
+    add_bus_arguments(p)
+    add_scenario_arguments(p)
+    p.add_argument("--variant", type=int, default=0,
+                   help="index of the [sweep] combination to run (default: 0)")
+    p.add_argument("--out", metavar="DIR", type=Path, default=None,
+                   help="folder for the plant's states.csv and this node's report "
+                        "(default: none, nothing is written)")
+    add_dbc_argument(p)
+    p.add_argument("--supervised", action="store_true", help=argparse.SUPPRESS)
+
+
+def _emit(kind: str, payload: dict | str = "") -> None:
+    text = payload if isinstance(payload, str) else json.dumps(payload, separators=(",", ":"))
+    sys.stdout.write(f"{PROTOCOL_PREFIX} {kind} {text}\n")
+    sys.stdout.flush()
+
+
+def _die_with_parent() -> None:
+    """Linux: have the kernel send SIGTERM when the orchestrator dies (polling covers the rest)."""
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        PR_SET_PDEATHSIG = 1
+        libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+    except (OSError, AttributeError):
+        pass
+
+
+def main(args: argparse.Namespace) -> int:
+    sc = load_scenario(args)
+    variants = sc.variants()
+    if not 0 <= args.variant < len(variants):
+        raise EscooterError(f"--variant {args.variant}: the scenario has {len(variants)} variant(s)")
+    sc = variants[args.variant]
+    db = load_dbc(args.dbc)
+    spec = spec_from_args(args)
+    parent = os.getppid() if args.supervised else None
+    if args.supervised:
+        _die_with_parent()
+
+    states = None
+    if args.board == "plant" and args.out is not None:
+        args.out.mkdir(parents=True, exist_ok=True)
+        states = StatesWriter(args.out / STATES_CSV)
+    display = None
+    if args.board == "hmi":
+        interactive = sys.stdout.isatty() and not args.supervised
+        display = TerminalDisplay(sys.stdout) if interactive else LogDisplay(sys.stderr)
+    board = build_board(args.board, sc, db, states.write if states else None, display)
+    bus = open_bus(spec)
+
+    stop_requested = threading.Event()
+
+    def on_signal(signum, frame):
+        stop_requested.set()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+
+    if args.supervised:
+        _emit("ready", {"board": args.board, "pid": os.getpid()})
+        epoch = _wait_for_start(stop_requested)
+    else:
+        epoch = math.ceil(time.monotonic()) + 1.0
+        print(f"{args.board}: {spec}, {board.period_s * 1e3:g} ms period, starting", file=sys.stderr)
+    runner = NodeRunner(board, bus, db, epoch if epoch is not None else time.monotonic())
+    if epoch is None:  # stopped (or orphaned) before the start
+        runner.stop.set()
+
+    next_status = [time.monotonic() + STATUS_INTERVAL_S]
+    finished_told = [False]
+
+    def on_period() -> None:
+        if stop_requested.is_set():
+            runner.stop.set()
+        if args.board == "plant" and board.finished:
+            if args.supervised:
+                if not finished_told[0]:
+                    _emit("finished", {"fell": board.plant.fall.fell, "t": board.plant.t})
+                    finished_told[0] = True
+            else:
+                runner.stop.set()
+        if args.supervised and time.monotonic() >= next_status[0]:
+            next_status[0] += STATUS_INTERVAL_S
+            _emit("status", {"board": args.board, **runner.stats.as_dict()})
+
+    try:
+        runner.run(on_period, parent)
+    finally:
+        runner.close()
+        if states is not None:
+            states.close()
+        report = {"board": args.board, **runner.stats.as_dict(),
+                  "rejected_frames": board.port.stats.rejected,
+                  "dropped_own_frames": runner.bus.dropped_own}
+        if args.out is not None:
+            args.out.mkdir(parents=True, exist_ok=True)
+            (args.out / f"node-{args.board}.json").write_text(json.dumps(report, indent=2) + "\n")
+        if args.supervised:
+            try:
+                _emit("exit", report)
+            except (BrokenPipeError, OSError):
+                pass
+    return 0
+
+
+def _wait_for_start(stop_requested: threading.Event) -> float | None:
+    """Block until the orchestrator writes 'start EPOCH' on stdin; None on EOF or a signal."""
+    result: list[float | None] = [None]
+    got = threading.Event()
+
+    def reader() -> None:
+        for line in sys.stdin:
+            parts = line.split()
+            if len(parts) == 2 and parts[0] == "start":
+                result[0] = float(parts[1])
+                break
+        got.set()
+
+    threading.Thread(target=reader, daemon=True).start()
+    while not got.wait(0.1):
+        if stop_requested.is_set():
+            return None
+    return result[0]

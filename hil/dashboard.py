@@ -1,0 +1,102 @@
+"""The live view of a real-time run: what the HMI shows, the bus, and the boards' deadlines.
+
+``BusMonitor`` is a python-can Listener on the orchestrator's own bus handle: it counts frames per
+message over a sliding second, turns them into bus load at worst-case stuffing, and decodes the
+MASTER_HMI frames (speed, pitch, state) the HMI slave also shows.
+"""
+
+from __future__ import annotations
+
+import collections
+import sys
+import threading
+import time
+from typing import TextIO
+
+import can
+
+from hil.busload import frame_bits
+
+WINDOW_S = 1.0
+
+
+class BusMonitor(can.Listener):
+    def __init__(self, db, bitrate: int = 1_000_000, clock=time.monotonic):
+        self._db = db
+        self._names = {m.frame_id: m.name for m in db.messages}
+        self._hmi = db.get_message_by_name("MASTER_HMI")
+        self._plant_hb = db.get_message_by_name("PLANT_HEARTBEAT")
+        self.bitrate = bitrate
+        self.clock = clock
+        self._recent: collections.deque = collections.deque()  # (time, id, bits)
+        self._lock = threading.Lock()
+        self.hmi: dict = {}
+        self.plant_state = "HELD"
+
+    def on_message_received(self, msg: can.Message) -> None:
+        now = self.clock()
+        with self._lock:
+            self._recent.append((now, msg.arbitration_id, frame_bits(len(msg.data))))
+            while self._recent and self._recent[0][0] < now - WINDOW_S:
+                self._recent.popleft()
+        if msg.arbitration_id == self._hmi.frame_id:
+            try:
+                self.hmi = self._hmi.decode(msg.data)
+            except Exception:  # a corrupted frame on the bus: the view just keeps the last one
+                pass
+        elif msg.arbitration_id == self._plant_hb.frame_id:
+            try:
+                self.plant_state = str(self._plant_hb.decode(msg.data)["NodeState"])
+            except Exception:
+                pass
+
+    def rates(self) -> tuple[float, float, dict[str, float]]:
+        """(frames/s, load fraction, frames/s per message) over the last second."""
+        now = self.clock()
+        with self._lock:
+            recent = [r for r in self._recent if r[0] >= now - WINDOW_S]
+        per = collections.Counter(self._names.get(i, f"0x{i:03X}") for _, i, _ in recent)
+        bits = sum(b for _, _, b in recent)
+        return len(recent) / WINDOW_S, bits / WINDOW_S / self.bitrate, {
+            k: v / WINDOW_S for k, v in sorted(per.items())}
+
+
+class Dashboard:
+    """Redraws in place on a terminal; one line per second otherwise."""
+
+    def __init__(self, monitor: BusMonitor, stream: TextIO | None = None):
+        self.monitor = monitor
+        self.stream = stream or sys.stderr
+        self.tty = self.stream.isatty()
+        self._height = 0
+        self._next_line = 0.0
+
+    def lines(self, elapsed: float, misses: dict[str, int]) -> list[str]:
+        m = self.monitor
+        fps, load, per = m.rates()
+        hmi = m.hmi
+        speed = float(hmi.get("Speed", 0.0)) * 3.6
+        pitch = float(hmi.get("Pitch", 0.0))
+        state = str(hmi.get("State", "-"))
+        miss = " ".join(f"{k}={v}" for k, v in misses.items())
+        head = (f"t {elapsed:6.1f} s  plant {m.plant_state:<8} speed {speed:5.1f} km/h  "
+                f"pitch {pitch:+6.2f} deg  state {state:<9}  bus {fps:5.0f} frames/s "
+                f"{100 * load:4.1f} % of {m.bitrate / 1e6:g} Mbit/s")
+        out = [head, f"deadline misses: {miss}"]
+        if self.tty:
+            items = [f"{k} {v:.0f}/s" for k, v in per.items()]
+            out += ["  " + "  ".join(items[i:i + 4]) for i in range(0, len(items), 4)]
+        return out
+
+    def show(self, elapsed: float, misses: dict[str, int], final: bool = False) -> None:
+        lines = self.lines(elapsed, misses)
+        if self.tty:
+            if self._height:
+                self.stream.write(f"\x1b[{self._height}F")
+            for line in lines:
+                self.stream.write("\x1b[2K" + line + "\n")
+            self._height = len(lines)
+        elif final or time.monotonic() >= self._next_line:
+            self.stream.write(" | ".join(lines) + "\n")
+            self._next_line = time.monotonic() + 1.0
+        self.stream.flush()

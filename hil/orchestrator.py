@@ -1,0 +1,296 @@
+"""The real-time main job: five board processes on one bus, supervised, recorded, summarised.
+
+1. Start ``escooter-sil node <board> --supervised`` for every board (stderr -> logs/<board>.log).
+2. Wait until each reports ``ready`` (imports and bus set-up are slow in emulated VMs).
+3. Open our own handle on the bus: python-can Notifier -> bus.log (+ --record) and the live view.
+4. Send every node the same start time on the shared monotonic clock.
+5. Supervise: a node that dies is reported with its name, exit status and last log lines and the
+   run stops, unless the scenario killed it on purpose ([[kill]]); the plant says when it is done.
+6. Stop all nodes (SIGTERM: they shut down cleanly), reap them, write summary.json. Ctrl-C at
+   any point keeps what was recorded. Nodes also stop by themselves if this process dies.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import queue
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import can
+
+from hil.boards import BOARD_NAMES
+from hil.dashboard import BusMonitor, Dashboard
+from hil.errors import RunError
+from hil.lockstep import RELEASE_TIMEOUT_S
+from hil.outputs import (STATES_CSV, BusRecorder, push_recovery, read_states, summarise,
+                         write_summary)
+from hil.scenario import Scenario
+from hil.transport.spec import BusSpec, open_bus
+
+PROTOCOL_PREFIX = "@escooter"
+START_DELAY_S = 0.3  # between sending the start time and the first period
+STOP_GRACE_S = float(os.environ.get("ESCOOTER_STOP_GRACE_S", "20"))
+LOG_TAIL_LINES = 8
+
+
+@dataclass
+class Child:
+    name: str
+    proc: subprocess.Popen
+    log_path: Path
+    ready: bool = False
+    report: dict = field(default_factory=dict)
+    killed_on_purpose: bool = False
+
+    def tail(self, n: int = LOG_TAIL_LINES) -> list[str]:
+        try:
+            return self.log_path.read_text(errors="replace").splitlines()[-n:]
+        except OSError:
+            return []
+
+
+def node_command(name: str, spec: BusSpec, out_dir: Path, scenario_args: list[str]) -> list[str]:
+    return [sys.executable, "-m", "hil.cli.main", "node", name, *spec.cli_args,
+            "--out", str(out_dir), "--supervised", *scenario_args]
+
+
+def _reader(child: Child, events: queue.Queue) -> None:
+    for line in child.proc.stdout:
+        if line.startswith(PROTOCOL_PREFIX):
+            _, kind, *rest = line.rstrip("\n").split(" ", 2)
+            try:
+                payload = json.loads(rest[0]) if rest else {}
+            except json.JSONDecodeError:
+                payload = {"raw": rest[0]}
+            events.put((child.name, kind, payload))
+    events.put((child.name, "eof", {}))
+
+
+class Orchestrator:
+    def __init__(self, scenario: Scenario, scenario_args: list[str], out_dir: Path, spec: BusSpec,
+                 db, record: Path | None = None, ready_timeout_s: float = 120.0,
+                 stream=None):
+        self.sc = scenario
+        self.scenario_args = scenario_args
+        self.out = Path(out_dir)
+        self.spec = spec
+        self.db = db
+        self.record = record
+        self.ready_timeout_s = ready_timeout_s
+        self.stream = stream or sys.stderr
+        self.children: dict[str, Child] = {}
+        self.events: queue.Queue = queue.Queue()
+        self.status: dict[str, dict] = {}
+        self.finished: dict | None = None
+        self.injected: list[dict] = []
+
+    # -- life cycle ---------------------------------------------------------------------------
+    def run(self) -> dict:
+        self.out.mkdir(parents=True, exist_ok=True)
+        (self.out / "logs").mkdir(exist_ok=True)
+        bus = notifier = recorder = None
+        stopped_because = "not started"
+        epoch = wall_start = None
+        stop_time = None
+        try:
+            self._spawn()
+            self._wait_ready()
+            bus = open_bus(self.spec)
+            recorder = BusRecorder(self.out, self.db, self.record)
+            monitor = BusMonitor(self.db)
+            notifier = can.Notifier(bus, [recorder, monitor])
+            self._say(f"all boards ready on {self.spec}; watch it from another terminal with:\n"
+                      f"  escooter-sil dump {' '.join(self.spec.cli_args)} --decode")
+            epoch = time.monotonic() + START_DELAY_S
+            wall_start = time.time() + START_DELAY_S
+            for child in self.children.values():
+                child.proc.stdin.write(f"start {epoch!r}\n")
+                child.proc.stdin.flush()
+            stopped_because = self._supervise(epoch, monitor)
+            stop_time = time.monotonic()
+        except KeyboardInterrupt:
+            stopped_because = "interrupted (Ctrl-C)"
+            stop_time = time.monotonic()
+            raise
+        except RunError as exc:
+            stopped_because = str(exc).splitlines()[0]
+            stop_time = time.monotonic()
+            raise
+        finally:
+            self._stop_all()
+            if notifier is not None:
+                notifier.stop()
+            if recorder is not None:
+                recorder.stop()
+            if bus is not None:
+                bus.shutdown()
+            summary = self._summary(recorder, epoch, wall_start, stop_time, stopped_because)
+            write_summary(self.out, summary)
+            self.summary = summary
+        return summary
+
+    def _say(self, text: str) -> None:
+        print(text, file=self.stream, flush=True)
+
+    def _spawn(self) -> None:
+        for name in BOARD_NAMES:
+            log_path = self.out / "logs" / f"{name}.log"
+            log = open(log_path, "w")
+            proc = subprocess.Popen(node_command(name, self.spec, self.out, self.scenario_args),
+                                    stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=log,
+                                    text=True, bufsize=1)
+            log.close()
+            child = Child(name, proc, log_path)
+            self.children[name] = child
+            threading.Thread(target=_reader, args=(child, self.events), daemon=True).start()
+
+    def _handle(self, name: str, kind: str, payload: dict) -> None:
+        child = self.children[name]
+        if kind == "ready":
+            child.ready = True
+        elif kind == "status":
+            self.status[name] = payload
+        elif kind == "exit":
+            child.report = payload
+        elif kind == "finished":
+            self.finished = payload
+
+    def _died(self, child: Child) -> RunError:
+        rc = child.proc.poll()
+        tail = "\n".join(f"    {line}" for line in child.tail())
+        return RunError(f"board {child.name} died (exit status {rc}); last lines of "
+                        f"{child.log_path}:\n{tail}")
+
+    def _wait_ready(self) -> None:
+        deadline = time.monotonic() + self.ready_timeout_s
+        while not all(c.ready for c in self.children.values()):
+            try:
+                self._handle(*self.events.get(timeout=0.1))
+            except queue.Empty:
+                pass
+            for child in self.children.values():
+                if not child.ready and child.proc.poll() is not None:
+                    raise self._died(child)
+            if time.monotonic() > deadline:
+                late = [c.name for c in self.children.values() if not c.ready]
+                raise RunError(f"boards not ready after {self.ready_timeout_s:g} s: {', '.join(late)}")
+
+    def _supervise(self, epoch: float, monitor: BusMonitor) -> str:
+        dashboard = Dashboard(monitor, self.stream)
+        kills = sorted(self.sc.kills, key=lambda k: k[1])
+        release_seen: float | None = None
+        hold_limit = epoch + self.sc.master_config().calibration_s + RELEASE_TIMEOUT_S
+        run_limit = None
+        next_draw = 0.0
+        while True:
+            try:
+                while True:
+                    self._handle(*self.events.get(timeout=0.05))
+            except queue.Empty:
+                pass
+            now = time.monotonic()
+            if release_seen is None and monitor.plant_state != "HELD":
+                release_seen = now
+                run_limit = now + self.sc.duration_s + 10.0
+            if self.finished is not None:
+                return "fell" if self.finished.get("fell") else "scenario complete"
+            plant = self.children["plant"]
+            if plant.killed_on_purpose and plant.proc.poll() is not None:
+                return "plant killed (injected fault)"  # the world stopped: nothing more to see
+            for child in self.children.values():
+                if child.proc.poll() is not None and not child.killed_on_purpose:
+                    raise self._died(child)
+            while kills and release_seen is not None and now >= release_seen + kills[0][1]:
+                board, t_s = kills.pop(0)
+                child = self.children[board]
+                child.killed_on_purpose = True
+                child.proc.kill()
+                self.injected.append({"kill": board, "t_s": t_s})
+                self._say(f"injected fault: killed {board} at t = {t_s:g} s")
+            if release_seen is None and now > hold_limit:
+                raise RunError("the master never started balancing (plant still held after "
+                               f"{hold_limit - epoch:g} s); see {self.out / 'logs' / 'master.log'}")
+            if run_limit is not None and now > run_limit:
+                raise RunError("the plant did not finish its scenario in time; "
+                               f"see {self.out / 'logs' / 'plant.log'}")
+            if now >= next_draw:
+                dashboard.show(max(0.0, now - epoch), self._misses())
+                next_draw = now + 0.2
+
+    def _misses(self) -> dict[str, int]:
+        return {n: int(s.get("deadline_misses", 0)) for n, s in sorted(self.status.items())}
+
+    def _stop_all(self) -> None:
+        for child in self.children.values():
+            if child.proc.poll() is None:
+                child.proc.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + STOP_GRACE_S
+        for child in self.children.values():
+            try:
+                child.proc.wait(max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                child.proc.kill()
+                child.proc.wait()
+            if child.proc.stdin:
+                try:
+                    child.proc.stdin.close()
+                except OSError:
+                    pass
+        # Drain the last protocol lines (exit reports) the readers queued.
+        try:
+            while True:
+                self._handle(*self.events.get_nowait())
+        except queue.Empty:
+            pass
+        for child in self.children.values():
+            if not child.report:
+                path = self.out / f"node-{child.name}.json"
+                if path.exists():
+                    child.report = json.loads(path.read_text())
+
+    # -- results ------------------------------------------------------------------------------
+    def _summary(self, recorder, epoch, wall_start, stop_time, stopped_because) -> dict:
+        states = self.out / STATES_CSV
+        rows = read_states(states) if states.exists() else []
+        window = (stop_time - epoch) if (epoch is not None and stop_time is not None) else None
+        sim_time = rows[-1][0] if rows else 0.0
+        fell = bool(self.finished.get("fell")) if self.finished else False
+        reports = {n: c.report for n, c in self.children.items()}
+        summary = summarise(
+            rows,
+            fell=fell,
+            completed=stopped_because in ("scenario complete", "fell"),
+            stopped_because=stopped_because,
+            sim_time_s=round(sim_time, 6),
+            wall_time_s=round(window, 3) if window else None,
+            # simulated time the plant advanced (periods it ran) per wall second: 1.0 unless the
+            # plant process skipped periods
+            realtime_factor=round(reports.get("plant", {}).get("periods", 0) * self.sc.master_config().period_s
+                                  / window, 3) if window else None,
+            deadline_misses={n: r.get("deadline_misses") for n, r in reports.items()},
+            lateness_ms={n: {k: r.get(f"lateness_{k}_ms") for k in ("p50", "p99", "max")}
+                         for n, r in reports.items()},
+            periods={n: r.get("periods") for n, r in reports.items()},
+            rejected_frames={n: r.get("rejected_frames") for n, r in reports.items()},
+            exit_status={n: c.proc.returncode for n, c in self.children.items()},
+            injected_faults=self.injected,
+            push_recovery_s=push_recovery(rows, self.sc.pushes),
+            frames_by_message=recorder.frame_counts if recorder else {},
+            frame_window_s=round(window, 3) if window else None,
+            recording_started_unix=wall_start,
+            seed=self.sc.seed,
+            scenario=self.sc.name + (f" [{self.sc.label}]" if self.sc.label else ""),
+            mode="realtime",
+            bus=str(self.spec),
+            control_rate_hz=self.sc.control_rate_hz,
+        )
+        if self.sc.paper:
+            summary["paper"] = self.sc.paper
+        return summary

@@ -1,0 +1,258 @@
+"""Every board its own OS process on a real transport: balance, supervision, orphans, dump.
+
+udp_multicast runs use interface-local IPv6 groups (ff01::/16), a fresh group and port per test.
+Every test reaps what it started (processes are found by the test's tmp folder in their command
+line), also when it fails.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import random
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import can_dbc
+from hil.busload import cycle_s
+from hil.metrics import max_abs_after, value_at
+from hil.outputs import read_states
+from hil.transport.spec import socketcan_state
+from tests.processes import kill_all, pids_with, wait_gone
+
+ROOT = Path(__file__).resolve().parent.parent
+DB = can_dbc.default_database()
+IN_VM = os.environ.get("ESCOOTER_SLOW_MACHINE") == "1"  # set inside ../shared/bin/vcan-vm
+READY_WAIT_S = 600 if IN_VM else 120
+vcan_up = pytest.mark.skipif(socketcan_state("vcan0") != "up",
+                             reason="SocketCAN vcan0 is not present and up on this machine "
+                                    "(run inside ../shared/bin/vcan-vm to exercise it)")
+
+
+def udp_bus() -> str:
+    rng = random.Random()
+    return f"udp_multicast:[ff01::e5c0:{rng.randrange(1, 0xFFFF):x}:{rng.randrange(1, 0xFFFF):x}]:" \
+           f"{rng.randrange(43000, 48999)}"
+
+
+def cli(*args) -> list[str]:
+    return [sys.executable, "-m", "hil.cli.main", *args]
+
+
+class Proc:
+    """A subprocess whose stderr is collected line by line, to wait on what it prints."""
+
+    def __init__(self, args, stdout=subprocess.PIPE):
+        self.proc = subprocess.Popen(args, cwd=ROOT, stdout=stdout, stderr=subprocess.PIPE,
+                                     text=True, bufsize=1)
+        self.err: list[str] = []
+        self._done = False
+        self._cv = threading.Condition()
+        threading.Thread(target=self._pump, daemon=True).start()
+
+    def _pump(self):
+        for line in self.proc.stderr:
+            with self._cv:
+                self.err.append(line)
+                self._cv.notify_all()
+        with self._cv:
+            self._done = True
+            self._cv.notify_all()
+
+    def wait_for(self, text: str, timeout: float) -> bool:
+        """True once stderr has a line containing text; False on timeout or process end."""
+        deadline = time.monotonic() + timeout
+        with self._cv:
+            while not any(text in line for line in self.err):
+                left = deadline - time.monotonic()
+                if left <= 0 or self._done:
+                    return False
+                self._cv.wait(min(left, 0.2))
+        return True
+
+    @property
+    def stderr(self) -> str:
+        return "".join(self.err)
+
+
+@pytest.fixture
+def reaper(tmp_path):
+    """Kills whatever still runs with this test's tmp folder in its command line."""
+    marker = str(tmp_path)
+    try:
+        yield marker
+    finally:
+        kill_all(marker)
+
+
+def run_cmd(out: Path, bus: str, *extra) -> list[str]:
+    return cli("run", "--bus", bus, "--out", str(out), *extra)
+
+
+def check_balanced_run(out: Path, theta0: float, jitter_deg: float) -> dict:
+    s = json.loads((out / "summary.json").read_text())
+    rows = np.array(read_states(out / "states.csv"))
+    t, th = rows[:, 0], rows[:, 1]
+    assert s["completed"] and not s["fell"], s["stopped_because"]
+    assert th[0] == pytest.approx(theta0)
+    assert abs(value_at(t, th, 0.5)) < 0.1 * abs(theta0)
+    # Lockstep stays below 0.5 deg from 1 s on. In real time the transport latency varies by up
+    # to a period and the odd deadline is missed (2 cores, 6 processes), so allow jitter_deg.
+    assert max_abs_after(t, th, 1.0) < math.radians(jitter_deg)
+    # Frame counts match the DBC cycle times over the recording window, within 5 %.
+    window = s["frame_window_s"]
+    for m in DB.messages:
+        if m.name == "EMERGENCY":
+            continue
+        expected = window / cycle_s(m, s["control_rate_hz"])
+        assert s["frames_by_message"][m.name] == pytest.approx(expected, rel=0.05, abs=2), m.name
+    assert set(s["deadline_misses"]) == {"plant", "master", "motor-left", "motor-right", "hmi"}
+    return s
+
+
+def test_multiprocess_balances_on_udp_multicast(tmp_path, reaper):
+    out = tmp_path / "run"
+    res = subprocess.run(run_cmd(out, udp_bus(), "--scenario", "paper_fig7", "--duration", "2.5"),
+                         cwd=ROOT, capture_output=True, text=True, timeout=READY_WAIT_S + 60)
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert "escooter-sil dump --bus udp_multicast:[ff01::" in res.stderr  # how to watch it
+    s = check_balanced_run(out, 0.1, jitter_deg=1.0)
+    assert s["mode"] == "realtime" and s["exit_status"] == dict.fromkeys(s["exit_status"], 0)
+    assert 0.9 < s["realtime_factor"] <= 1.01
+    assert wait_gone(reaper, 5) == []  # no board process left
+
+
+def test_killed_board_is_reported_by_name(tmp_path, reaper):
+    out = tmp_path / "run"
+    run = Proc(run_cmd(out, udp_bus(), "--scenario", "rest_10s", "--duration", "30"))
+    try:
+        assert run.wait_for("all boards ready", READY_WAIT_S), run.stderr
+        assert run.wait_for("plant RELEASED", 30), run.stderr
+        victims = [p for p in pids_with("node motor-right") if p in pids_with(reaper)]
+        assert len(victims) == 1
+        os.kill(victims[0], signal.SIGKILL)
+        rc = run.proc.wait(60)
+        assert rc == 2
+        assert "board motor-right died (exit status -9)" in run.stderr
+        summary = json.loads((out / "summary.json").read_text())
+        assert not summary["completed"] and "motor-right" in summary["stopped_because"]
+        assert (out / "bus.log").stat().st_size > 0  # what was recorded is kept
+        assert wait_gone(reaper, 10) == []
+    finally:
+        run.proc.kill()
+
+
+def test_boards_exit_when_the_orchestrator_is_killed(tmp_path, reaper):
+    run = Proc(run_cmd(tmp_path / "run", udp_bus(), "--scenario", "rest_10s", "--duration", "60"))
+    try:
+        assert run.wait_for("all boards ready", READY_WAIT_S), run.stderr
+        boards = [p for p in pids_with(reaper) if p != run.proc.pid]
+        assert len(boards) == 5
+        run.proc.kill()  # SIGKILL: no chance to clean up; the boards must notice by themselves
+        run.proc.wait(10)
+        assert wait_gone(reaper, 15) == []
+    finally:
+        run.proc.kill()
+
+
+def test_dump_of_a_live_run_decodes_every_message(tmp_path, reaper):
+    # Killing motor-left is an injected fault: the master times out on its status, goes to
+    # FAULT and sends EMERGENCY, the right motor drops torque, the scooter falls - so every
+    # message of the DBC appears on the bus, and the run still completes.
+    scenario = tmp_path / "kill_left.toml"
+    scenario.write_text("duration_s = 5.0\n[initial]\ntheta_rad = 0.05\n"
+                        "[[kill]]\nboard = 'motor-left'\nt_s = 1.0\n")
+    bus = udp_bus()
+    dump = Proc(cli("dump", "--bus", bus, "-L", "--timeout", "5" if not IN_VM else "60"))
+    try:
+        assert dump.wait_for("listening", READY_WAIT_S), dump.stderr
+        out = tmp_path / "run"
+        res = subprocess.run(run_cmd(out, bus, "--scenario", str(scenario)), cwd=ROOT,
+                             capture_output=True, text=True, timeout=READY_WAIT_S + 60)
+        assert res.returncode == 0, res.stderr[-3000:]
+        s = json.loads((out / "summary.json").read_text())
+        assert s["injected_faults"] == [{"kill": "motor-left", "t_s": 1.0}]
+        assert s["fell"] and s["frames_by_message"]["EMERGENCY"] > 0
+        lines, _ = dump.proc.communicate(timeout=120)
+    finally:
+        dump.proc.kill()
+    assert lines.count("\n") == sum(s["frames_by_message"].values())
+    decoded = subprocess.run([sys.executable, "-m", "cantools", "decode", str(can_dbc.DBC_PATH)],
+                             input=lines, capture_output=True, text=True, timeout=300).stdout
+    for m in DB.messages:
+        assert f"{m.name}(" in decoded, m.name
+    assert wait_gone(reaper, 10) == []
+
+
+@pytest.mark.parametrize("args,expect", [
+    (["run", "--bus", "canbus:0"], "unknown bus spec 'canbus:0'"),
+    (["run", "--bus", "udp_multicast:[ff02::1]:43000"], "only interface-local IPv6 groups"),
+    (["node", "master", "--bus", "udp_multicast:[239.1.2.3]:43000"], "only interface-local"),
+])
+def test_bad_bus_spec_is_one_line_exit_2(args, expect):
+    res = subprocess.run(cli(*args), cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert res.returncode == 2 and expect in res.stderr and "Traceback" not in res.stderr
+    assert len(res.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.skipif(socketcan_state("vcan0") == "up", reason="vcan0 exists here")
+def test_missing_socketcan_interface_names_it_and_the_fix(tmp_path):
+    res = subprocess.run(cli("node", "master", "--bus", "socketcan:vcan0"), cwd=ROOT,
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode == 2 and "Traceback" not in res.stderr
+    assert "socketcan:vcan0: no such interface" in res.stderr and "ip link add dev vcan0" in res.stderr
+
+
+@vcan_up
+def test_multiprocess_balances_on_vcan0(tmp_path, reaper):
+    # Inside the emulated VM Python runs ~20x slower, so the control loop runs at 100 Hz there
+    # (still within the firmware's 100-1000 Hz range); on a real machine at the default 500 Hz.
+    rate = "100" if IN_VM else "500"
+    out = tmp_path / "run"
+    res = subprocess.run(run_cmd(out, "socketcan:vcan0", "--scenario", "paper_fig7", "--duration",
+                                 "2.5", "--rate", rate),
+                         cwd=ROOT, capture_output=True, text=True, timeout=READY_WAIT_S + 300)
+    assert res.returncode == 0, res.stderr[-3000:]
+    check_balanced_run(out, 0.1, jitter_deg=1.0 if not IN_VM else 2.0)
+    assert wait_gone(reaper, 30) == []
+
+
+@vcan_up
+def test_candump_capture_reads_back_through_replay(tmp_path, reaper):
+    # A real `candump -L vcan0` capture of frames from `replay`, read back by `replay` again.
+    from hil import scenario as sm
+    from hil.lockstep import run_lockstep
+
+    run_lockstep(sm.load("paper_fig7").with_overrides(duration_s=0.2), tmp_path / "ls", DB)
+    capture = tmp_path / "candump.log"
+    with open(capture, "w") as f:
+        candump = subprocess.Popen(["candump", "-L", "vcan0"], stdout=f, text=True)
+        try:
+            time.sleep(1.0 if not IN_VM else 10.0)  # candump has no ready signal
+            res = subprocess.run(cli("replay", str(tmp_path / "ls" / "bus.log"), "--fast", "--bus",
+                                     "socketcan:vcan0"), cwd=ROOT, capture_output=True, text=True,
+                                 timeout=READY_WAIT_S)
+            assert res.returncode == 0, res.stderr
+            time.sleep(1.0 if not IN_VM else 10.0)
+        finally:
+            candump.send_signal(signal.SIGINT)
+            candump.wait(30)
+    sent = (tmp_path / "ls" / "bus.log").read_text().splitlines()
+    got = capture.read_text().splitlines()
+    assert len(got) == len(sent)
+    assert [line.split()[2] for line in got] == [line.split()[2] for line in sent]
+    import can
+
+    with can.LogReader(str(capture)) as reader:
+        assert sum(1 for _ in reader) == len(sent)
+    res = subprocess.run(cli("replay", str(capture), "--fast", "--bus", "socketcan:vcan0"), cwd=ROOT,
+                         capture_output=True, text=True, timeout=READY_WAIT_S)
+    assert res.returncode == 0, res.stderr
