@@ -2,7 +2,7 @@
 
 1. Start ``escooter-sil node <board> --supervised`` for every board (stderr -> logs/<board>.log).
 2. Wait until each reports ``ready`` (imports and bus set-up are slow in emulated VMs).
-3. Open our own handle on the bus: python-can Notifier -> bus.log (+ --record) and the live view.
+3. Open our own handle on the bus: every frame -> bus.log (+ --record) and the live view.
 4. Send every node the same start time on the shared monotonic clock.
 5. Supervise: a node that dies is reported with its name, exit status and last log lines and the
    run stops, unless the scenario killed it on purpose ([[kill]]); the plant says when it is done.
@@ -56,6 +56,35 @@ class Child:
             return []
 
 
+class BatchingNotifier:
+    """Feeds every received frame to listeners, like can.Notifier, but drains the bus every
+    ``interval_s`` instead of waking once per frame: at ~3700 frames/s the per-frame wake-ups
+    of can.Notifier cost a good part of a core on a 2-core machine. Frames keep the receive
+    timestamps the transport gave them, so batching changes no recorded time."""
+
+    def __init__(self, bus: can.BusABC, listeners, interval_s: float = 0.01):
+        self.bus = bus
+        self.listeners = list(listeners)
+        self.interval_s = interval_s
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="recorder", daemon=True)
+        self._thread.start()
+
+    def _drain(self) -> None:
+        while (msg := self.bus.recv(0)) is not None:
+            for listener in self.listeners:
+                listener.on_message_received(msg)
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.interval_s):
+            self._drain()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join()
+        self._drain()
+
+
 def node_command(name: str, spec: BusSpec, out_dir: Path, scenario_args: list[str]) -> list[str]:
     return [sys.executable, "-m", "hil.cli.main", "node", name, *spec.cli_args,
             "--out", str(out_dir), "--supervised", *scenario_args]
@@ -105,7 +134,7 @@ class Orchestrator:
             bus = open_bus(self.spec)
             recorder = BusRecorder(self.out, self.db, self.record)
             monitor = BusMonitor(self.db)
-            notifier = can.Notifier(bus, [recorder, monitor])
+            notifier = BatchingNotifier(bus, [recorder, monitor])
             self._say(f"all boards ready on {self.spec}; watch it from another terminal with:\n"
                       f"  escooter-sil dump {' '.join(self.spec.cli_args)} --decode")
             epoch = time.monotonic() + START_DELAY_S

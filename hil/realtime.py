@@ -3,9 +3,9 @@
 The board code is the same as in lockstep; only the driver differs. Period k is released at
 ``epoch + (k + phase) * period`` on CLOCK_MONOTONIC, which every process on the machine shares,
 so boards started with one epoch keep the lockstep's time-triggered order (plant, master, motors).
-Between releases the runner blocks in ``bus.recv`` and queues what arrives; at the release it
-hands the queue to ``board.tick`` and sends the returned frames, stamped with wall-clock time as a
-CAN controller would. It counts the lateness of every release and the deadline misses (a tick
+Between releases the runner sleeps; at the release it drains what the transport received
+meanwhile, hands it to ``board.tick`` and sends the returned frames, stamped with wall-clock time
+as a CAN controller would. It counts the lateness of every release and the deadline misses (a tick
 that ends after the next release, or releases skipped because the process was not scheduled).
 """
 
@@ -25,7 +25,7 @@ import numpy as np
 from firmware.boards.base import Board
 from hil.transport.edge import EdgeBus
 
-RECV_SLICE_S = 0.05  # longest blocking recv, so a stop request is seen within this
+SLEEP_SLICE_S = 0.05  # longest sleep, so a stop request is seen within this
 
 
 def acceptance_filters(ids) -> list[dict]:
@@ -43,9 +43,18 @@ class DeadlineStats:
     misses: int = 0
     skipped: int = 0
     tx_errors: int = 0
+    longest_stall_s: float = 0.0  # largest lateness seen, skipped periods included
+    longest_stall_at_s: float = 0.0  # when (release time since the epoch)
 
     def __post_init__(self) -> None:
         self.lateness = array.array("d")
+
+    def counters(self) -> dict:
+        """Cheap enough to report from inside the loop (no percentiles: their first numpy call
+        alone stalled the loop by ~30 ms)."""
+        return {"periods": self.periods, "deadline_misses": self.misses,
+                "skipped_periods": self.skipped,
+                "longest_stall_ms": round(self.longest_stall_s * 1e3, 3)}
 
     def as_dict(self) -> dict:
         late = np.frombuffer(self.lateness, dtype=float) if len(self.lateness) else np.zeros(1)
@@ -57,6 +66,8 @@ class DeadlineStats:
             "lateness_p50_ms": round(float(np.percentile(late, 50)) * 1e3, 4),
             "lateness_p99_ms": round(float(np.percentile(late, 99)) * 1e3, 4),
             "lateness_max_ms": round(float(late.max()) * 1e3, 4),
+            "longest_stall_ms": round(self.longest_stall_s * 1e3, 3),
+            "longest_stall_at_s": round(self.longest_stall_at_s, 3),
             "tx_errors": self.tx_errors,
         }
 
@@ -95,14 +106,17 @@ class NodeRunner:
         now = 0.0
         while not self.stop.is_set():
             release = epoch + (k + phase) * period
+            # Sleep to the release, then take what the transport queued meanwhile: frames are
+            # only used at ticks (time-triggered), and waking per frame would cost every
+            # process a context switch per frame on the bus (~3700/s at 500 Hz).
             while (left := release - clock()) > 0 and not self.stop.is_set():
-                msg = bus.recv(min(left, RECV_SLICE_S))
-                if msg is not None:
-                    inbox.append(msg)
+                time.sleep(min(left, SLEEP_SLICE_S))
             if self.stop.is_set():
                 break
             start = clock()
             late = start - release
+            if late > stats.longest_stall_s:
+                stats.longest_stall_s, stats.longest_stall_at_s = late, release - epoch
             if late >= period:  # not scheduled for whole periods: skip them, count them
                 skipped = int(late // period)
                 stats.skipped += skipped

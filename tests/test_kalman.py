@@ -1,6 +1,5 @@
 """Kalman filter of spec section 6: matrices, convergence of angle and bias."""
 
-import math
 import random
 
 import numpy as np

@@ -10,6 +10,7 @@ SIGINT/SIGTERM stop a node cleanly: motor slaves command zero torque first, logs
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import math
 import os
@@ -121,8 +122,11 @@ def main(args: argparse.Namespace) -> int:
                 runner.stop.set()
         if args.supervised and time.monotonic() >= next_status[0]:
             next_status[0] += STATUS_INTERVAL_S
-            _emit("status", {"board": args.board, **runner.stats.as_dict()})
+            _emit("status", {"board": args.board, **runner.stats.counters()})
 
+    # Everything built so far lives for the whole run: keep the cyclic GC from walking it
+    # (a full collection over numpy/scipy's objects is a multi-millisecond pause).
+    gc.freeze()
     try:
         runner.run(on_period, parent)
     finally:
@@ -131,7 +135,8 @@ def main(args: argparse.Namespace) -> int:
             states.close()
         report = {"board": args.board, **runner.stats.as_dict(),
                   "rejected_frames": board.port.stats.rejected,
-                  "dropped_own_frames": runner.bus.dropped_own}
+                  "dropped_own_frames": runner.bus.dropped_own,
+                  "cpu_s": round(time.process_time(), 3)}
         if args.out is not None:
             args.out.mkdir(parents=True, exist_ok=True)
             (args.out / f"node-{args.board}.json").write_text(json.dumps(report, indent=2) + "\n")

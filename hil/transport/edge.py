@@ -18,14 +18,21 @@ class EdgeBus(can.BusABC):
     def __init__(self, inner: can.BusABC, drop_ids=(), can_filters=None, **kwargs):
         self.inner = inner
         self.drop_ids = frozenset(drop_ids)
+        self._exact_ids: frozenset[int] | None = None
         self.channel_info = f"edge({inner.channel_info})"
         self.dropped_own = 0
         super().__init__(channel=getattr(inner, "channel", None), can_filters=can_filters, **kwargs)
 
     def _apply_filters(self, filters) -> None:
-        # Push the acceptance filters down (SocketCAN filters in the kernel); the base class
-        # filters again in software, which is cheap and covers interfaces that cannot.
-        self.inner.set_filters(filters)
+        # Push the acceptance filters down (SocketCAN filters in the kernel). Interfaces that
+        # cannot filter (udp_multicast hands every process every frame) are filtered here; the
+        # common case of exact 11-bit IDs is a set lookup per frame.
+        if getattr(self.inner, "_is_filtered", None) is not None:  # SocketcanBus: kernel filters
+            self.inner.set_filters(filters)
+        if filters and all(f.get("can_mask") == 0x7FF and not f.get("extended") for f in filters):
+            self._exact_ids = frozenset(f["can_id"] for f in filters)
+        else:
+            self._exact_ids = None
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         self.inner.send(msg, timeout)
@@ -39,10 +46,12 @@ class EdgeBus(can.BusABC):
                 return None, False
             if msg.arbitration_id in self.drop_ids:
                 self.dropped_own += 1
-                if deadline is not None and time.monotonic() >= deadline:
-                    return None, False
-                continue
-            return msg, False
+            elif self._exact_ids is None:
+                return msg, False  # the base class applies the general filters
+            elif msg.arbitration_id in self._exact_ids:
+                return msg, True
+            # Not for us: try the next one. Once the time is up, inner.recv(0) still returns
+            # what is already queued, so a drain with timeout 0 sees every pending frame.
 
     def fileno(self) -> int:
         return self.inner.fileno()

@@ -174,17 +174,31 @@ def open_bus(spec: BusSpec, can_filters=None) -> can.BusABC:
     except (can.CanError, ValueError, ImportError) as exc:
         raise BusError(f"{spec}: cannot open the bus ({exc})") from None
     if spec.interface == "udp_multicast":
-        _enlarge_receive_buffer(bus)
+        _tune_udp_socket(bus)
     return bus
 
 
-def _enlarge_receive_buffer(bus: can.BusABC, size: int = 4 << 20) -> None:
-    """Bursts of thousands of frames/s overflow the default ~200 kB UDP receive buffer."""
+IPV6_MULTICAST_ALL = 29  # Linux <linux/in6.h>; not exported by Python's socket module
+
+
+def _tune_udp_socket(bus: can.BusABC, size: int = 4 << 20) -> None:
+    """Two Linux defaults that hurt a CAN-over-multicast bus:
+
+    - a socket bound to a port hears every group joined on the host at that port
+      (IPV6_MULTICAST_ALL = 1), so two runs on one port would hear each other: switch it off;
+    - bursts of thousands of frames/s overflow the default ~200 kB receive buffer: enlarge it
+      (SO_RCVBUFFORCE needs CAP_NET_ADMIN; otherwise SO_RCVBUF, capped by rmem_max).
+    """
     import socket
 
     sock = getattr(getattr(bus, "_multicast", None), "_socket", None)
     if sock is None:
         return
+    if sock.family == socket.AF_INET6:
+        try:
+            sock.setsockopt(socket.IPPROTO_IPV6, IPV6_MULTICAST_ALL, 0)
+        except OSError:
+            pass
     for opt in (getattr(socket, "SO_RCVBUFFORCE", None), socket.SO_RCVBUF):
         if opt is None:
             continue
