@@ -12,7 +12,7 @@ import sys
 
 from hil.errors import EscooterError
 
-SUBCOMMANDS = ("run", "dbc", "node")
+SUBCOMMANDS = ("run", "dbc", "node", "dump", "replay")
 
 
 def build_parser() -> argparse.ArgumentParser:

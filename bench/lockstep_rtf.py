@@ -1,0 +1,89 @@
+"""Lockstep real-time factor of paper_fig12 at 500 Hz on one core, and where the time goes.
+
+    python -m bench.lockstep_rtf [--scenario paper_fig12] [--rate 500] [--repeats 3]
+
+Real-time factor = simulated seconds (calibration hold included) per wall second. The profile
+attributes cProfile's own time per function to areas of the data path. A reference loop is
+timed too, so figures from machines of different speed can be compared.
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import pstats
+import statistics
+import tempfile
+import time
+import timeit
+from pathlib import Path
+
+import can_dbc
+from hil import scenario as scenario_mod
+from hil.lockstep import run_lockstep
+
+AREAS = (  # (label, substring of the code path), first match wins
+    ("cantools encode/decode", "/cantools/"),
+    ("python-can bus, Message, Logger", "/can/"),
+    ("Kalman (filterpy + numpy)", "/filterpy/"),
+    ("numpy", "/numpy/"),
+    ("CAN port + E2E (CRC, counter)", "firmware/hal/can_port"),
+    ("CAN port + E2E (CRC, counter)", "firmware/hal/e2e"),
+    ("in-process bus", "hil/transport/"),
+    ("physics: dynamics + RK4", "plant/dynamics"),
+    ("physics: dynamics + RK4", "plant/integrator"),
+    ("sensors + ADC", "plant/sensors"),
+    ("plant board", "plant/board"),
+    ("control algorithms", "firmware/app/"),
+    ("BLDC drive, timers, display", "firmware/hal/"),
+    ("board logic", "firmware/boards/"),
+    ("lockstep runner + recorder", "hil/"),
+)
+
+
+def area_of(filename: str) -> str:
+    for label, part in AREAS:
+        if part in filename:
+            return label
+    return "other (builtins, stdlib)"
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenario", default="paper_fig12", help="scenario (default paper_fig12)")
+    ap.add_argument("--rate", type=float, default=500.0, help="control rate Hz (default 500)")
+    ap.add_argument("--repeats", type=int, default=3, help="timed runs, median reported (default 3)")
+    args = ap.parse_args(argv)
+    sc = scenario_mod.load(args.scenario).with_overrides(control_rate_hz=args.rate)
+    db = can_dbc.default_database()
+    ref_us = min(timeit.repeat("sum(range(1000))", number=2000, repeat=5)) / 2000 * 1e6
+    with tempfile.TemporaryDirectory() as tmp:
+        rtfs = []
+        for i in range(args.repeats):
+            t0 = time.perf_counter()
+            s = run_lockstep(sc, Path(tmp) / f"r{i}", db)
+            rtfs.append(s["total_sim_time_s"] / (time.perf_counter() - t0))
+        prof = cProfile.Profile()
+        prof.enable()
+        run_lockstep(sc, Path(tmp) / "prof", db)
+        prof.disable()
+    stats = pstats.Stats(prof)
+    by_area: dict[str, float] = {}
+    for (filename, _, _), (_, _, tottime, _, _) in stats.stats.items():
+        by_area[area_of(filename)] = by_area.get(area_of(filename), 0.0) + tottime
+    total = sum(by_area.values())
+    print(f"{sc.name} at {args.rate:g} Hz, lockstep, {s['total_sim_time_s']:.2f} s simulated, "
+          f"{sum(s['frames_by_message'].values())} frames")
+    print(f"real-time factor: median {statistics.median(rtfs):.2f}x of {args.repeats} runs "
+          f"({', '.join(f'{r:.2f}' for r in rtfs)}); wall per simulated period "
+          f"{1e6 / args.rate / statistics.median(rtfs):.0f} us")
+    print(f"reference loop sum(range(1000)): {ref_us:.1f} us on this machine")
+    print("\nwhere the time goes (cProfile own time, profiler overhead included):")
+    for label, sec in sorted(by_area.items(), key=lambda kv: -kv[1]):
+        print(f"  {label:<34}{100 * sec / total:6.1f} %")
+    print("\ntop functions by own time:")
+    stats.sort_stats("tottime").print_stats(12)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,241 @@
+"""Print the frames on a bus like candump: the same line formats, on any bus escooter-sil uses.
+
+  escooter-sil dump                      # the default bus: socketcan:vcan0 if up, else udp_multicast
+  escooter-sil dump --bus udp_multicast:[ff01::e5c0:77:1]:45001 -L | python -m cantools decode can_dbc/escooter.dbc
+  escooter-sil dump 100:7FE --decode     # the two torque commands, decoded with the DBC
+  escooter-sil dump 700~700 -n 20        # 20 frames that are not heartbeats
+
+Lines look like candump's ("  vcan0  123   [4]  DE AD BE EF"), or with -L like candump -L
+("(1734567890.123456) vcan0 123#DEADBEEF"). On udp_multicast the interface is shown as mcast0.
+
+Filters are candump's, in hex, and a frame passes if any filter passes it:
+  ID:MASK   passes when frame_id & MASK == ID & MASK
+  ID~MASK   passes when frame_id & MASK != ID & MASK
+An 8-digit ID is a 29-bit (extended) one. Ctrl-C or SIGTERM stop cleanly (exit 0), with the
+--record file complete.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+
+import can
+
+from hil.cli.common import add_dbc_argument, load_dbc
+from hil.errors import BusError, EscooterError
+from hil.transport.filters import (CAN_EFF_MASK, CAN_ERR_FLAG, bus_filters, parse_filters,
+                                   passes)
+from hil.transport.spec import BusSpec, add_bus_arguments, open_bus, spec_from_args
+
+NAME = "dump"
+HELP = "print the frames on a bus like candump (optionally decoded, recorded, filtered)"
+
+POLL_S = 0.1  # how often a blocked receive looks at the stop flag
+
+
+# -- candump line formats -----------------------------------------------------------------------
+def iface_label(spec: BusSpec) -> str:
+    """The interface name candump would print. A udp_multicast group holds colons, which
+    candump-log parsers split on, so that bus is called mcast0."""
+    if spec.interface == "udp_multicast":
+        return "mcast0"
+    channel = str(spec.channel or "")
+    return channel if re.fullmatch(r"[A-Za-z0-9_.-]+", channel) else spec.interface
+
+
+def _id_text(msg: can.Message) -> str:
+    if msg.is_error_frame:
+        return f"{CAN_ERR_FLAG | (msg.arbitration_id & CAN_EFF_MASK):08X}"
+    return f"{msg.arbitration_id:08X}" if msg.is_extended_id else f"{msg.arbitration_id:03X}"
+
+
+def format_frame(msg: can.Message, iface: str) -> str:
+    """candump's default line, e.g. ``  vcan0  123   [4]  DE AD BE EF``.
+
+    As in candump, a frame without data ends in one space (``[0] ``), the length of a CAN FD
+    frame has two digits, and a remote frame reads ``remote request``.
+    """
+    ident = _id_text(msg)
+    if msg.is_fd:
+        head = f"  {iface}  {ident}  [{len(msg.data):02d}] "
+    else:
+        head = f"  {iface}  {ident}   [{msg.dlc if msg.is_remote_frame else len(msg.data)}] "
+    if msg.is_remote_frame:
+        return head + " remote request"
+    line = head + "".join(f" {b:02X}" for b in msg.data)
+    if msg.is_error_frame:
+        line += " " * (3 * (8 - len(msg.data)) + 3) + "ERRORFRAME"
+    return line
+
+
+def format_log_frame(msg: can.Message, iface: str) -> str:
+    """candump -L's line, e.g. ``(1734567890.123456) vcan0 123#DEADBEEF``."""
+    usec = round(msg.timestamp * 1_000_000)
+    sec, usec = divmod(usec, 1_000_000)
+    ident = _id_text(msg)
+    if msg.is_remote_frame:
+        body = "R" + (str(msg.dlc) if msg.dlc else "")
+    elif msg.is_fd:
+        flags = (1 if msg.bitrate_switch else 0) | (2 if msg.error_state_indicator else 0)
+        body = f"#{flags:X}{msg.data.hex().upper()}"
+    else:
+        body = msg.data.hex().upper()
+    return f"({sec:010d}.{usec:06d}) {iface} {ident}#{body}"
+
+
+class Decoder:
+    """``NAME Signal=value unit ...`` of a frame the DBC knows, choices by name; else ''."""
+
+    def __init__(self, db):
+        self._messages = {(m.frame_id, m.is_extended_frame): m for m in db.messages}
+
+    def __call__(self, msg: can.Message) -> str:
+        m = self._messages.get((msg.arbitration_id, msg.is_extended_id))
+        if m is None or msg.is_remote_frame or msg.is_error_frame:
+            return ""
+        try:
+            values = m.decode(bytes(msg.data), decode_choices=True)
+        except Exception as exc:  # cantools: DecodeError on a wrong length, among others
+            return f"{m.name} (cannot decode: {' '.join(str(exc).split())})"
+        parts = [m.name]
+        for name, value in values.items():
+            unit = m.get_signal_by_name(name).unit
+            text = f"{value:.10g}" if isinstance(value, float) else str(value)
+            parts.append(f"{name}={text}" + (f" {unit}" if unit and unit != "-" else ""))
+        return " ".join(parts)
+
+
+# -- command ------------------------------------------------------------------------------------
+def positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError("must be >= 1")
+    return value
+
+
+def positive_float(text: str) -> float:
+    value = float(text)
+    if not value > 0:
+        raise argparse.ArgumentTypeError("must be > 0")
+    return value
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("filters", nargs="*", metavar="FILTER",
+                   help="candump filters ID:MASK / ID~MASK in hex, OR'ed; write them side by "
+                        "side, before or after the options (default: every frame)")
+    p.add_argument("-L", dest="log_format", action="store_true",
+                   help="candump -L log lines: (timestamp) iface ID#DATA (default: candump's "
+                        "plain lines)")
+    p.add_argument("-n", dest="count", type=positive_int, default=None, metavar="COUNT",
+                   help="stop after COUNT frames (default: run until interrupted)")
+    p.add_argument("--timeout", type=positive_float, default=None, metavar="S",
+                   help="stop when no frame has passed the filters for S seconds, like candump "
+                        "-T (default: wait forever)")
+    p.add_argument("--decode", action="store_true",
+                   help="append the DBC decoding: message name, Signal=value unit, choices by "
+                        "name (default: off; a decoded -L line no longer parses as candump -L)")
+    p.add_argument("--record", metavar="FILE", type=Path, default=None,
+                   help="also write every printed frame to FILE; its suffix picks python-can's "
+                        "writer (.log candump, .asc, .blf, .csv, .trc; default: no file)")
+    add_dbc_argument(p)
+    add_bus_arguments(p)
+
+
+def open_record(path: Path) -> can.Listener:
+    if not path.parent.is_dir():
+        raise EscooterError(f"--record {path}: no such folder {path.parent}")
+    try:
+        return can.Logger(path)
+    except ValueError as exc:  # unknown suffix
+        raise EscooterError(f"--record {path}: {exc}; use .log, .asc, .blf, .csv or .trc") from None
+    except OSError as exc:
+        raise EscooterError(f"--record {path}: cannot write ({exc.strerror or exc})") from None
+    except ImportError as exc:  # .mf4 without asammdf
+        raise EscooterError(f"--record {path}: {exc}") from None
+
+
+class StopSignals:
+    """SIGINT and SIGTERM set a flag instead of raising, so that no write is cut in half."""
+
+    def __init__(self):
+        self.stopped = False
+        self._previous: dict[int, object] = {}
+
+    def _handler(self, signum, frame) -> None:
+        self.stopped = True
+
+    def __enter__(self) -> StopSignals:
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._previous[sig] = signal.signal(sig, self._handler)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+
+
+def main(args: argparse.Namespace) -> int:
+    # Everything the user typed is checked before the bus opens.
+    filters = parse_filters(args.filters)
+    decode = Decoder(load_dbc(args.dbc, for_boards=False)) if args.decode else None
+    spec = spec_from_args(args)
+    fmt = format_log_frame if args.log_format else format_frame
+    iface = iface_label(spec)
+    record = open_record(args.record) if args.record is not None else None
+    bus = None
+    try:
+        with StopSignals() as stop:  # before the bus opens: a signal from now on ends cleanly
+            bus = open_bus(spec, can_filters=bus_filters(filters))
+            print(f"escooter-sil dump: listening on {spec}", file=sys.stderr, flush=True)
+            follow(bus, filters, fmt, iface, decode, record, args.count, args.timeout, stop)
+    finally:
+        if bus is not None:
+            bus.shutdown()
+        if record is not None:
+            record.stop()  # flushes and closes: nothing recorded is lost on any exit path
+    return 0
+
+
+def follow(bus, filters, fmt, iface, decode, record, count, timeout, stop) -> int:
+    """Print (and record) frames until COUNT, the timeout, a signal or a closed stdout."""
+    out = sys.stdout
+    printed = 0
+    last = time.monotonic()
+    while not stop.stopped and (count is None or printed < count):
+        wait = POLL_S if timeout is None else max(0.0, min(POLL_S, last + timeout - time.monotonic()))
+        try:
+            msg = bus.recv(wait)
+        except can.CanError as exc:
+            raise BusError(f"{bus.channel_info}: receive failed ({exc})") from None
+        if msg is None or not passes(msg, filters):
+            if timeout is not None and time.monotonic() - last >= timeout:
+                break
+            continue
+        last = time.monotonic()
+        line = fmt(msg, iface)
+        if decode is not None:
+            decoded = decode(msg)
+            if decoded:
+                line += "  " + decoded
+        try:
+            out.write(line + "\n")
+            out.flush()  # one line at a time: the reader is often a pipe
+        except BrokenPipeError:
+            # The reader went away (| head). Point stdout at /dev/null so the interpreter's
+            # final flush does not complain, and end quietly.
+            os.dup2(os.open(os.devnull, os.O_WRONLY), out.fileno())
+            break
+        if record is not None:
+            msg.channel = iface  # the record names the interface the way the lines do
+            record.on_message_received(msg)
+        printed += 1
+    return printed
