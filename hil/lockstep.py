@@ -23,14 +23,11 @@ from hil.errors import RunError
 from hil.outputs import RunRecorder, push_recovery, summarise, write_summary
 from hil.progress import Progress
 from hil.scenario import Scenario
+from hil.transport.filters import acceptance_filters
 
 LOCKSTEP_IFACE = "sil0"  # interface name the frames carry in bus.log
 RELEASE_TIMEOUT_S = 5.0  # simulated time after calibration for the master to start balancing
 _channel_ids = itertools.count()
-
-
-def acceptance_filters(ids) -> list[dict]:
-    return [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in sorted(ids)]
 
 
 def run_lockstep(scenario: Scenario, out_dir: Path, db, record: Path | None = None,

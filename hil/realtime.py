@@ -24,12 +24,9 @@ import numpy as np
 
 from firmware.boards.base import Board
 from hil.transport.edge import EdgeBus
+from hil.transport.filters import acceptance_filters
 
 SLEEP_SLICE_S = 0.05  # longest sleep, so a stop request is seen within this
-
-
-def acceptance_filters(ids) -> list[dict]:
-    return [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in sorted(ids)]
 
 
 def board_tx_ids(board: Board, db) -> frozenset[int]:
@@ -45,6 +42,7 @@ class DeadlineStats:
     tx_errors: int = 0
     longest_stall_s: float = 0.0  # largest lateness seen, skipped periods included
     longest_stall_at_s: float = 0.0  # when (release time since the epoch)
+    frames_received: int = 0
 
     def __post_init__(self) -> None:
         self.lateness = array.array("d")
@@ -68,6 +66,7 @@ class DeadlineStats:
             "lateness_max_ms": round(float(late.max()) * 1e3, 4),
             "longest_stall_ms": round(self.longest_stall_s * 1e3, 3),
             "longest_stall_at_s": round(self.longest_stall_at_s, 3),
+            "frames_received": self.frames_received,
             "tx_errors": self.tx_errors,
         }
 
@@ -128,6 +127,7 @@ class NodeRunner:
             while (msg := bus.recv(0)) is not None:
                 inbox.append(msg)
             now = release - epoch
+            stats.frames_received += len(inbox)
             self._send(board.tick(now, inbox))
             inbox = []
             if clock() > release + period:

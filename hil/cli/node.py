@@ -127,16 +127,29 @@ def main(args: argparse.Namespace) -> int:
     # Everything built so far lives for the whole run: keep the cyclic GC from walking it
     # (a full collection over numpy/scipy's objects is a multi-millisecond pause).
     gc.freeze()
+    cpu_at_start = time.process_time()
+    profile_dir = os.environ.get("ESCOOTER_PROFILE_DIR")  # developers: where the time goes
+    profiler = None
+    if profile_dir:
+        import cProfile
+
+        profiler = cProfile.Profile()
+        profiler.enable()
     try:
         runner.run(on_period, parent)
     finally:
+        if profiler is not None:
+            profiler.disable()
+            Path(profile_dir).mkdir(parents=True, exist_ok=True)
+            profiler.dump_stats(str(Path(profile_dir) / f"{args.board}.prof"))
         runner.close()
         if states is not None:
             states.close()
         report = {"board": args.board, **runner.stats.as_dict(),
                   "rejected_frames": board.port.stats.rejected,
                   "dropped_own_frames": runner.bus.dropped_own,
-                  "cpu_s": round(time.process_time(), 3)}
+                  "cpu_s": round(time.process_time(), 3),
+                  "cpu_in_loop_s": round(time.process_time() - cpu_at_start, 3)}
         if args.out is not None:
             args.out.mkdir(parents=True, exist_ok=True)
             (args.out / f"node-{args.board}.json").write_text(json.dumps(report, indent=2) + "\n")

@@ -73,7 +73,7 @@ def main(args: argparse.Namespace) -> int:
     if not args.lockstep:
         from hil.transport.spec import spec_from_args
 
-        spec = spec_from_args(args)
+        spec = spec_from_args(args, fresh=True)
     out = args.out or new_run_dir("runs", sc.name)
     variants = sc.variants()
     summaries = []

@@ -13,6 +13,8 @@ import time
 
 import can
 
+from hil.transport.filters import exact_ids
+
 
 class EdgeBus(can.BusABC):
     def __init__(self, inner: can.BusABC, drop_ids=(), can_filters=None, **kwargs):
@@ -29,10 +31,7 @@ class EdgeBus(can.BusABC):
         # common case of exact 11-bit IDs is a set lookup per frame.
         if getattr(self.inner, "_is_filtered", None) is not None:  # SocketcanBus: kernel filters
             self.inner.set_filters(filters)
-        if filters and all(f.get("can_mask") == 0x7FF and not f.get("extended") for f in filters):
-            self._exact_ids = frozenset(f["can_id"] for f in filters)
-        else:
-            self._exact_ids = None
+        self._exact_ids = exact_ids(filters)
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         self.inner.send(msg, timeout)

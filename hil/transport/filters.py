@@ -86,3 +86,17 @@ def socketcan_id(msg: can.Message) -> int:
     if msg.is_error_frame:
         can_id |= CAN_ERR_FLAG
     return can_id
+
+
+def acceptance_filters(ids) -> list[dict]:
+    """python-can ``can_filters`` passing exactly these 11-bit IDs: a board's receive list, as a
+    CAN controller's acceptance filters would hold it."""
+    return [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in sorted(ids)]
+
+
+def exact_ids(filters) -> frozenset[int] | None:
+    """The IDs of a filter list made only of exact 11-bit matches (then a set lookup decides a
+    frame), or None when the filters need the general mask test."""
+    if filters and all(f.get("can_mask") == 0x7FF and not f.get("extended") for f in filters):
+        return frozenset(f["can_id"] for f in filters)
+    return None

@@ -17,6 +17,8 @@ from collections import deque
 import can
 from can.typechecking import CanFilters
 
+from hil.transport.filters import exact_ids
+
 
 class _Channel:
     def __init__(self) -> None:
@@ -48,11 +50,7 @@ class InProcessBus(can.BusABC):
 
     def _apply_filters(self, filters: CanFilters | None) -> None:
         self._accept_all = not filters
-        # The common case, one exact 11-bit ID per filter, becomes a set lookup.
-        if filters and all(f.get("can_mask") == 0x7FF and not f.get("extended") for f in filters):
-            self._exact_ids = frozenset(f["can_id"] for f in filters)
-        else:
-            self._exact_ids = None
+        self._exact_ids = exact_ids(filters)  # the common case becomes a set lookup
 
     def _accepts(self, msg: can.Message) -> bool:
         if self._accept_all:

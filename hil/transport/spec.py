@@ -7,8 +7,9 @@
 
 Without any of these, the embedded default: SocketCAN ``vcan0`` when it exists and is up,
 otherwise udp_multicast on an interface-local IPv6 group (ff01::/16; RFC 4291: such traffic never
-leaves the host) with a group and port drawn per run, so two runs on one machine never hear each
-other. Other multicast groups are refused: their traffic can leave the machine.
+leaves the host). ``run`` draws a group and port per run, so two runs on one machine never hear
+each other; ``node``, ``dump`` and ``replay`` started by hand meet on the shared default group
+ff01::e5c0:1, port 43113. Other multicast groups are refused: their traffic can leave the machine.
 """
 
 from __future__ import annotations
@@ -28,6 +29,9 @@ from hil.errors import BusError
 
 DEFAULT_SOCKETCAN = "vcan0"
 DEFAULT_UDP_PORT = 43113
+# Where hand-started nodes, dump and replay meet when no bus is given and vcan0 is not up
+# (`run` draws a fresh group and port instead, so that runs never hear each other).
+SHARED_UDP_GROUP = "ff01::e5c0:1"
 _IFF_UP = 0x1
 SPEC_FORMS = ("socketcan:IFACE", "udp_multicast:[GROUP]:PORT", "virtual:NAME",
               "or python-can's -i/--interface with -c/--channel")
@@ -65,7 +69,8 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--bus", metavar="SPEC", default=None,
                         help="socketcan:IFACE, udp_multicast:[GROUP]:PORT (GROUP in ff01::/16) or "
                              "virtual:NAME (default: socketcan:vcan0 if it is up, else "
-                             "udp_multicast on a fresh interface-local ff01:: group)")
+                             "udp_multicast on an interface-local ff01:: group: a fresh one "
+                             f"for `run`, [{SHARED_UDP_GROUP}]:{DEFAULT_UDP_PORT} otherwise)")
     can.cli.add_bus_arguments(parser, group_title="python-can bus arguments (instead of --bus)")
 
 
@@ -123,15 +128,20 @@ def socketcan_state(iface: str) -> str:
     return "up" if flags & _IFF_UP else "down"
 
 
-def default_spec() -> BusSpec:
+def default_spec(fresh: bool = True) -> BusSpec:
+    """vcan0 when up; else udp_multicast on a fresh ff01:: group and port (``fresh``, for a run)
+    or on the shared one (for processes started separately that must find each other)."""
     if socketcan_state(DEFAULT_SOCKETCAN) == "up":
         return BusSpec("socketcan", DEFAULT_SOCKETCAN)
+    if not fresh:
+        return BusSpec("udp_multicast", SHARED_UDP_GROUP, (("port", DEFAULT_UDP_PORT),))
     rng = random.SystemRandom()
     return BusSpec("udp_multicast", fresh_group(rng), (("port", rng.randrange(43000, 48999)),))
 
 
-def spec_from_args(args: argparse.Namespace) -> BusSpec:
-    """The bus the user chose with --bus or -i/-c/--bus-kwargs, else the embedded default."""
+def spec_from_args(args: argparse.Namespace, fresh: bool = False) -> BusSpec:
+    """The bus the user chose with --bus or -i/-c/--bus-kwargs, else the embedded default
+    (``fresh``: a group of its own, for `run`)."""
     interface = getattr(args, "interface", None)
     if args.bus and interface:
         raise BusError("give either --bus or -i/--interface, not both")
@@ -145,7 +155,7 @@ def spec_from_args(args: argparse.Namespace) -> BusSpec:
         return BusSpec(interface, getattr(args, "channel", None), tuple(sorted(kwargs.items())))
     if getattr(args, "channel", None):
         raise BusError("-c/--channel needs -i/--interface (or use --bus)")
-    return default_spec()
+    return default_spec(fresh)
 
 
 def open_bus(spec: BusSpec, can_filters=None) -> can.BusABC:
