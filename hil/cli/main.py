@@ -12,7 +12,7 @@ import sys
 
 from hil.errors import EscooterError
 
-SUBCOMMANDS = ("run", "dbc", "node", "dump", "replay")
+SUBCOMMANDS = ("run", "dbc", "node", "dump", "replay", "plot")
 
 
 def build_parser() -> argparse.ArgumentParser:

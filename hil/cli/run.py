@@ -40,6 +40,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "real-time process per board on a CAN bus)")
     p.add_argument("--out", metavar="DIR", type=Path, default=None,
                    help="output folder (default: a new folder under runs/)")
+    p.add_argument("--plot", action="store_true",
+                   help="also draw states.png in the output folder (default: off; see `plot`)")
     p.add_argument("--record", metavar="FILE", type=Path, default=None,
                    help="also record the bus to FILE; its suffix picks python-can's writer "
                         "(.log candump, .asc, .blf, .csv, .trc; default: only bus.log)")
@@ -98,4 +100,8 @@ def main(args: argparse.Namespace) -> int:
     if len(variants) > 1:
         (out / SUMMARY_JSON).write_text(json.dumps({"scenario": sc.name, "variants": summaries},
                                                    indent=2) + "\n", encoding="utf-8")
+    if args.plot:
+        from hil.cli import plot
+
+        plot.main(argparse.Namespace(run=out, output=None))
     return 0

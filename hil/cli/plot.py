@@ -1,0 +1,87 @@
+"""Plot a run's states.csv: pitch (truth and the master's estimate), wheel torques, adaptive
+estimates, yaw and speed, laid out like the paper's Fig. 7-12. Writes states.png in the run
+folder (or --output). A sweep folder gets one figure with every variant overlaid.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from hil.errors import EscooterError
+from hil.outputs import STATES_CSV, SUMMARY_JSON, read_states
+from plant.board import STATE_COLUMNS
+
+NAME = "plot"
+HELP = "plot a run's states.csv into states.png"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("run", metavar="RUN_DIR", type=Path, help="a run's output folder (or a sweep's)")
+    p.add_argument("--output", metavar="FILE", type=Path, default=None,
+                   help="image to write; the suffix picks the format (default: RUN_DIR/states.png)")
+
+
+def _runs(folder: Path) -> list[tuple[str, dict[str, np.ndarray]]]:
+    """(label, columns) of the run in folder, or of every variant of a sweep."""
+    dirs = [folder] if (folder / STATES_CSV).exists() else sorted(
+        d for d in folder.iterdir() if (d / STATES_CSV).exists())
+    if not dirs:
+        raise EscooterError(f"{folder}: no {STATES_CSV} here or in its sub-folders")
+    out = []
+    for d in dirs:
+        rows = np.array(read_states(d / STATES_CSV))
+        if rows.size == 0:
+            raise EscooterError(f"{d / STATES_CSV}: no rows (the scooter was never released)")
+        label = d.name if d != folder else ""
+        try:
+            label = json.loads((d / SUMMARY_JSON).read_text()).get("scenario", label)
+        except (OSError, ValueError):
+            pass
+        out.append((label, {name: rows[:, i] for i, name in enumerate(STATE_COLUMNS)}))
+    return out
+
+
+def figure(runs):
+    import matplotlib
+
+    matplotlib.use("Agg")  # files only: no display needed
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(4, 1, figsize=(9, 10), sharex=True)
+    ax_pitch, ax_torque, ax_adapt, ax_yaw = axes
+    for label, c in runs:
+        t = c["t"]
+        ax_pitch.plot(t, np.degrees(c["theta"]), label=f"theta {label}".strip())
+        ax_pitch.plot(t, np.degrees(c["theta_hat"]), "--", lw=0.8, label=f"theta_hat {label}".strip())
+        ax_torque.plot(t, c["C_L"], label=f"C_L {label}".strip())
+        ax_torque.plot(t, c["C_R"], lw=0.8, label=f"C_R {label}".strip())
+        ax_adapt.plot(t, c["g1_hat"], label=f"g1_hat {label}".strip())
+        ax_yaw.plot(t, np.degrees(c["delta"]), label=f"delta {label}".strip())
+        ax_yaw.plot(t, c["x_dot"], lw=0.8, label=f"x_dot m/s {label}".strip())
+    ax_tau = ax_adapt.twinx()
+    for label, c in runs:
+        ax_tau.plot(c["t"], c["tau_hat"], ":", color="k", lw=0.8)
+    ax_tau.set_ylabel("tau_hat (dotted)")
+    ax_pitch.axhspan(-0.5, 0.5, color="0.9", zorder=0)  # the settling band
+    for ax, ylabel in zip(axes, ("pitch, deg", "wheel torque, N m", "g1_hat", "yaw deg / speed m/s")):
+        ax.set_ylabel(ylabel)
+        ax.grid(True, lw=0.3)
+        ax.legend(fontsize=7, loc="upper right")
+    ax_yaw.set_xlabel("time after release, s")
+    fig.tight_layout()
+    return fig
+
+
+def main(args: argparse.Namespace) -> int:
+    if not args.run.is_dir():
+        raise EscooterError(f"{args.run}: no such run folder")
+    runs = _runs(args.run)
+    out = args.output or args.run / "states.png"
+    fig = figure(runs)
+    fig.savefig(out, dpi=110)
+    print(f"wrote {out}")
+    return 0
