@@ -11,10 +11,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from firmware.app.balance import BalanceController
-from firmware.app.pitch_estimator import GyroCalibrator, PitchEstimator
-from firmware.app.yaw_pd import YawOdometry
-from firmware.config import TRACK_WIDTH_M, WHEEL_RADIUS_M, MasterConfig
+from firmware.app.master_control import MasterControl
+from firmware.config import MasterConfig
 from firmware.hal import calibration as cal
 from firmware.hal.motor_drive import BldcDrive, BldcParams
 from plant.dynamics import wheel_speeds
@@ -55,47 +53,39 @@ def run_direct(setup: DirectSetup) -> Trace:
     cfg = setup.master
     dt = cfg.period_s
     plant = Plant(setup.params, (setup.theta0, 0, 0, 0, 0, 0))
-    controller = BalanceController(cfg)
+    control = MasterControl(cfg)  # the master's algorithms, as the master board runs them
+    controller = control.controller
     suite = SensorSuite(setup.sensors, setup.seed, setup.params.gravity) if setup.sensors else None
     motors = (BldcDrive(setup.motor), BldcDrive(setup.motor)) if setup.motor else None
-    estimator = PitchEstimator(dt, cfg.kalman, cfg.accel_compensation, cfg.imu_height_m,
-                               WHEEL_RADIUS_M, cfg.accel_comp_filter_s)
-    odometry = YawOdometry(WHEEL_RADIUS_M, TRACK_WIDTH_M)
     u = (0.0, 0.0)
 
-    def measure() -> tuple[float, float, float, float, float]:
-        """(theta, theta_dot, delta, delta_dot, delta_ref) as the firmware sees them."""
+    def adc_sample() -> cal.ImuSample:
+        raw = suite.sample(plant.x, plant.derivative(u), setup.handlebar(plant.t))
+        return cal.imu_sample(raw.accel_fwd, raw.accel_up, raw.gyro, raw.handlebar)
+
+    def command():
         x = plant.x
-        if suite is None:
-            return x[0], x[1], x[4], x[5], cfg.handlebar_yaw_gain * setup.handlebar(plant.t)
-        raw = suite.sample(x, plant.derivative(u), setup.handlebar(plant.t))
+        if suite is None:  # ideal sensors: the control law reads the truth
+            delta_ref = cfg.handlebar_yaw_gain * setup.handlebar(plant.t)
+            return controller.step(dt, x[0], x[1], x[4], x[5], delta_ref), x[0]
         w_l, w_r = (cal.HALL.to_si(suite.hall_counts(w)) for w in wheel_speeds(x, setup.params))
-        th, th_dot = estimator.step(dt, cal.ACCEL.to_si(raw.accel_fwd), cal.ACCEL.to_si(raw.accel_up),
-                                    cal.GYRO.to_si(raw.gyro), 0.5 * (w_l + w_r))
-        delta, delta_dot = odometry.step(dt, w_l, w_r)
-        return th, th_dot, delta, delta_dot, cfg.handlebar_yaw_gain * cal.HANDLEBAR.to_si(raw.handlebar)
+        return control.step(dt, adc_sample(), w_l, w_r), control.theta
 
     if suite is not None:
         # Held still while the gyro offset is averaged and the filter converges (CALIBRATE).
         plant.held = True
         plant.t = -cfg.calibration_s
-        calibrator = GyroCalibrator()
         while plant.t < -1e-9:
-            raw = suite.sample(plant.x, plant.derivative(u), setup.handlebar(plant.t))
-            if cfg.gyro_calibration:
-                calibrator.add(cal.GYRO.to_si(raw.gyro))
-                estimator.gyro_offset = calibrator.offset
-            estimator.step(dt, cal.ACCEL.to_si(raw.accel_fwd), cal.ACCEL.to_si(raw.accel_up),
-                           cal.GYRO.to_si(raw.gyro))
+            control.calibrate(dt, adc_sample())
             plant.advance(u, dt)
         plant.t = 0.0
         plant.held = False
+        control.start()
 
     n = int(round(setup.duration_s / dt))
     rows = np.zeros((n, len(TRACE_COLUMNS)))
     for k in range(n):
-        th, th_dot, delta, delta_dot, delta_ref = measure()
-        cmd = controller.step(dt, th, th_dot, delta, delta_dot, delta_ref)
+        cmd, th = command()
         if motors is None:
             u = (cmd.c_left, cmd.c_right)
         else:

@@ -20,7 +20,7 @@ import can
 from firmware.hal.display import Display, LogDisplay
 from hil.boards import BOARD_NAMES, build_all
 from hil.errors import RunError
-from hil.outputs import RunRecorder, push_recovery, summarise, write_summary
+from hil.outputs import RunRecorder, push_recovery, scenario_fields, summarise, write_summary
 from hil.progress import Progress
 from hil.scenario import Scenario
 from hil.transport.filters import acceptance_filters
@@ -88,14 +88,11 @@ def run_lockstep(scenario: Scenario, out_dir: Path, db, record: Path | None = No
             master_fault=master.fault.name,
             push_recovery_s=push_recovery(recorder.rows, scenario.pushes),
             rejected_frames={n: b.port.stats.rejected for n, b in boards.items()},
+            lost_frames={n: b.port.stats.lost for n, b in boards.items()},
             frames_by_message=recorder.frame_counts,
-            seed=scenario.seed,
-            scenario=scenario.name + (f" [{scenario.label}]" if scenario.label else ""),
             mode="lockstep",
-            control_rate_hz=scenario.control_rate_hz,
+            **scenario_fields(scenario),
         )
-        if scenario.paper:
-            summary["paper"] = scenario.paper
         write_summary(out_dir, summary)
         return summary
     finally:

@@ -29,8 +29,8 @@ from hil.boards import BOARD_NAMES
 from hil.dashboard import BusMonitor, Dashboard
 from hil.errors import RunError
 from hil.lockstep import RELEASE_TIMEOUT_S
-from hil.outputs import (STATES_CSV, BusRecorder, push_recovery, read_states, summarise,
-                         write_summary)
+from hil.outputs import (STATES_CSV, BusRecorder, push_recovery, read_states, scenario_fields,
+                         summarise, write_summary)
 from hil.scenario import Scenario
 from hil.transport.spec import BusSpec, open_bus
 
@@ -308,18 +308,15 @@ class Orchestrator:
                          for n, r in reports.items()},
             periods={n: r.get("periods") for n, r in reports.items()},
             rejected_frames={n: r.get("rejected_frames") for n, r in reports.items()},
+            lost_frames={n: r.get("lost_frames") for n, r in reports.items()},
             exit_status={n: c.proc.returncode for n, c in self.children.items()},
             injected_faults=self.injected,
             push_recovery_s=push_recovery(rows, self.sc.pushes),
             frames_by_message=recorder.frame_counts if recorder else {},
             frame_window_s=round(window, 3) if window else None,
             recording_started_unix=wall_start,
-            seed=self.sc.seed,
-            scenario=self.sc.name + (f" [{self.sc.label}]" if self.sc.label else ""),
             mode="realtime",
             bus=str(self.spec),
-            control_rate_hz=self.sc.control_rate_hz,
+            **scenario_fields(self.sc),
         )
-        if self.sc.paper:
-            summary["paper"] = self.sc.paper
         return summary

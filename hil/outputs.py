@@ -119,13 +119,6 @@ class RunRecorder:
         self.bus.stop()
         self._states.close()
 
-    def __enter__(self) -> RunRecorder:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
-
 def summarise(rows: list[tuple], **extra) -> dict:
     """Figures of merit of the released part of a run (t = 0 at release)."""
     arr = np.array(rows, dtype=float) if rows else np.zeros((0, len(STATE_COLUMNS)))
@@ -142,6 +135,16 @@ def summarise(rows: list[tuple], **extra) -> dict:
     }
     summary.update(extra)
     return summary
+
+
+def scenario_fields(scenario) -> dict:
+    """What every summary says about the scenario it ran (and the paper's figures for it)."""
+    out = {"seed": scenario.seed,
+           "scenario": scenario.name + (f" [{scenario.label}]" if scenario.label else ""),
+           "control_rate_hz": scenario.control_rate_hz}
+    if scenario.paper:
+        out["paper"] = scenario.paper
+    return out
 
 
 def push_recovery(rows: list[tuple], pushes) -> float | None:

@@ -50,7 +50,6 @@ class PlantBoard(Board):
         self.estimates = (0.0, 0.0, 0.0)  # theta_hat, g1_hat, tau_hat from MASTER_TELEMETRY
         self.release_time: float | None = None
         self._last_now: float | None = None
-        self.last_row: tuple | None = None
 
     # -- inputs -------------------------------------------------------------------------------
     def on_frame(self, name: str, signals: dict, now: float) -> None:
@@ -86,10 +85,8 @@ class PlantBoard(Board):
             port.encode("PLANT_HALL_L", {"HallSpeed": self.sensors.hall_counts(w_l)}, now),
             port.encode("PLANT_HALL_R", {"HallSpeed": self.sensors.hall_counts(w_r)}, now),
         ]
-        if self.release_time is not None:
-            self.last_row = (t_rel, *x, u[0], u[1], *self.estimates)
-            if self.on_state is not None:
-                self.on_state(self.last_row)
+        if self.release_time is not None and self.on_state is not None:
+            self.on_state((t_rel, *x, u[0], u[1], *self.estimates))
         return out
 
     def node_state(self) -> int:

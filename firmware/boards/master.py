@@ -17,12 +17,10 @@ from enum import IntEnum
 
 import cantools
 
-from firmware.app.balance import BalanceController
-from firmware.app.pitch_estimator import GyroCalibrator, PitchEstimator
-from firmware.app.yaw_pd import YawOdometry
+from firmware.app.master_control import MasterControl
 from firmware.boards.base import Board
-from firmware.config import TRACK_WIDTH_M, WHEEL_RADIUS_M, MasterConfig
-from firmware.hal import calibration as cal
+from firmware.config import WHEEL_RADIUS_M, MasterConfig
+from firmware.hal.calibration import imu_sample
 from firmware.hal.timer import Every, Timeout
 
 MOTOR_FAULT_MASK = 0x03  # over-speed, over-temperature: the motor can no longer hold torque
@@ -57,11 +55,7 @@ class MasterBoard(Board):
         self.config = config
         self.state = MasterState.BOOT
         self.fault = FaultCode.NONE
-        self.estimator = PitchEstimator(config.period_s, config.kalman, config.accel_compensation,
-                                        config.imu_height_m, WHEEL_RADIUS_M, config.accel_comp_filter_s)
-        self.controller = BalanceController(config)
-        self.odometry = YawOdometry(WHEEL_RADIUS_M, TRACK_WIDTH_M)
-        self.calibrator = GyroCalibrator()
+        self.control = MasterControl(config)
         self._calibration_end: float | None = None
         self._raw: dict | None = None
         self._sensor_watchdog = Timeout(SENSOR_TIMEOUT_PERIODS * config.period_s)
@@ -71,7 +65,6 @@ class MasterBoard(Board):
         self._telemetry = Every(0.01)
         self._hmi = Every(0.1)
         self._emergency = Every(0.1)
-        self.last_command = (0.0, 0.0)
 
     # -- inputs -------------------------------------------------------------------------------
     def on_frame(self, name: str, signals: dict, now: float) -> None:
@@ -91,36 +84,29 @@ class MasterBoard(Board):
         c_left = c_right = 0.0
         raw = self._raw  # a period without a new sensor frame reuses the last one (watchdog-bounded)
         if raw is not None and self.state in (MasterState.CALIBRATE, MasterState.BALANCE):
-            f_fwd = cal.ACCEL.to_si(raw["AccelFwd"])
-            f_up = cal.ACCEL.to_si(raw["AccelUp"])
-            rate = cal.GYRO.to_si(raw["Gyro"])
-            w_l, w_r = self._wheel_speed["L"], self._wheel_speed["R"]
+            sample = imu_sample(raw["AccelFwd"], raw["AccelUp"], raw["Gyro"], raw["Handlebar"])
             if self.state == MasterState.CALIBRATE:
-                self._calibrate(now, rate, f_fwd, f_up)
+                self._calibrate(now, sample)
             else:
-                theta, theta_dot = self.estimator.step(dt, f_fwd, f_up, rate, 0.5 * (w_l + w_r))
-                delta, delta_dot = self.odometry.step(dt, w_l, w_r)
-                delta_ref = self.config.handlebar_yaw_gain * cal.HANDLEBAR.to_si(raw["Handlebar"])
-                cmd = self.controller.step(dt, theta, theta_dot, delta, delta_dot, delta_ref)
+                cmd = self.control.step(dt, sample, self._wheel_speed["L"], self._wheel_speed["R"])
                 c_left, c_right = cmd.c_left, cmd.c_right
-                if abs(theta) > self.config.tilt_cutoff_rad:
+                if abs(self.control.theta) > self.config.tilt_cutoff_rad:
                     self._enter_fault(FaultCode.TILT_LIMIT)
                     c_left = c_right = 0.0
         enable = int(self.state == MasterState.BALANCE)
-        self.last_command = (c_left, c_right)
         port = self.port
         out = [
             port.encode("MASTER_TORQUE_CMD_L", {"TorqueCmd": c_left, "Enable": enable}, now),
             port.encode("MASTER_TORQUE_CMD_R", {"TorqueCmd": c_right, "Enable": enable}, now),
         ]
         if self._telemetry.due(now):
-            est, adapt = self.estimator, self.controller.pitch
+            est, adapt = self.control.estimator, self.control.controller.pitch
             out.append(port.encode("MASTER_TELEMETRY", {
                 "ThetaHat": est.theta, "ThetaDotHat": est.theta_dot,
                 "G1Hat": adapt.g1_hat, "TauHat": adapt.tau_hat}, now))
         if self._hmi.due(now):
             out.append(port.encode("MASTER_HMI", {
-                "Speed": self.speed_m_s, "Pitch": math.degrees(self.estimator.theta),
+                "Speed": self.speed_m_s, "Pitch": math.degrees(self.control.theta),
                 "State": int(self.state), "FaultCode": int(self.fault)}, now))
         if self.state == MasterState.FAULT and self._emergency.due(now):
             out.append(port.encode("EMERGENCY", {"FaultCode": int(self.fault),
@@ -134,7 +120,7 @@ class MasterBoard(Board):
     def speed_m_s(self) -> float:
         """Forward speed from the wheels: R * (mean rotor-to-stator speed + body pitch rate)."""
         mean = 0.5 * (self._wheel_speed["L"] + self._wheel_speed["R"])
-        return WHEEL_RADIUS_M * (mean + self.estimator.theta_dot)
+        return WHEEL_RADIUS_M * (mean + self.control.estimator.theta_dot)
 
     # -- internals ----------------------------------------------------------------------------
     def _supervise(self, now: float) -> None:
@@ -152,17 +138,13 @@ class MasterBoard(Board):
         elif any(f & MOTOR_FAULT_MASK for f in self._motor_faults.values()):
             self._enter_fault(FaultCode.MOTOR_FAULT)
 
-    def _calibrate(self, now: float, rate: float, f_fwd: float, f_up: float) -> None:
-        if abs(rate) > CALIBRATION_MAX_RATE:
+    def _calibrate(self, now: float, sample) -> None:
+        if abs(sample.gyro_rate) > CALIBRATION_MAX_RATE:
             self._enter_fault(FaultCode.CALIBRATION_MOVED)
             return
-        if self.config.gyro_calibration:
-            self.calibrator.add(rate)
-            self.estimator.gyro_offset = self.calibrator.offset
-        # The filter runs during calibration so the angle has converged at release.
-        self.estimator.step(self.period_s, f_fwd, f_up, rate)
+        self.control.calibrate(self.period_s, sample)
         if now >= self._calibration_end - 1e-9:
-            self.controller.reset()
+            self.control.start()
             self.state = MasterState.BALANCE
 
     def _enter_fault(self, code: FaultCode) -> None:

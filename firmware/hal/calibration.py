@@ -43,3 +43,19 @@ HALL = ChannelCalibration(zero_v=1.65, volts_per_si=0.040)
 def accel_tilt(f_fwd: float, f_up: float) -> float:
     """Pitch seen by the accelerometer: atan2(-f_fwd, f_up); exact when it feels gravity only."""
     return math.atan2(-f_fwd, f_up)
+
+
+@dataclass(frozen=True)
+class ImuSample:
+    """One conversion of the master's analog inputs, in SI units."""
+
+    f_fwd: float  # specific force along the body's forward axis, m/s^2
+    f_up: float  # ... along the body's up axis, m/s^2
+    gyro_rate: float  # pitch rate as the gyro reads it (offset included), rad/s
+    handlebar: float  # handlebar angle, rad
+
+
+def imu_sample(accel_fwd: int, accel_up: int, gyro: int, handlebar: int) -> ImuSample:
+    """ADC counts of the four channels -> SI units."""
+    return ImuSample(ACCEL.to_si(accel_fwd), ACCEL.to_si(accel_up), GYRO.to_si(gyro),
+                     HANDLEBAR.to_si(handlebar))

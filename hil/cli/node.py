@@ -147,6 +147,7 @@ def main(args: argparse.Namespace) -> int:
             states.close()
         report = {"board": args.board, **runner.stats.as_dict(),
                   "rejected_frames": board.port.stats.rejected,
+                  "lost_frames": board.port.stats.lost,
                   "dropped_own_frames": runner.bus.dropped_own,
                   "cpu_s": round(time.process_time(), 3),
                   "cpu_in_loop_s": round(time.process_time() - cpu_at_start, 3)}

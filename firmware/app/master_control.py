@@ -1,0 +1,44 @@
+"""Everything the master computes from SI inputs, without I/O: gyro calibration, the pitch
+estimate, yaw odometry and the control law. The master board adds CAN and the state machine;
+the direct testbench (``hil.direct``) drives the same object without CAN.
+"""
+
+from __future__ import annotations
+
+from firmware.app.balance import BalanceController, TorqueCommand
+from firmware.app.pitch_estimator import GyroCalibrator, PitchEstimator
+from firmware.app.yaw_pd import YawOdometry
+from firmware.config import TRACK_WIDTH_M, WHEEL_RADIUS_M, MasterConfig
+from firmware.hal.calibration import ImuSample
+
+
+class MasterControl:
+    def __init__(self, config: MasterConfig):
+        self.config = config
+        self.estimator = PitchEstimator(config.period_s, config.kalman, config.accel_compensation,
+                                        config.imu_height_m, WHEEL_RADIUS_M, config.accel_comp_filter_s)
+        self.odometry = YawOdometry(WHEEL_RADIUS_M, TRACK_WIDTH_M)
+        self.calibrator = GyroCalibrator()
+        self.controller = BalanceController(config)
+
+    def calibrate(self, dt: float, s: ImuSample) -> None:
+        """While held still: average the gyro offset, and let the filter converge."""
+        if self.config.gyro_calibration:
+            self.calibrator.add(s.gyro_rate)
+            self.estimator.gyro_offset = self.calibrator.offset
+        self.estimator.step(dt, s.f_fwd, s.f_up, s.gyro_rate)
+
+    def start(self) -> None:
+        """Leaving calibration: the control law starts from its initial estimates."""
+        self.controller.reset()
+
+    def step(self, dt: float, s: ImuSample, wheel_left: float, wheel_right: float) -> TorqueCommand:
+        theta, theta_dot = self.estimator.step(dt, s.f_fwd, s.f_up, s.gyro_rate,
+                                               0.5 * (wheel_left + wheel_right))
+        delta, delta_dot = self.odometry.step(dt, wheel_left, wheel_right)
+        delta_ref = self.config.handlebar_yaw_gain * s.handlebar
+        return self.controller.step(dt, theta, theta_dot, delta, delta_dot, delta_ref)
+
+    @property
+    def theta(self) -> float:
+        return self.estimator.theta
