@@ -1,0 +1,130 @@
+"""The boards' documented reactions, driven frame by frame through their CAN ports."""
+
+import io
+
+import pytest
+
+import can_dbc
+from firmware.boards.hmi import HmiBoard
+from firmware.boards.master import FaultCode, MasterBoard, MasterState
+from firmware.boards.motor import FAULT_COMMAND_TIMEOUT, MotorBoard
+from firmware.config import MasterConfig
+from firmware.hal.can_port import CanPort
+from firmware.hal.display import LogDisplay, TerminalDisplay
+
+DB = can_dbc.default_database()
+T = 0.002
+
+
+class Peer:
+    """Encodes frames as another node would send them."""
+
+    def __init__(self, node):
+        self.port = CanPort(DB, node)
+
+    def __call__(self, name, **signals):
+        return self.port.encode(name, signals, 0.0)
+
+
+def decoded(frames, name):
+    m = DB.get_message_by_name(name)
+    return [m.decode(f.data) for f in frames if f.arbitration_id == m.frame_id]
+
+
+def test_motor_applies_command_then_drops_torque_on_timeout_and_emergency():
+    master = Peer("MASTER")
+    motor = MotorBoard(DB, "L", T)
+    for k in range(50):
+        out = motor.tick(k * T, [master("MASTER_TORQUE_CMD_L", TorqueCmd=10.0, Enable=1)])
+    status = decoded(out, "MOTOR_L_STATUS")[-1]
+    assert status["TorqueApplied"] == pytest.approx(10.0, abs=0.02) and status["Faults"] == 0
+    # No command for longer than 20 ms: torque to zero, fault bit 2.
+    for k in range(50, 100):
+        out = motor.tick(k * T, [])
+    status = decoded(out, "MOTOR_L_STATUS")[-1]
+    assert status["Faults"] & FAULT_COMMAND_TIMEOUT and abs(status["TorqueApplied"]) < 0.05
+    # Commands again, then EMERGENCY: zero torque even with Enable = 1.
+    for k in range(100, 150):
+        motor.tick(k * T, [master("MASTER_TORQUE_CMD_L", TorqueCmd=10.0, Enable=1)])
+    motor.tick(150 * T, [master("EMERGENCY", FaultCode=1, MasterState=3)])
+    for k in range(151, 200):
+        out = motor.tick(k * T, [master("MASTER_TORQUE_CMD_L", TorqueCmd=10.0, Enable=1)])
+    assert abs(decoded(out, "MOTOR_L_STATUS")[-1]["TorqueApplied"]) < 0.05
+    last = decoded(motor.shutdown(200 * T), "MOTOR_L_STATUS")[-1]
+    assert last["TorqueApplied"] == 0.0
+
+
+def _master_inputs(plant, motor_l, motor_r, gyro=1525):
+    return [plant("PLANT_SENSORS", AccelFwd=2048, AccelUp=2420, Gyro=gyro, Handlebar=2048),
+            motor_l("MOTOR_L_STATUS", TorqueApplied=0, WheelSpeed=0, Current=0, Temperature=25, Faults=0),
+            motor_r("MOTOR_R_STATUS", TorqueApplied=0, WheelSpeed=0, Current=0, Temperature=25, Faults=0)]
+
+
+def test_master_state_machine_and_sensor_timeout():
+    plant, ml, mr = Peer("PLANT"), Peer("MOTOR_L"), Peer("MOTOR_R")
+    master = MasterBoard(DB, MasterConfig(calibration_s=0.1))
+    out = master.tick(0.0, [])
+    assert master.state == MasterState.BOOT
+    assert decoded(out, "MASTER_TORQUE_CMD_L")[0]["Enable"] == "OFF"
+    k = 1
+    master.tick(k * T, _master_inputs(plant, ml, mr))
+    assert master.state == MasterState.CALIBRATE
+    while master.state == MasterState.CALIBRATE:
+        k += 1
+        out = master.tick(k * T, _master_inputs(plant, ml, mr))
+    assert master.state == MasterState.BALANCE and k * T == pytest.approx(0.1 + T, abs=T)
+    # 1525 counts -> gyro offset (1525 * 3.3/4096 - 1.23) V / 2.5 mV/(deg/s), averaged exactly.
+    expected = (1525 * 3.3 / 4096 - 1.23) / 0.0025 * 3.141592653589793 / 180
+    assert master.control.estimator.gyro_offset == pytest.approx(expected, rel=1e-12)
+    out = master.tick((k + 1) * T, _master_inputs(plant, ml, mr))
+    assert decoded(out, "MASTER_TORQUE_CMD_L")[0]["Enable"] == "ON"
+    # Sensors go quiet (motors keep reporting): FAULT after 10 periods, EMERGENCY goes out.
+    emergency = []
+    for j in range(k + 2, k + 20):
+        out = master.tick(j * T, _master_inputs(plant, ml, mr)[1:])
+        emergency += decoded(out, "EMERGENCY")
+    assert master.state == MasterState.FAULT and master.fault == FaultCode.SENSOR_TIMEOUT
+    assert emergency and emergency[0]["FaultCode"] == "SENSOR_TIMEOUT"
+    assert decoded(out, "MASTER_TORQUE_CMD_L")[0]["Enable"] == "OFF"
+
+
+def test_master_faults_on_motor_fault_bits_and_motion_during_calibration():
+    plant, ml, mr = Peer("PLANT"), Peer("MOTOR_L"), Peer("MOTOR_R")
+    master = MasterBoard(DB)
+    master.tick(0.0, _master_inputs(plant, ml, mr))
+    hot = ml("MOTOR_L_STATUS", TorqueApplied=0, WheelSpeed=0, Current=0, Temperature=130, Faults=0x2)
+    master.tick(T, [plant("PLANT_SENSORS", AccelFwd=2048, AccelUp=2420, Gyro=1525, Handlebar=2048),
+                    hot, mr("MOTOR_R_STATUS", TorqueApplied=0, WheelSpeed=0, Current=0,
+                            Temperature=25, Faults=0)])
+    assert master.fault == FaultCode.MOTOR_FAULT
+    moving = MasterBoard(DB)
+    moving.tick(0.0, _master_inputs(plant, ml, mr))
+    moving.tick(T, _master_inputs(plant, ml, mr, gyro=1800))  # ~1.5 rad/s while "held still"
+    assert moving.fault == FaultCode.CALIBRATION_MOVED
+
+
+def test_hmi_shows_speed_pitch_state_and_who_is_alive():
+    master, motor = Peer("MASTER"), Peer("MOTOR_L")
+    log = io.StringIO()
+    hmi = HmiBoard(DB, display=LogDisplay(log, interval_s=1.0))
+    hmi.tick(0.0, [master("MASTER_HMI", Speed=2.5, Pitch=-1.25, State=2, FaultCode=0),
+                   master("MASTER_HEARTBEAT", NodeState=2, AliveCounter=0),
+                   motor("MOTOR_L_HEARTBEAT", NodeState=2, AliveCounter=0)])
+    screen = hmi.screen(0.0)
+    assert "9.0 km/h" in screen[0] and "-1.25 deg" in screen[0] and "BALANCE" in screen[1]
+    assert "MASTER+" in screen[2] and "MOTOR_L+" in screen[2] and "MOTOR_R-" in screen[2]
+    hmi.tick(0.1, [])
+    assert len(log.getvalue().splitlines()) == 1  # no change, interval not over: no new line
+    hmi.tick(0.2, [master("MASTER_HMI", Speed=0.0, Pitch=0.0, State=3, FaultCode=1)])
+    lines = log.getvalue().splitlines()
+    assert len(lines) == 2 and "FAULT" in lines[1] and "SENSOR_TIMEOUT" in lines[1]
+
+
+def test_terminal_display_redraws_in_place():
+    out = io.StringIO()
+    d = TerminalDisplay(out)
+    d.show(0.0, ["a", "b", "c"], True)
+    d.show(0.1, ["d", "e", "f"], False)
+    text = out.getvalue()
+    assert text.count("\x1b[3F") == 1  # cursor back up over the 3 lines drawn before
+    assert text.endswith("\x1b[2Kd\n\x1b[2Ke\n\x1b[2Kf\n")
