@@ -29,10 +29,6 @@ from hil.transport.filters import acceptance_filters
 SLEEP_SLICE_S = 0.05  # longest sleep, so a stop request is seen within this
 
 
-def board_tx_ids(board: Board, db) -> frozenset[int]:
-    return frozenset(db.get_message_by_name(n).frame_id for n in board.port.tx_names)
-
-
 @dataclass
 class DeadlineStats:
     period_s: float
@@ -74,10 +70,10 @@ class DeadlineStats:
 class NodeRunner:
     """Drives one board in real time until ``stop`` is set (or ``should_stop()`` says so)."""
 
-    def __init__(self, board: Board, bus: can.BusABC, db, epoch: float,
+    def __init__(self, board: Board, bus: can.BusABC, epoch: float,
                  clock: Callable[[], float] = time.monotonic, wall: Callable[[], float] = time.time):
         self.board = board
-        self.bus = EdgeBus(bus, drop_ids=board_tx_ids(board, db),
+        self.bus = EdgeBus(bus, drop_ids=board.port.tx_ids,
                            can_filters=acceptance_filters(board.rx_ids))
         self.epoch = epoch
         self.clock = clock

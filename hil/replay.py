@@ -18,7 +18,6 @@ from pathlib import Path
 import can
 import can.io
 
-import can_dbc
 from firmware.boards.base import Board
 from hil.errors import LogReadError
 
@@ -86,14 +85,8 @@ def _detail(exc: Exception) -> str:
     return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
 
 
-def tx_ids(board: Board, db=None) -> frozenset[int]:
-    """IDs of the DBC messages this board sends (its node is among their senders)."""
-    db = db or can_dbc.default_database()
-    return frozenset(db.get_message_by_name(name).frame_id for name in board.port.tx_names)
-
-
-def replay_into_board(frames: Iterable[can.Message], board: Board, until_s: float | None = None,
-                      db=None) -> list[can.Message]:
+def replay_into_board(frames: Iterable[can.Message], board: Board,
+                      until_s: float | None = None) -> list[can.Message]:
     """Tick ``board`` on its lockstep schedule against recorded ``frames``; return what it sent.
 
     The board ticks at t_k = (k + phase) * period, k = 0, 1, ..., computed, never accumulated,
@@ -104,7 +97,7 @@ def replay_into_board(frames: Iterable[can.Message], board: Board, until_s: floa
     recorded frame (in lockstep the run ends on the plant's tick that carries the last frames)
     or past ``until_s``.
     """
-    listens = board.rx_ids - tx_ids(board, db)
+    listens = board.rx_ids - board.port.tx_ids
     recorded = iter(frames)
     pending = next(recorded, None)
     last_ts: float | None = None

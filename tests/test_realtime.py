@@ -130,12 +130,18 @@ def test_multiprocess_balances_on_udp_multicast(tmp_path, reaper):
     assert wait_gone(reaper, 5) == []  # no board process left
 
 
+def balancing_run(out: Path, duration_s: str) -> Proc:
+    """A long rest_10s run, returned once the scooter has been released."""
+    run = Proc(run_cmd(out, udp_bus(), "--scenario", "rest_10s", "--duration", duration_s))
+    assert run.wait_for("all boards ready", READY_WAIT_S), run.stderr
+    assert run.wait_for("plant RELEASED", 30), run.stderr
+    return run
+
+
 def test_killed_board_is_reported_by_name(tmp_path, reaper):
     out = tmp_path / "run"
-    run = Proc(run_cmd(out, udp_bus(), "--scenario", "rest_10s", "--duration", "30"))
+    run = balancing_run(out, "30")
     try:
-        assert run.wait_for("all boards ready", READY_WAIT_S), run.stderr
-        assert run.wait_for("plant RELEASED", 30), run.stderr
         victims = [p for p in pids_with("node motor-right") if p in pids_with(reaper)]
         assert len(victims) == 1
         os.kill(victims[0], signal.SIGKILL)
@@ -152,10 +158,8 @@ def test_killed_board_is_reported_by_name(tmp_path, reaper):
 
 def test_ctrl_c_stops_everything_and_keeps_the_recording(tmp_path, reaper):
     out = tmp_path / "run"
-    run = Proc(run_cmd(out, udp_bus(), "--scenario", "rest_10s", "--duration", "60"))
+    run = balancing_run(out, "60")
     try:
-        assert run.wait_for("all boards ready", READY_WAIT_S), run.stderr
-        assert run.wait_for("plant RELEASED", 30), run.stderr
         run.proc.send_signal(signal.SIGINT)
         assert run.proc.wait(60) == 130
         summary = json.loads((out / "summary.json").read_text())

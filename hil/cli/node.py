@@ -103,7 +103,7 @@ def main(args: argparse.Namespace) -> int:
     else:
         epoch = math.ceil(time.monotonic()) + 1.0
         print(f"{args.board}: {spec}, {board.period_s * 1e3:g} ms period, starting", file=sys.stderr)
-    runner = NodeRunner(board, bus, db, epoch if epoch is not None else time.monotonic())
+    runner = NodeRunner(board, bus, epoch if epoch is not None else time.monotonic())
     if epoch is None:  # stopped (or orphaned) before the start
         runner.stop.set()
 
