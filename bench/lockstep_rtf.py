@@ -5,6 +5,11 @@
 Real-time factor = simulated seconds (calibration hold included) per wall second. The profile
 attributes cProfile's own time per function to areas of the data path. A reference loop is
 timed too, so figures from machines of different speed can be compared.
+
+The "library floor" is what the calls every frame must make cost on their own: cantools encode
+(strict=False) and decode, python-can's candump Logger, filterpy's predict + update, each timed
+in a tight loop and multiplied by how often the profiled run made it. No code of ours can make
+the lockstep faster than that ceiling while frames pass through those libraries.
 """
 
 from __future__ import annotations
@@ -16,7 +21,10 @@ import statistics
 import tempfile
 import time
 import timeit
+from io import StringIO
 from pathlib import Path
+
+import can
 
 import can_dbc
 from hil import scenario as scenario_mod
@@ -46,6 +54,40 @@ def area_of(filename: str) -> str:
         if part in filename:
             return label
     return "other (builtins, stdlib)"
+
+
+def _per_call_us(fn, number: int = 3000) -> float:
+    return min(timeit.repeat(fn, number=number, repeat=5)) / number * 1e6
+
+
+def _calls(stats: pstats.Stats, path_part: str, function: str) -> int:
+    return sum(ncalls for (filename, _, name), (_, ncalls, _, _, _) in stats.stats.items()
+               if path_part in filename and name == function)
+
+
+def library_floor(db, stats: pstats.Stats, frames_by_message: dict[str, int], periods: float):
+    """[(what, calls per period, us per call)] for the calls no frame or period can avoid."""
+    total = sum(frames_by_message.values())
+    enc_us = dec_us = 0.0  # per-call cost averaged over the frame mix of the run
+    for name, count in frames_by_message.items():
+        msg = db.get_message_by_name(name)
+        values = {s.name: (s.minimum + s.maximum) / 2 if s.minimum is not None else 0
+                  for s in msg.signals}
+        data = msg.encode(values, strict=False)
+        enc_us += count / total * _per_call_us(lambda: msg.encode(values, strict=False))
+        dec_us += count / total * _per_call_us(lambda: msg.decode(data, decode_choices=False))
+    writer = can.io.CanutilsLogWriter(StringIO())
+    frame = can.Message(arbitration_id=0x100, data=bytes(8), is_extended_id=False, channel="sil0")
+    from firmware.app.kalman import PitchKalman
+    kalman = PitchKalman(0.002)
+    return [
+        ("cantools Message.encode", _calls(stats, "cantools", "encode") / periods, enc_us),
+        ("cantools Message.decode", _calls(stats, "cantools", "decode") / periods, dec_us),
+        ("python-can candump Logger", _calls(stats, "/can/io/canutils", "on_message_received")
+         / periods, _per_call_us(lambda: writer.on_message_received(frame))),
+        ("filterpy predict + update", _calls(stats, "/filterpy/", "update") / periods,
+         _per_call_us(lambda: kalman.step(0.002, 0.01, 0.02))),
+    ]
 
 
 def main(argv=None) -> None:
@@ -81,6 +123,15 @@ def main(argv=None) -> None:
     print("\nwhere the time goes (cProfile own time, profiler overhead included):")
     for label, sec in sorted(by_area.items(), key=lambda kv: -kv[1]):
         print(f"  {label:<34}{100 * sec / total:6.1f} %")
+    periods = s["total_sim_time_s"] * args.rate
+    floor = library_floor(db, stats, s["frames_by_message"], periods)
+    floor_us = sum(calls * us for _, calls, us in floor)
+    print("\nlibrary floor per simulated period (calls the frames and the filter cannot avoid):")
+    for what, calls, us in floor:
+        print(f"  {what:<28}{calls:6.2f} calls x {us:5.2f} us = {calls * us:6.1f} us")
+    print(f"  {'sum':<28}{floor_us:37.1f} us -> ceiling {1e6 / args.rate / floor_us:.1f}x real "
+          f"time, {100 * floor_us * statistics.median(rtfs) * args.rate / 1e6:.0f} % of "
+          f"the measured period")
     print("\ntop functions by own time:")
     stats.sort_stats("tottime").print_stats(12)
 

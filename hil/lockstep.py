@@ -57,12 +57,12 @@ def run_lockstep(scenario: Scenario, out_dir: Path, db, record: Path | None = No
         while True:
             now, rank, k, name = heapq.heappop(queue)
             board, bus = boards[name], buses[name]
-            frames = [bus.recv(0) for _ in range(bus.pending())]
+            frames = bus.drain()
             for msg in board.tick(now, frames):
                 bus.send(msg)
             if name == "plant" or plant.finished:  # the tap keeps send order; drain once a period
-                for _ in range(tap.pending()):
-                    recorder.on_frame(tap.recv(0))
+                for frame in tap.drain():
+                    recorder.on_frame(frame)
             if plant.finished:
                 break
             if plant.release_time is None and now > release_deadline:

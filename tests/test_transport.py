@@ -99,6 +99,9 @@ def test_inproc_bus_shares_frames_applies_filters_and_keeps_timestamps():
         assert got_b is m and got_b.timestamp == 1.25 and got_b.channel == "sil0"
         assert b.recv(0) is None  # 0x81 filtered at send time
         assert c.pending() == 2 and a.pending() == 0  # no own frames
+        drained = c.drain()  # lockstep's fast path: what recv(0) would give, in send order
+        assert [f.arbitration_id for f in drained] == [0x80, 0x81]
+        assert c.pending() == 0 and c.drain() == [] and c.recv(0) is None
     finally:
         for bus in (a, b, c):
             bus.shutdown()

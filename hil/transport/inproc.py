@@ -88,6 +88,15 @@ class InProcessBus(can.BusABC):
     def pending(self) -> int:
         return len(self._queue)
 
+    def drain(self) -> list[can.Message]:
+        """Every frame received so far, oldest first, without waiting.
+
+        What ``[recv(0) for _ in range(pending())]`` gives, minus BusABC.recv's per-frame
+        software filtering (already done at send) and debug logging: lockstep's hot path.
+        """
+        pop = self._queue.popleft  # pop, not clear: a sender on another thread may append meanwhile
+        return [pop() for _ in range(len(self._queue))]
+
     def shutdown(self) -> None:
         if self._is_shutdown:
             return
