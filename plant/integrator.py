@@ -8,9 +8,10 @@ from dataclasses import dataclass
 from plant.dynamics import f
 from plant.params import ScooterParams
 
-# Largest RK4 sub-step. The fastest closed-loop pitch pole is about 30 rad/s, so h*|lambda| <= 0.03
-# and RK4's local error (~(h*lambda)^5/120) is far below sensor noise.
-MAX_SUBSTEP_S = 1e-3
+# Largest RK4 sub-step: one step per period at the default 500 Hz. The fastest closed-loop pitch
+# pole is about 30 rad/s, so h*|lambda| <= 0.06 and RK4's local error (~(h*lambda)^5/120, 7e-9
+# relative) is far below sensor noise; the torques are held per period anyway.
+MAX_SUBSTEP_S = 2e-3
 
 
 def rk4_step(fun, t: float, x, u, params, h: float) -> tuple[float, ...]:
