@@ -2,7 +2,9 @@
 
     python -m bench.lockstep_rtf [--scenario paper_fig12] [--rate 500] [--repeats 3]
 
-Real-time factor = simulated seconds (calibration hold included) per wall second. The profile
+Real-time factor = simulated seconds (calibration hold included) per wall second; the first run
+also pays filterpy's import of scipy.stats (about 0.7 s here), which is why it is the slowest and
+why the median is quoted. The profile
 attributes cProfile's own time per function to areas of the data path. A reference loop is
 timed too, so figures from machines of different speed can be compared.
 
