@@ -13,9 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import random
-import selectors
 import statistics
 import struct
 import subprocess
@@ -28,6 +26,7 @@ import can
 
 from hil.busload import frame_bits
 from hil.transport.spec import fresh_group, open_bus, parse_spec
+from tests.processes import wait_listening  # the same wait the dump tests use
 
 REPO = Path(__file__).resolve().parent.parent
 QUIET_S = 1.0  # dump --timeout: the bus is quiet once the sender is done
@@ -52,19 +51,6 @@ def send(bus_text: str, rate: float, seconds: float) -> dict:
                     time.sleep(ahead)
         elapsed = time.perf_counter() - t0
     return {"sent": i, "elapsed": elapsed}
-
-
-def wait_listening(proc: subprocess.Popen, timeout: float = 15.0) -> None:
-    sel = selectors.DefaultSelector()
-    sel.register(proc.stderr, selectors.EVENT_READ)
-    seen = b""
-    deadline = time.monotonic() + timeout
-    while b"listening on" not in seen:
-        if time.monotonic() > deadline or proc.poll() is not None:
-            raise RuntimeError(f"dump did not start: {seen.decode(errors='replace')}")
-        if sel.select(0.1):
-            seen += os.read(proc.stderr.fileno(), 4096)
-    sel.close()
 
 
 def one_run(rate: float, seconds: float, workdir: Path) -> dict:

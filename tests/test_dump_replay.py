@@ -28,6 +28,7 @@ from hil.errors import EscooterError, LogReadError
 from hil.lockstep import run_lockstep
 from hil.replay import read_log, replay_into_board
 from hil.transport.spec import BusSpec, fresh_group, open_bus, parse_spec, socketcan_state
+from tests.processes import wait_listening
 
 REPO = Path(__file__).resolve().parent.parent
 TORQUE_IDS = (0x100, 0x101)  # MASTER_TORQUE_CMD_L/R
@@ -266,25 +267,6 @@ def spawn():
             for pipe in (p.stdout, p.stderr):
                 if pipe is not None:
                     pipe.close()
-
-
-def wait_listening(proc: subprocess.Popen, timeout: float = 15.0) -> str:
-    """Read dump's stderr until it says it listens (the bus is open); never a bare sleep."""
-    sel = selectors.DefaultSelector()
-    sel.register(proc.stderr, selectors.EVENT_READ)
-    seen = b""
-    deadline = time.monotonic() + timeout
-    while b"listening on" not in seen:
-        left = deadline - time.monotonic()
-        if left <= 0 or proc.poll() is not None:
-            raise AssertionError(f"dump did not start listening: {seen.decode(errors='replace')!r}")
-        if sel.select(left):
-            chunk = os.read(proc.stderr.fileno(), 4096)
-            if not chunk:
-                continue
-            seen += chunk
-    sel.close()
-    return seen.decode()
 
 
 def read_lines(proc: subprocess.Popen, n: int, timeout: float = 10.0) -> list[str]:
