@@ -4,9 +4,9 @@
 
 Real-time factor = simulated seconds (calibration hold included) per wall second; the first run
 also pays filterpy's import of scipy.stats (about 0.7 s here), which is why it is the slowest and
-why the median is quoted. The profile
-attributes cProfile's own time per function to areas of the data path. A reference loop is
-timed too, so figures from machines of different speed can be compared.
+why the median is quoted. The profile attributes cProfile's own time per function to areas of
+the data path. A reference loop is timed too, so figures from machines of different speed can be
+compared.
 
 The "library floor" is what the calls every frame must make cost on their own: cantools encode
 (strict=False) and decode, python-can's candump Logger, filterpy's predict + update, each timed
@@ -87,7 +87,7 @@ def library_floor(db, stats: pstats.Stats, frames_by_message: dict[str, int], pe
         ("cantools Message.decode", _calls(stats, "cantools", "decode") / periods, dec_us),
         ("python-can candump Logger", _calls(stats, "/can/io/canutils", "on_message_received")
          / periods, _per_call_us(lambda: writer.on_message_received(frame))),
-        ("filterpy predict + update", _calls(stats, "/filterpy/", "update") / periods,
+        ("PitchKalman.step (filterpy)", _calls(stats, "/filterpy/", "update") / periods,
          _per_call_us(lambda: kalman.step(0.002, 0.01, 0.02))),
     ]
 
