@@ -34,7 +34,7 @@ from hil.outputs import (STATES_CSV, BusRecorder, push_recovery, read_states, sc
 from hil.scenario import Scenario
 from hil.transport.spec import BusSpec, open_bus
 
-PROTOCOL_PREFIX = "@escooter"
+PROTOCOL_PREFIX = "@escooter"  # marks the lines of the node <-> orchestrator protocol on stdout
 START_DELAY_S = 0.3  # between sending the start time and the first period
 STOP_GRACE_S = float(os.environ.get("ESCOOTER_STOP_GRACE_S", "20"))
 LOG_TAIL_LINES = 8

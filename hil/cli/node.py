@@ -25,13 +25,13 @@ from hil.boards import BOARD_NAMES, build_board
 from hil.cli.common import add_dbc_argument, load_dbc
 from hil.cli.run import add_scenario_arguments, load_scenario
 from hil.errors import EscooterError
+from hil.orchestrator import PROTOCOL_PREFIX
 from hil.outputs import STATES_CSV, StatesWriter
 from hil.realtime import NodeRunner
 from hil.transport.spec import add_bus_arguments, open_bus, spec_from_args
 
 NAME = "node"
 HELP = "run one board as a real-time process on a CAN bus"
-PROTOCOL_PREFIX = "@escooter"
 STATUS_INTERVAL_S = 1.0
 
 
