@@ -22,7 +22,6 @@ WINDOW_S = 1.0
 
 class BusMonitor(can.Listener):
     def __init__(self, db, bitrate: int = 1_000_000, clock=time.monotonic):
-        self._db = db
         self._names = {m.frame_id: m.name for m in db.messages}
         self._hmi = db.get_message_by_name("MASTER_HMI")
         self._plant_hb = db.get_message_by_name("PLANT_HEARTBEAT")
