@@ -42,7 +42,7 @@ class FaultCode(IntEnum):
     MOTOR_TIMEOUT = 2
     MOTOR_FAULT = 3
     TILT_LIMIT = 4
-    BAD_FRAMES = 5
+    BAD_FRAMES = 5  # unused: rejected frames do not kick the watchdogs, which then fault
     CALIBRATION_MOVED = 6
 
 

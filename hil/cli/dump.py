@@ -76,7 +76,11 @@ def format_frame(msg: can.Message, iface: str) -> str:
 
 
 def format_log_frame(msg: can.Message, iface: str) -> str:
-    """candump -L's line, e.g. ``(1734567890.123456) vcan0 123#DEADBEEF``."""
+    """candump -L's line, e.g. ``(1734567890.123456) vcan0 123#DEADBEEF``.
+
+    Not python-can's CanutilsLogWriter (which bus.log uses): that one writes a variant with an
+    R/T direction suffix, unpadded seconds and no remote-frame DLC; dump prints candump's own.
+    """
     usec = round(msg.timestamp * 1_000_000)
     sec, usec = divmod(usec, 1_000_000)
     ident = _id_text(msg)
