@@ -140,7 +140,7 @@ def summarise(rows: list[tuple], **extra) -> dict:
 def scenario_fields(scenario) -> dict:
     """What every summary says about the scenario it ran (and the paper's figures for it)."""
     out = {"seed": scenario.seed,
-           "scenario": scenario.name + (f" [{scenario.label}]" if scenario.label else ""),
+           "scenario": scenario.title,
            "control_rate_hz": scenario.control_rate_hz}
     if scenario.paper:
         out["paper"] = scenario.paper

@@ -166,6 +166,11 @@ class Scenario:
         return self.get("", "name") or (self.path.stem if self.path else "default")
 
     @property
+    def title(self) -> str:
+        """The name, with the sweep combination of a variant: ``paper_fig11 [zeta=0.5]``."""
+        return self.name + (f" [{self.label}]" if self.label else "")
+
+    @property
     def duration_s(self) -> float:
         return float(self.get("", "duration_s"))
 

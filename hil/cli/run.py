@@ -84,7 +84,7 @@ def main(args: argparse.Namespace) -> int:
         record = None
         if args.record is not None:
             record = args.record if args.record.is_absolute() or len(variants) == 1 else vdir / args.record.name
-        label = f"{sc.name}{' [' + v.label + ']' if v.label else ''}"
+        label = v.title
         if args.lockstep:
             from hil.lockstep import run_lockstep
 
