@@ -2,9 +2,9 @@
 
     python -m bench.lockstep_rtf [--scenario paper_fig12] [--rate 500] [--repeats 3]
 
-Real-time factor = simulated seconds (calibration hold included) per wall second; the first run
-also pays filterpy's import of scipy.stats (about 0.7 s here), which is why it is the slowest and
-why the median is quoted. The profile attributes cProfile's own time per function to areas of
+Real-time factor = simulated seconds (calibration hold included) per wall second of the
+simulation loop (the summary's ``realtime_factor``; building the boards is start-up and not
+counted), median of the runs. The profile attributes cProfile's own time per function to areas of
 the data path. A reference loop is timed too, so figures from machines of different speed can be
 compared.
 
@@ -21,7 +21,6 @@ import cProfile
 import pstats
 import statistics
 import tempfile
-import time
 import timeit
 from io import StringIO
 from pathlib import Path
@@ -104,9 +103,8 @@ def main(argv=None) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         rtfs = []
         for i in range(args.repeats):
-            t0 = time.perf_counter()
             s = run_lockstep(sc, Path(tmp) / f"r{i}", db)
-            rtfs.append(s["total_sim_time_s"] / (time.perf_counter() - t0))
+            rtfs.append(s["total_sim_time_s"] / s["wall_time_s"])
         prof = cProfile.Profile()
         prof.enable()
         run_lockstep(sc, Path(tmp) / "prof", db)

@@ -39,7 +39,6 @@ def run_lockstep(scenario: Scenario, out_dir: Path, db, record: Path | None = No
     recorder = RunRecorder(out_dir, db, record)
     channel = f"lockstep-{next(_channel_ids)}"
     buses: dict[str, can.BusABC] = {}
-    wall0 = time.perf_counter()
     try:
         boards = build_all(scenario, db, recorder.on_state, display or LogDisplay(hmi_log))
         plant = boards["plant"]
@@ -54,6 +53,9 @@ def run_lockstep(scenario: Scenario, out_dir: Path, db, record: Path | None = No
         heapq.heapify(queue)
         release_deadline = scenario.master_config().calibration_s + RELEASE_TIMEOUT_S
         now = 0.0
+        # Wall time of the simulation itself: building the boards (filterpy's import of
+        # scipy.stats alone is ~0.7 s, once per process) is start-up, not simulation speed.
+        wall0 = time.perf_counter()
         while True:
             now, rank, k, name = heapq.heappop(queue)
             board, bus = boards[name], buses[name]
