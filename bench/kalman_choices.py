@@ -13,7 +13,7 @@ import math
 
 from firmware.app.kalman import FIRMWARE_TUNING, PAPER_TUNING
 from firmware.config import MasterConfig
-from firmware.hal.motor_drive import BldcParams
+from plant.drivetrain import HubMotorParams
 from hil.direct import DirectSetup, run_direct
 from hil.metrics import rms, settle_time
 from plant.sensors import SensorConfig
@@ -36,7 +36,7 @@ def main(argv=None) -> None:
 
     def run(cfg, theta0_deg, duration):
         return run_direct(DirectSetup(theta0=math.radians(theta0_deg), duration_s=duration,
-                                      sensors=SensorConfig(), motor=BldcParams(), master=cfg,
+                                      sensors=SensorConfig(), motor=HubMotorParams(), master=cfg,
                                       seed=args.seed))
 
     print(f"{'firmware':<72}{'rest RMS':>10}{'-3 deg':>10}{'2.3 deg':>10}")

@@ -1,4 +1,11 @@
-"""The CAN matrix of the scooter (``escooter.dbc``), the single source of truth for the bus."""
+"""The CAN matrix of the scooter (``escooter.dbc``), the single source of truth for the bus.
+
+Besides loading it, this module reads the DBC attributes the emulator needs, so that none of
+them is copied into code: the bitrate (``Baudrate``), each message's cycle time
+(``GenMsgCycleTime``, or the control period for ``SilControlLoop`` messages), its receive
+timeout (``SilTimeoutCycles`` cycle times) and its role (``SilRole``: the scooter's own CAN, or
+bench I/O standing for wiring between a board's pins and the physical world).
+"""
 
 from __future__ import annotations
 
@@ -6,7 +13,9 @@ from functools import lru_cache
 from pathlib import Path
 
 DBC_PATH = Path(__file__).with_name("escooter.dbc")
-BITRATE = 1_000_000
+ROLE_VEHICLE = "vehicle"
+ROLE_IO = "io"
+DEFAULT_BITRATE = 1_000_000  # classic CAN's highest, when a DBC does not say
 
 
 def load(path: str | Path | None = None, strict: bool = True):
@@ -20,3 +29,55 @@ def load(path: str | Path | None = None, strict: bool = True):
 def default_database():
     """The shipped DBC, loaded once per process."""
     return load()
+
+
+def message_attribute(msg, name: str):
+    """A message attribute's value, the DBC's default when the message does not set it, or
+    None when the DBC does not define it. ENUM values come back as their names."""
+    specifics = msg.dbc
+    if specifics is None:
+        return None
+    attr = specifics.attributes.get(name)
+    if attr is not None:
+        definition, value = attr.definition, attr.value
+        if definition.type_name == "ENUM" and isinstance(value, int):
+            return definition.choices[value]
+        return value
+    definition = specifics.attribute_definitions.get(name)
+    return None if definition is None else definition.default_value
+
+
+def bitrate(db) -> int:
+    """The bus bitrate the DBC declares (``Baudrate``)."""
+    attr = db.dbc.attributes.get("Baudrate") if db.dbc is not None else None
+    return int(attr.value) if attr is not None else DEFAULT_BITRATE
+
+
+def is_control_loop(msg) -> bool:
+    """Frames sent once per control period (``SilControlLoop`` = 1)."""
+    return bool(message_attribute(msg, "SilControlLoop"))
+
+
+def role(msg) -> str:
+    """``vehicle`` (the scooter's own CAN) or ``io`` (bench wiring carried on the bus)."""
+    return message_attribute(msg, "SilRole") or ROLE_VEHICLE
+
+
+def is_io(msg) -> bool:
+    return role(msg) == ROLE_IO
+
+
+def cycle_s(msg, control_rate_hz: float | None = None) -> float | None:
+    """The message's period: the control period for control-loop frames (when the rate is
+    given), else GenMsgCycleTime; None for a message without one."""
+    if control_rate_hz is not None and is_control_loop(msg):
+        return 1.0 / control_rate_hz
+    return msg.cycle_time / 1000.0 if msg.cycle_time else None
+
+
+def timeout_s(msg, control_rate_hz: float | None = None) -> float | None:
+    """How long a receiver waits for this message before declaring it missing:
+    ``SilTimeoutCycles`` cycle times; None when the message is not supervised."""
+    cycles = message_attribute(msg, "SilTimeoutCycles") or 0
+    cycle = cycle_s(msg, control_rate_hz)
+    return cycles * cycle if cycles and cycle else None

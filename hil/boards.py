@@ -7,6 +7,7 @@ the code that runs is the same in both modes.
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import TextIO
 
 from firmware.boards.base import Board
 from firmware.boards.hmi import HmiBoard
@@ -22,21 +23,19 @@ BOARD_NAMES = {"plant": "PLANT", "master": "MASTER", "motor-left": "MOTOR_L",
 
 
 def build_board(name: str, scenario: Scenario, db, on_state: Callable[[tuple], None] | None = None,
-                display: Display | None = None) -> Board:
+                display: Display | None = None, log: TextIO | None = None) -> Board:
+    """One board; ``log`` is its debug port (state transitions with cause and evidence)."""
     master_cfg = scenario.master_config()
     period = master_cfg.period_s
     if name == "plant":
         return PlantBoard(db, period, scenario.scooter_params(), (scenario.theta0, 0, 0, 0, 0, 0),
                           scenario.sensor_config(), scenario.seed, scenario.handlebar_profile(),
-                          scenario.duration_s, on_state)
+                          scenario.duration_s, on_state, motor=scenario.hub_motor_params(), log=log)
     if name == "master":
-        return MasterBoard(db, master_cfg)
+        return MasterBoard(db, master_cfg, log=log)
     if name in ("motor-left", "motor-right"):
-        return MotorBoard(db, "L" if name == "motor-left" else "R", period, scenario.bldc_params())
+        return MotorBoard(db, "L" if name == "motor-left" else "R", period,
+                          scenario.motor_control_config(), log=log)
     if name == "hmi":
-        return HmiBoard(db, display=display)
+        return HmiBoard(db, display=display, log=log)
     raise ValueError(f"unknown board {name!r}; boards: {', '.join(BOARD_NAMES)}")
-
-
-def build_all(scenario: Scenario, db, on_state=None, display=None) -> dict[str, Board]:
-    return {name: build_board(name, scenario, db, on_state, display) for name in BOARD_NAMES}

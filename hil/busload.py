@@ -11,25 +11,15 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import can_dbc
+from can_dbc import cycle_s
+
 
 def frame_bits(dlc: int, worst_case_stuffing: bool = True) -> int:
     bits = 8 * dlc + 47
     if worst_case_stuffing:
         bits += (34 + 8 * dlc - 1) // 4
     return bits
-
-
-def is_control_loop(msg) -> bool:
-    """Frames sent once per control period (DBC attribute SilControlLoop = 1)."""
-    attr = msg.dbc.attributes.get("SilControlLoop") if msg.dbc else None
-    return bool(attr and attr.value)
-
-
-def cycle_s(msg, control_rate_hz: float | None = None) -> float | None:
-    """The message's period: GenMsgCycleTime, or the control period for control-loop frames."""
-    if control_rate_hz is not None and is_control_loop(msg):
-        return 1.0 / control_rate_hz
-    return msg.cycle_time / 1000.0 if msg.cycle_time else None
 
 
 @dataclass(frozen=True)
@@ -47,9 +37,13 @@ class MessageLoad:
         return self.frames_per_s * self.bits
 
 
-def bus_load(db, control_rate_hz: float | None = None, bitrate: int = 1_000_000,
-             worst_case_stuffing: bool = True) -> tuple[list[MessageLoad], float]:
-    """(per-message loads, total load as a fraction of the bitrate)."""
+def bus_load(db, control_rate_hz: float | None = None, bitrate: int | None = None,
+             worst_case_stuffing: bool = True) -> tuple[list[MessageLoad], float, float]:
+    """(per-message loads, load of the vehicle frames, load of all frames), the loads as
+    fractions of the bitrate (default: the DBC's). The vehicle frames are what the real
+    scooter's bus carries; the bench I/O frames exist only in the emulator."""
+    bitrate = bitrate or can_dbc.bitrate(db)
     rows = [MessageLoad(m, cycle_s(m, control_rate_hz), frame_bits(m.length, worst_case_stuffing))
             for m in sorted(db.messages, key=lambda m: m.frame_id)]
-    return rows, sum(r.bits_per_s for r in rows) / bitrate
+    vehicle = sum(r.bits_per_s for r in rows if not can_dbc.is_io(r.msg))
+    return rows, vehicle / bitrate, sum(r.bits_per_s for r in rows) / bitrate

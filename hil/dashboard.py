@@ -15,17 +15,18 @@ from typing import TextIO
 
 import can
 
+import can_dbc
 from hil.busload import frame_bits
 
 WINDOW_S = 1.0
 
 
 class BusMonitor(can.Listener):
-    def __init__(self, db, bitrate: int = 1_000_000, clock=time.monotonic):
+    def __init__(self, db, bitrate: int | None = None, clock=time.monotonic):
         self._names = {m.frame_id: m.name for m in db.messages}
         self._hmi = db.get_message_by_name("MASTER_HMI")
         self._plant_hb = db.get_message_by_name("PLANT_HEARTBEAT")
-        self.bitrate = bitrate
+        self.bitrate = bitrate or can_dbc.bitrate(db)
         self.clock = clock
         self._recent: collections.deque = collections.deque()  # (time, id, bits)
         self._lock = threading.Lock()
@@ -70,7 +71,7 @@ class Dashboard:
         self._height = 0
         self._next_line = 0.0
 
-    def lines(self, elapsed: float, misses: dict[str, int]) -> list[str]:
+    def lines(self, elapsed: float, misses: dict[str, int], overruns: dict[str, int] | None = None) -> list[str]:
         m = self.monitor
         fps, load, per = m.rates()
         hmi = m.hmi
@@ -81,14 +82,18 @@ class Dashboard:
         head = (f"t {elapsed:6.1f} s  plant {m.plant_state:<8} speed {speed:5.1f} km/h  "
                 f"pitch {pitch:+6.2f} deg  state {state:<9}  bus {fps:5.0f} frames/s "
                 f"{100 * load:4.1f} % of {m.bitrate / 1e6:g} Mbit/s")
-        out = [head, f"deadline misses: {miss}"]
+        line = f"deadline misses: {miss}"
+        if overruns and any(overruns.values()):
+            line += "   HOST OVERRUNS: " + " ".join(f"{k}={v}" for k, v in overruns.items() if v)
+        out = [head, line]
         if self.tty:
             items = [f"{k} {v:.0f}/s" for k, v in per.items()]
             out += ["  " + "  ".join(items[i:i + 4]) for i in range(0, len(items), 4)]
         return out
 
-    def show(self, elapsed: float, misses: dict[str, int], final: bool = False) -> None:
-        lines = self.lines(elapsed, misses)
+    def show(self, elapsed: float, misses: dict[str, int], final: bool = False,
+             overruns: dict[str, int] | None = None) -> None:
+        lines = self.lines(elapsed, misses, overruns)
         if self.tty:
             if self._height:
                 self.stream.write(f"\x1b[{self._height}F")

@@ -2,7 +2,8 @@
 
 This is the algorithm testbench of the physics issue: ideal sensors (the controller reads the
 true state) or the full ADC path (sensors -> counts -> calibration -> Kalman), one control period
-per step, zero transport delay. The boards and the bus (``hil.lockstep``) add CAN on top.
+per step, zero transport delay; torques applied as commanded, or through the motor slaves'
+control law and the plant's hub motors. The boards and the bus (``hil.lockstep``) add CAN on top.
 """
 
 from __future__ import annotations
@@ -12,9 +13,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from firmware.app.master_control import MasterControl
+from firmware.app.motor_control import MotorControl, MotorControlConfig
 from firmware.config import MasterConfig
 from firmware.hal import calibration as cal
-from firmware.hal.motor_drive import BldcDrive, BldcParams
+from plant.drivetrain import SIDES, Drivetrain, HubMotorParams
 from plant.dynamics import wheel_speeds
 from plant.integrator import Plant
 from plant.params import ScooterParams
@@ -42,7 +44,8 @@ class DirectSetup:
     params: ScooterParams = field(default_factory=ScooterParams)
     master: MasterConfig = field(default_factory=MasterConfig)
     sensors: SensorConfig | None = None  # None: ideal sensors, the controller reads the truth
-    motor: BldcParams | None = None  # None: torques applied as commanded
+    motor: HubMotorParams | None = None  # None: torques applied as commanded
+    motor_control: MotorControlConfig = field(default_factory=MotorControlConfig)
     theta0: float = 0.0
     duration_s: float = 2.0
     seed: int = 0
@@ -56,7 +59,8 @@ def run_direct(setup: DirectSetup) -> Trace:
     control = MasterControl(cfg)  # the master's algorithms, as the master board runs them
     controller = control.controller
     suite = SensorSuite(setup.sensors, setup.seed, setup.params.gravity) if setup.sensors else None
-    motors = (BldcDrive(setup.motor), BldcDrive(setup.motor)) if setup.motor else None
+    drivetrain = Drivetrain(setup.motor) if setup.motor else None
+    slaves = {side: MotorControl(setup.motor_control) for side in SIDES}
     u = (0.0, 0.0)
 
     def adc_sample() -> cal.ImuSample:
@@ -86,16 +90,21 @@ def run_direct(setup: DirectSetup) -> Trace:
     rows = np.zeros((n, len(TRACE_COLUMNS)))
     for k in range(n):
         cmd, th = command()
-        if motors is None:
+        if drivetrain is None:
             u = (cmd.c_left, cmd.c_right)
-        else:
-            w_l, w_r = wheel_speeds(plant.x, setup.params)
-            u = (motors[0].step(dt, cmd.c_left, w_l), motors[1].step(dt, cmd.c_right, w_r))
+        else:  # the slaves' setpoints act at once; the recorded torque is the motors' at t
+            u = drivetrain.torques
+            for side, c, w in zip(SIDES, (cmd.c_left, cmd.c_right), wheel_speeds(plant.x, setup.params)):
+                out = slaves[side].step(dt, c, True, False, False, w, drivetrain.motors[side].temperature_c)
+                drivetrain.command(side, drivetrain.t, out.setpoint_a, out.gate_on)
         rows[k, 0] = plant.t
         rows[k, 1:7] = plant.x
         rows[k, 7:9] = u
         rows[k, 9:] = (th, controller.pitch.g1_hat, controller.pitch.tau_hat)
-        plant.advance(u, dt)
+        if drivetrain is None:
+            plant.advance(u, dt)
+        else:
+            drivetrain.advance(plant, drivetrain.t + dt)
         if plant.fall.fell:
             rows = rows[: k + 1]
             break

@@ -26,3 +26,8 @@ class LogReadError(EscooterError, OSError):
 
 class RunError(EscooterError, RuntimeError):
     """A run that could not complete (a board died, the master never balanced...)."""
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised where the main thread is, so a run stops as on Ctrl-C: nodes reaped,
+    what was recorded kept, summary.json written (``hil.cli.main`` installs the handler)."""

@@ -6,8 +6,10 @@
 4. Send every node the same start time on the shared monotonic clock.
 5. Supervise: a node that dies is reported with its name, exit status and last log lines and the
    run stops, unless the scenario killed it on purpose ([[kill]]); the plant says when it is done.
-6. Stop all nodes (SIGTERM: they shut down cleanly), reap them, write summary.json. Ctrl-C at
-   any point keeps what was recorded. Nodes also stop by themselves if this process dies.
+6. Stop all nodes (SIGTERM: they shut down cleanly), reap them, write summary.json with the
+   verdict (``hil.verdict``): a node that reports a scheduling gap longer than its frames'
+   tightest timeout allows makes it "host overrun", whatever the scooter did. Ctrl-C or SIGTERM
+   at any point keeps what was recorded. Nodes also stop by themselves if this process dies.
 """
 
 from __future__ import annotations
@@ -27,12 +29,14 @@ import can
 
 from hil.boards import BOARD_NAMES
 from hil.dashboard import BusMonitor, Dashboard
-from hil.errors import RunError
+from hil.errors import RunError, Terminated
 from hil.lockstep import RELEASE_TIMEOUT_S
-from hil.outputs import (STATES_CSV, BusRecorder, push_recovery, read_states, scenario_fields,
-                         summarise, write_summary)
+from hil.outputs import (STATES_CSV, BusRecorder, logs_dir, push_recovery, read_states,
+                         scenario_fields, summarise, write_summary)
 from hil.scenario import Scenario
+from hil.transport.edge import EdgeBus
 from hil.transport.spec import BusSpec, open_bus
+from hil.verdict import decide
 
 PROTOCOL_PREFIX = "@escooter"  # marks the lines of the node <-> orchestrator protocol on stdout
 START_DELAY_S = 0.3  # between sending the start time and the first period
@@ -46,6 +50,7 @@ class Child:
     proc: subprocess.Popen
     log_path: Path
     ready: bool = False
+    report_ready: dict = field(default_factory=dict)  # what the node said when ready
     report: dict = field(default_factory=dict)
     killed_on_purpose: bool = False
 
@@ -71,6 +76,7 @@ class BatchingNotifier:
         self._thread.start()
 
     def _drain(self) -> None:
+        # The bus is an EdgeBus: a datagram that is no CAN frame is counted there, not raised.
         while (msg := self.bus.recv(0)) is not None:
             for listener in self.listeners:
                 listener.on_message_received(msg)
@@ -122,8 +128,11 @@ class Orchestrator:
 
     # -- life cycle ---------------------------------------------------------------------------
     def run(self) -> dict:
+        """Runs the scenario; returns the summary (a run that could not complete, because a
+        board died or the master never balanced, has the verdict "stopped" and the reason in
+        ``stopped_because``). Ctrl-C / SIGTERM write the summary and propagate."""
         self.out.mkdir(parents=True, exist_ok=True)
-        (self.out / "logs").mkdir(exist_ok=True)
+        logs_dir(self.out)
         bus = notifier = recorder = None
         stopped_because = "not started"
         epoch = wall_start = None
@@ -131,7 +140,8 @@ class Orchestrator:
         try:
             self._spawn()
             self._wait_ready()
-            bus = open_bus(self.spec)
+            self._say_scheduling()
+            bus = EdgeBus(open_bus(self.spec))
             recorder = BusRecorder(self.out, self.db, self.record)
             monitor = BusMonitor(self.db)
             notifier = BatchingNotifier(bus, [recorder, monitor])
@@ -144,26 +154,32 @@ class Orchestrator:
                 child.proc.stdin.flush()
             stopped_because = self._supervise(epoch, monitor)
             stop_time = time.monotonic()
-        except KeyboardInterrupt:
-            stopped_because = "interrupted (Ctrl-C)"
+        except KeyboardInterrupt as exc:
+            stopped_because = ("terminated (SIGTERM)" if isinstance(exc, Terminated)
+                               else "interrupted (Ctrl-C)")
             stop_time = time.monotonic()
             raise
         except RunError as exc:
-            stopped_because = str(exc).splitlines()[0]
+            stopped_because = str(exc)
             stop_time = time.monotonic()
-            raise
         finally:
             self._stop_all()
             if notifier is not None:
                 notifier.stop()
             if recorder is not None:
                 recorder.stop()
+            summary = self._summary(recorder, bus, epoch, wall_start, stop_time, stopped_because)
             if bus is not None:
                 bus.shutdown()
-            summary = self._summary(recorder, epoch, wall_start, stop_time, stopped_because)
             write_summary(self.out, summary)
             self.summary = summary
         return summary
+
+    def _say_scheduling(self) -> None:
+        notes = {c.report_ready.get("scheduling_note") for c in self.children.values()} - {None}
+        for note in sorted(notes):
+            self._say(f"boards run under the normal scheduler: {note}; a busy host may then "
+                      "stall them (a host overrun, named in the verdict)")
 
     def _say(self, text: str) -> None:
         print(text, file=self.stream, flush=True)
@@ -184,6 +200,7 @@ class Orchestrator:
         child = self.children[name]
         if kind == "ready":
             child.ready = True
+            child.report_ready = payload
         elif kind == "status":
             self.status[name] = payload
         elif kind == "exit":
@@ -250,11 +267,14 @@ class Orchestrator:
                 raise RunError("the plant did not finish its scenario in time; "
                                f"see {self.out / 'logs' / 'plant.log'}")
             if now >= next_draw:
-                dashboard.show(max(0.0, now - epoch), self._misses())
+                dashboard.show(max(0.0, now - epoch), self._misses(), overruns=self._overruns())
                 next_draw = now + 0.2
 
     def _misses(self) -> dict[str, int]:
         return {n: int(s.get("deadline_misses", 0)) for n, s in sorted(self.status.items())}
+
+    def _overruns(self) -> dict[str, int]:
+        return {n: int(s.get("host_overruns", 0)) for n, s in sorted(self.status.items())}
 
     def _stop_all(self) -> None:
         for child in self.children.values():
@@ -285,34 +305,54 @@ class Orchestrator:
                     child.report = json.loads(path.read_text())
 
     # -- results ------------------------------------------------------------------------------
-    def _summary(self, recorder, epoch, wall_start, stop_time, stopped_because) -> dict:
+    def _summary(self, recorder, bus, epoch, wall_start, stop_time, stopped_because) -> dict:
         states = self.out / STATES_CSV
         rows = read_states(states) if states.exists() else []
         window = (stop_time - epoch) if (epoch is not None and stop_time is not None) else None
         sim_time = rows[-1][0] if rows else 0.0
-        fell = bool(self.finished.get("fell")) if self.finished else False
         reports = {n: c.report for n, c in self.children.items()}
+        plant, master = reports.get("plant", {}), reports.get("master", {})
+        fell = bool(self.finished.get("fell")) if self.finished else bool(plant.get("fell"))
+        completed = stopped_because in ("scenario complete", "fell")
+        overruns = host_overruns(reports, plant.get("release_time_s"), self.sc.duration_s)
+        receive = {n: r.get("receive_errors") for n, r in reports.items()}
+        if bus is not None:  # what the recorder's own handle could not decode
+            receive["recorder"] = {"undecodable": bus.errors["undecodable"]}
+        sent: dict[str, int] = {}
+        for r in reports.values():
+            for name, n in (r.get("sent") or {}).items():
+                sent[name] = sent.get(name, 0) + n
         summary = summarise(
             rows,
+            verdict=decide(completed, fell, overruns),
             fell=fell,
-            completed=stopped_because in ("scenario complete", "fell"),
+            completed=completed,
             stopped_because=stopped_because,
+            fall_time_s=plant.get("fall_time_s"),
+            host_overruns=overruns,
             sim_time_s=round(sim_time, 6),
             wall_time_s=round(window, 3) if window else None,
             # simulated time the plant advanced (periods it ran) per wall second: 1.0 unless the
             # plant process skipped periods
-            realtime_factor=round(reports.get("plant", {}).get("periods", 0) * self.sc.master_config().period_s
+            realtime_factor=round(plant.get("periods", 0) * self.sc.master_config().period_s
                                   / window, 3) if window else None,
+            master_state=master.get("state"),
+            master_fault=master.get("fault"),
+            scheduling={n: c.report_ready.get("scheduling") for n, c in self.children.items()},
             deadline_misses={n: r.get("deadline_misses") for n, r in reports.items()},
             lateness_ms={n: {k: r.get(f"lateness_{k}_ms") for k in ("p50", "p99", "max")}
                          for n, r in reports.items()},
+            longest_gap_ms={n: r.get("longest_gap_ms") for n, r in reports.items()},
             periods={n: r.get("periods") for n, r in reports.items()},
             rejected_frames={n: r.get("rejected_frames") for n, r in reports.items()},
             lost_frames={n: r.get("lost_frames") for n, r in reports.items()},
+            receive_errors=receive,
+            tx_errors={n: r.get("tx_errors") for n, r in reports.items()},
             exit_status={n: c.proc.returncode for n, c in self.children.items()},
             injected_faults=self.injected,
             push_recovery_s=push_recovery(rows, self.sc.pushes),
             frames_by_message=recorder.frame_counts if recorder else {},
+            frames_sent_by_message=sent,
             frame_window_s=round(window, 3) if window else None,
             recording_started_unix=wall_start,
             mode="realtime",
@@ -320,3 +360,20 @@ class Orchestrator:
             **scenario_fields(self.sc),
         )
         return summary
+
+
+def host_overruns(reports: dict[str, dict], release_time_s: float | None,
+                  duration_s: float) -> list[dict]:
+    """Every scheduling gap the nodes reported as longer than their timeouts allow, the
+    longest first, with its time after release (t_s) where the plant said when that was.
+    Gaps that began after the scenario's end (nodes shutting down) judge nothing."""
+    out = []
+    for name, r in reports.items():
+        limit = r.get("timeout_limit") or {}
+        for o in r.get("overruns") or ():
+            t = round(o["at_s"] - release_time_s, 4) if release_time_s is not None else None
+            if t is not None and t >= duration_s:
+                continue
+            out.append({"board": name, "gap_ms": o["gap_ms"], "at_s": o["at_s"], "t_s": t,
+                        "message": limit.get("message"), "timeout_ms": limit.get("timeout_ms")})
+    return sorted(out, key=lambda o: -o["gap_ms"])

@@ -5,7 +5,10 @@
   .csv, .trc...).
 - ``states.csv``: plant truth and applied torques per control period, beside the master's
   estimates from MASTER_TELEMETRY (held between telemetry frames, which come every 10 ms).
-- ``summary.json``: the figures of merit (see ``summarise``); also printed as a short table.
+- ``summary.json``: the figures of merit (see ``summarise``) and the verdict (``hil.verdict``);
+  also printed as a short table.
+- ``logs/<board>.log``: each board's debug port: its state transitions with cause and evidence
+  (and the HMI's screen); in real time also what the node process says about itself.
 
 Files are flushed and closed on every exit path, so an interrupted run keeps what it recorded.
 """
@@ -27,6 +30,22 @@ from plant.board import STATE_COLUMNS
 BUS_LOG = "bus.log"
 STATES_CSV = "states.csv"
 SUMMARY_JSON = "summary.json"
+LOGS_DIR = "logs"
+
+
+def logs_dir(out_dir: Path) -> Path:
+    path = Path(out_dir) / LOGS_DIR
+    path.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+def receive_errors(stats, transport: dict | None = None) -> dict[str, int]:
+    """What a board received but could not use, by kind: datagrams that were no CAN frame and
+    IDs not in the DBC (seen by the transport edge), frames of a DBC message with the wrong
+    length, and decoded values the firmware rejects (counted by the CAN port and the board)."""
+    transport = transport or {}
+    return {"undecodable": transport.get("undecodable", 0), "unknown_id": transport.get("unknown_id", 0),
+            "wrong_dlc": stats.wrong_dlc, "bad_value": stats.bad_values}
 
 
 def new_run_dir(base: str | Path = "runs", name: str = "run") -> Path:
@@ -171,6 +190,9 @@ def format_table(summary: dict) -> str:
             return f"{v:.4g}"
         if v is None:
             return "-"
+        if isinstance(v, dict):  # per-kind counts of one board: only what happened
+            nonzero = {k: n for k, n in v.items() if n}
+            return "0" if not nonzero else "(" + " ".join(f"{k}={show(n)}" for k, n in nonzero.items()) + ")"
         return str(v)
 
     rows = []
@@ -179,8 +201,13 @@ def format_table(summary: dict) -> str:
             if key == "frames_by_message":
                 total = sum(value.values())
                 rows.append((key, f"{total} frames in {len(value)} messages"))
+            elif key == "frames_sent_by_message":
+                rows.append((key, f"{sum(value.values())} frames"))
             else:
                 rows.append((key, ", ".join(f"{k}={show(v)}" for k, v in value.items())))
+        elif isinstance(value, list) and key == "host_overruns":
+            rows.append((key, f"{len(value)}" + (f" (longest: {value[0]['board']} "
+                                                f"{value[0]['gap_ms']:.1f} ms)" if value else "")))
         else:
             rows.append((key, show(value)))
     width = max(len(k) for k, _ in rows)

@@ -5,8 +5,15 @@ The board code is the same as in lockstep; only the driver differs. Period k is 
 so boards started with one epoch keep the lockstep's time-triggered order (plant, master, motors).
 Between releases the runner sleeps; at the release it drains what the transport received
 meanwhile, hands it to ``board.tick`` and sends the returned frames, stamped with wall-clock time
-as a CAN controller would. It counts the lateness of every release and the deadline misses (a tick
-that ends after the next release, or releases skipped because the process was not scheduled).
+as a CAN controller would. Received frames carry the transport's receive time (the kernel's, on
+the wall clock); the runner moves it onto the board's clock (seconds since the epoch), as a CAN
+controller's timestamp counter runs on its board's clock: the plant applies each setpoint from
+that instant, as in lockstep.
+
+It measures the host, not the firmware: the lateness of every release, deadline misses (a tick
+that ends after the next release, or releases skipped because the process was not scheduled),
+and every scheduling gap (time between two ticks) longer than ``overrun_gap_s``: such a gap can
+trip a receive timeout somewhere, so it is a host overrun and is written to the board's log.
 """
 
 from __future__ import annotations
@@ -16,17 +23,21 @@ import errno
 import os
 import threading
 import time
+from collections import Counter
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import can
 import numpy as np
 
 from firmware.boards.base import Board
+from hil.host import Collector
 from hil.transport.edge import EdgeBus
 from hil.transport.filters import acceptance_filters
+from hil.verdict import TimeoutLimit
 
 SLEEP_SLICE_S = 0.05  # longest sleep, so a stop request is seen within this
+MAX_OVERRUNS_KEPT = 20
 
 
 @dataclass
@@ -38,7 +49,11 @@ class DeadlineStats:
     tx_errors: int = 0
     longest_stall_s: float = 0.0  # largest lateness seen, skipped periods included
     longest_stall_at_s: float = 0.0  # when (release time since the epoch)
+    longest_gap_s: float = 0.0  # largest time between two consecutive ticks
+    longest_gap_at_s: float = 0.0
     frames_received: int = 0
+    overruns: list = field(default_factory=list)  # (at_s since the epoch, gap_s), first ones
+    overrun_count: int = 0
 
     def __post_init__(self) -> None:
         self.lateness = array.array("d")
@@ -48,7 +63,8 @@ class DeadlineStats:
         alone stalled the loop by ~30 ms)."""
         return {"periods": self.periods, "deadline_misses": self.misses,
                 "skipped_periods": self.skipped,
-                "longest_stall_ms": round(self.longest_stall_s * 1e3, 3)}
+                "longest_stall_ms": round(self.longest_stall_s * 1e3, 3),
+                "host_overruns": self.overrun_count}
 
     def as_dict(self) -> dict:
         late = np.frombuffer(self.lateness, dtype=float) if len(self.lateness) else np.zeros(1)
@@ -62,30 +78,50 @@ class DeadlineStats:
             "lateness_max_ms": round(float(late.max()) * 1e3, 4),
             "longest_stall_ms": round(self.longest_stall_s * 1e3, 3),
             "longest_stall_at_s": round(self.longest_stall_at_s, 3),
+            "longest_gap_ms": round(self.longest_gap_s * 1e3, 3),
+            "longest_gap_at_s": round(self.longest_gap_at_s, 3),
+            "host_overruns": self.overrun_count,
+            "overruns": [{"at_s": round(at, 4), "gap_ms": round(gap * 1e3, 3)}
+                         for at, gap in self.overruns],
             "frames_received": self.frames_received,
             "tx_errors": self.tx_errors,
         }
 
 
 class NodeRunner:
-    """Drives one board in real time until ``stop`` is set (or ``should_stop()`` says so)."""
+    """Drives one board in real time until ``stop`` is set (or ``should_stop()`` says so).
 
-    def __init__(self, board: Board, bus: can.BusABC, epoch: float,
-                 clock: Callable[[], float] = time.monotonic, wall: Callable[[], float] = time.time):
+    ``limit`` is the tightest receive timeout on the board's frames (``hil.verdict``);
+    ``stall`` = (board time, seconds) makes the process sleep once, on purpose: a test-only
+    hook that stands for a host that did not schedule it.
+    """
+
+    def __init__(self, board: Board, bus: can.BusABC, epoch: float, limit: TimeoutLimit | None = None,
+                 clock: Callable[[], float] = time.monotonic, wall: Callable[[], float] = time.time,
+                 stall: tuple[float, float] | None = None, collector: Collector | None = None):
         self.board = board
-        self.bus = EdgeBus(bus, drop_ids=board.port.tx_ids,
-                           can_filters=acceptance_filters(board.rx_ids))
+        db = board.port.db
+        self.bus = EdgeBus(bus, drop_ids=board.port.tx_ids, can_filters=acceptance_filters(board.rx_ids),
+                           known_ids={m.frame_id for m in db.messages})
         self.epoch = epoch
         self.clock = clock
         self.wall = wall
+        # Wall-clock time of the epoch: receive timestamps minus this are on the board's clock.
+        self.wall_epoch = epoch + (wall() - clock())
+        self.limit = limit
+        self.overrun_gap_s = limit.overrun_gap_s(board.period_s) if limit else float("inf")
+        self.stall = stall
+        self.collector = collector
         self.stop = threading.Event()
         self.stats = DeadlineStats(board.period_s)
+        self.sent: Counter[int] = Counter()  # frames handed to the transport, per ID
 
     def _send(self, frames) -> None:
         for msg in frames:
             msg.timestamp = self.wall()
             try:
                 self.bus.send(msg)
+                self.sent[msg.arbitration_id] += 1
             except can.CanOperationError as exc:
                 # ENOBUFS on a full SocketCAN queue (txqueuelen): the frame is lost, as on a
                 # real controller whose mailbox is full; count it and go on.
@@ -93,12 +129,27 @@ class NodeRunner:
                     raise
                 self.stats.tx_errors += 1
 
+    def _overrun(self, at: float, gap: float) -> None:
+        stats = self.stats
+        stats.overrun_count += 1
+        if len(stats.overruns) < MAX_OVERRUNS_KEPT:
+            stats.overruns.append((at, gap))
+            lim = self.limit
+            self.board.log(at, f"host overrun: this process ran no period for {gap * 1e3:.1f} ms "
+                               f"(limit {self.overrun_gap_s * 1e3:.0f} ms: {lim.message} times out "
+                               f"after {lim.timeout_s * 1e3:.0f} ms); not the firmware's doing")
+
     def run(self, on_period: Callable[[], None] | None = None, parent_pid: int | None = None) -> None:
         board, bus, clock, stats = self.board, self.bus, self.clock, self.stats
         period, phase, epoch = board.period_s, board.phase, self.epoch
+        wall_epoch, overrun_gap = self.wall_epoch, self.overrun_gap_s
         inbox: list[can.Message] = []
         k = 0
         now = 0.0
+        last_start: float | None = None
+        stall = self.stall
+        collector = self.collector
+        first_error_logged = False
         while not self.stop.is_set():
             release = epoch + (k + phase) * period
             # Sleep to the release, then take what the transport queued meanwhile: frames are
@@ -108,10 +159,20 @@ class NodeRunner:
                 time.sleep(min(left, SLEEP_SLICE_S))
             if self.stop.is_set():
                 break
+            if stall is not None and release - epoch >= stall[0]:
+                time.sleep(stall[1])  # test hook: the host does not run us for a while
+                stall = None
             start = clock()
             late = start - release
             if late > stats.longest_stall_s:
                 stats.longest_stall_s, stats.longest_stall_at_s = late, release - epoch
+            if last_start is not None:
+                gap = start - last_start
+                if gap > stats.longest_gap_s:
+                    stats.longest_gap_s, stats.longest_gap_at_s = gap, last_start - epoch
+                if gap > overrun_gap:
+                    self._overrun(last_start - epoch, gap)
+            last_start = start
             if late >= period:  # not scheduled for whole periods: skip them, count them
                 skipped = int(late // period)
                 stats.skipped += skipped
@@ -121,13 +182,20 @@ class NodeRunner:
                 late = start - release
             stats.lateness.append(late)
             while (msg := bus.recv(0)) is not None:
+                msg.timestamp -= wall_epoch  # onto the board's clock
                 inbox.append(msg)
             now = release - epoch
+            if bus.first_error is not None and not first_error_logged:
+                board.log(now, f"receive error, dropped ({bus.first_error}); further ones are counted")
+                first_error_logged = True
             stats.frames_received += len(inbox)
             self._send(board.tick(now, inbox))
             inbox = []
-            if clock() > release + period:
+            left = release + period - clock()
+            if left < 0:
                 stats.misses += 1
+            elif collector is not None:
+                collector.in_slack(left)
             stats.periods += 1
             k += 1
             if parent_pid is not None and os.getppid() != parent_pid:
@@ -136,6 +204,10 @@ class NodeRunner:
                 on_period()
         # Leave the bus as a real board would on power-down (motors: zero torque first).
         self._send(board.shutdown(now))
+
+    def sent_by_message(self) -> dict[str, int]:
+        names = {m.frame_id: m.name for m in self.board.port.db.messages}
+        return {names.get(i, f"0x{i:03X}"): n for i, n in sorted(self.sent.items())}
 
     def close(self) -> None:
         self.bus.shutdown()

@@ -20,8 +20,9 @@ from firmware.app.backstepping import BacksteppingGains
 from firmware.app.kalman import FIRMWARE_TUNING, PAPER_TUNING, KalmanTuning
 from firmware.app.yaw_pd import YawTuning
 from firmware.config import CONTROL_RATE_RANGE_HZ, MasterConfig
-from firmware.hal.motor_drive import BldcParams
+from firmware.app.motor_control import MotorControlConfig
 from hil.errors import ScenarioError
+from plant.drivetrain import HubMotorParams
 from plant.params import Push, ScooterParams
 from plant.profiles import Profile
 from plant.sensors import ACCEL_MODELS, SensorConfig
@@ -81,9 +82,9 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "force_n": F("float", None, -2000, 2000, "N", "horizontal force, + forward"),
         "height_m": F("float", None, 0, 2.5, "m", "height above the axle (default: body CoG)"),
     },
-    "kill": {  # array of tables [[kill]]: an injected process death (real-time runs only)
+    "kill": {  # array of tables [[kill]]: a board dies (real time: SIGKILL; lockstep: stops)
         "board": F("choice", None, choices=("plant", "master", "motor-left", "motor-right", "hmi"),
-                   help="board process to kill"),
+                   help="board to kill"),
         "t_s": F("float", None, 0, 600, "s", "when, after release"),
     },
     "sensors": {
@@ -125,13 +126,13 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "track_width_m": F("float", 0.6, 0.1, 3, "m", "D"),
         "fall_angle_rad": F("float", 0.5, 0.05, 1.5, "rad", "|theta| that counts as a fall"),
     },
-    "motor": {
-        "torque_limit_nm": F("float", 50.0, 1, 200, "N m", "motor torque rating"),
-        "current_limit_a": F("float", 40.0, 1, 500, "A", "power stage current limit"),
-        "torque_constant": F("float", 1.2, 0.01, 20, "N m/A", "Kt = Ke"),
+    "motor": {  # the hub motors (plant) and what the slave firmware is built for
+        "torque_limit_nm": F("float", 50.0, 1, 200, "N m", "motor torque rating (slave's limit)"),
+        "current_limit_a": F("float", 40.0, 1, 500, "A", "power stage rating (slave's limit)"),
+        "torque_constant": F("float", 1.2, 0.01, 20, "N m/A", "Kt = Ke (motor; the slave's datasheet value)"),
         "bus_voltage_v": F("float", 36.0, 1, 200, "V", "battery voltage"),
         "phase_resistance_ohm": F("float", 0.25, 0.001, 10, "ohm", "winding resistance"),
-        "torque_tau_s": F("float", 0.002, 0, 0.1, "s", "current-loop time constant"),
+        "torque_tau_s": F("float", 0.002, 0, 0.1, "s", "power stage current-loop time constant"),
     },
     "paper": {
         "figure": F("str", None, help="the paper's figure this reproduces"),
@@ -239,12 +240,20 @@ class Scenario:
             imu_height_m=g("controller", "imu_height_m"),
             handlebar_yaw_gain=g("controller", "handlebar_yaw_gain"))
 
-    def bldc_params(self) -> BldcParams:
+    def hub_motor_params(self) -> HubMotorParams:
+        """The physical motors and power stages (plant)."""
         g = self.get
-        return BldcParams(
-            torque_limit_nm=g("motor", "torque_limit_nm"), current_limit_a=g("motor", "current_limit_a"),
+        return HubMotorParams(
             torque_constant=g("motor", "torque_constant"), bus_voltage_v=g("motor", "bus_voltage_v"),
-            phase_resistance_ohm=g("motor", "phase_resistance_ohm"), torque_tau_s=g("motor", "torque_tau_s"))
+            phase_resistance_ohm=g("motor", "phase_resistance_ohm"),
+            current_loop_tau_s=g("motor", "torque_tau_s"))
+
+    def motor_control_config(self) -> MotorControlConfig:
+        """What the motor slaves' firmware is built with: the datasheet values of its motor."""
+        g = self.get
+        return MotorControlConfig(
+            torque_constant=g("motor", "torque_constant"), torque_limit_nm=g("motor", "torque_limit_nm"),
+            current_limit_a=g("motor", "current_limit_a"), bus_voltage_v=g("motor", "bus_voltage_v"))
 
     # -- variants and overrides ---------------------------------------------------------------
     def variants(self) -> list[Scenario]:
@@ -374,7 +383,8 @@ def parse(data: dict, where: str = "<scenario>", path: Path | None = None) -> Sc
     scenario = Scenario(path, values, tuple(pushes), tuple(kills), tuple(sweep))
     for variant in scenario.variants():  # cross-field checks the dataclasses make
         try:
-            variant.scooter_params(), variant.master_config(), variant.bldc_params()
+            variant.scooter_params(), variant.master_config(), variant.hub_motor_params()
+            variant.motor_control_config()
             variant.sensor_config()
         except ValueError as exc:
             raise ScenarioError(f"{where}: {exc}") from None

@@ -1,21 +1,30 @@
 """The plant board: the physical world as one more node on the bus.
 
-Each period it integrates the scooter with the torques the motor slaves last reported applying
-(MOTOR_x_STATUS), samples the sensors into ADC counts and sends PLANT_SENSORS and the two
-PLANT_HALL frames. It holds the scooter still (a stand) until the master first commands torque
-with Enable = 1, then lets go: that instant is t = 0 of the scenario (pushes, profiles, the
-states.csv time axis). It also records the truth beside the master's telemetry, which is why it,
-not a harness, writes the states rows: in the multi-process mode it is the process that knows.
+Its inputs are the motor slaves' power-stage outputs (MOTOR_x_DRIVE, bench I/O): each setpoint
+acts on its hub motor from the instant the frame was received (its timestamp), so a setpoint
+sent half-way through a period acts from half-way through it, in lockstep and in real time
+alike. Each period the plant integrates the scooter up to now with what the motors produced
+(``plant.drivetrain``), samples the sensors into ADC counts and sends PLANT_SENSORS (the
+master's analog inputs) and PLANT_MOTOR_x_SENSE (each slave's hall, current and temperature
+inputs). It never reads what a board reports about itself: a board that is dead or silent
+drives no current once its power stage's watchdog has run out.
+
+It holds the scooter still (a stand) until a power stage first switches its gates on, then lets
+go: that instant is t = 0 of the scenario (pushes, profiles, the states.csv time axis). It also
+records the truth beside the master's telemetry, which is why it, not a harness, writes the
+states rows: in the multi-process mode it is the process that knows.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from enum import IntEnum
 
 import cantools
 
 from firmware.boards.base import Board
+from plant.drivetrain import SIDES, Drivetrain, HubMotorParams
 from plant.dynamics import wheel_speeds
 from plant.integrator import Plant
 from plant.params import ScooterParams
@@ -24,6 +33,7 @@ from plant.sensors import SensorConfig, SensorSuite
 
 STATE_COLUMNS = ("t", "theta", "theta_dot", "x", "x_dot", "delta", "delta_dot", "C_L", "C_R",
                  "theta_hat", "g1_hat", "tau_hat")
+DRIVE_MESSAGES = {f"MOTOR_{side}_DRIVE": side for side in SIDES}
 
 
 class PlantState(IntEnum):
@@ -38,56 +48,80 @@ class PlantBoard(Board):
     def __init__(self, db: cantools.database.Database, period_s: float, params: ScooterParams,
                  x0, sensors: SensorConfig = SensorConfig(), seed: int = 0,
                  handlebar: Profile = Profile.constant(0.0), duration_s: float = 5.0,
-                 on_state: Callable[[tuple], None] | None = None, phase: float = 0.0):
-        super().__init__(db, period_s, phase)
+                 on_state: Callable[[tuple], None] | None = None, phase: float = 0.0,
+                 motor: HubMotorParams = HubMotorParams(), log=None):
+        super().__init__(db, period_s, phase, log)
         self.plant = Plant(params, x0)
         self.plant.held = True
+        # The power stages' watchdog: the DBC's receive timeout of their drive frames.
+        watchdogs = {side: self.port.rx_timeout_s(name, period_s) for name, side in DRIVE_MESSAGES.items()}
+        self.drivetrain = Drivetrain(motor, watchdogs)
         self.sensors = SensorSuite(sensors, seed, params.gravity)
         self.handlebar = handlebar
         self.duration_s = duration_s
         self.on_state = on_state
-        self.torque = {"L": 0.0, "R": 0.0}
         self.estimates = (0.0, 0.0, 0.0)  # theta_hat, g1_hat, tau_hat from MASTER_TELEMETRY
         self.release_time: float | None = None
-        self._last_now: float | None = None
+        self._gates_seen = False
+        self._started = False
+        self._events_logged = 0
+        self._fall_logged = False
 
     # -- inputs -------------------------------------------------------------------------------
-    def on_frame(self, name: str, signals: dict, now: float) -> None:
-        if name in ("MOTOR_L_STATUS", "MOTOR_R_STATUS"):
-            self.torque[name[6]] = signals["TorqueApplied"]
+    def on_frame(self, name: str, signals: dict, now: float, stamp: float) -> None:
+        side = DRIVE_MESSAGES.get(name)
+        if side is not None:
+            gate = bool(signals["GateEnable"])
+            # Received after the period's end (this process woke late): it acts from now.
+            self.drivetrain.command(side, min(stamp, now), signals["CurrentSetpoint"], gate)
+            self._gates_seen = self._gates_seen or gate
         elif name == "MASTER_TELEMETRY":
             self.estimates = (signals["ThetaHat"], signals["G1Hat"], signals["TauHat"])
-        elif name.startswith("MASTER_TORQUE_CMD") and signals["Enable"]:
-            self.release_time = now
-            self.plant.held = False
-            self.plant.t = 0.0
-            # Released for good: the commands themselves are the motors' business.
-            self.port.stop_listening("MASTER_TORQUE_CMD_L")
-            self.port.stop_listening("MASTER_TORQUE_CMD_R")
 
     # -- periodic task ------------------------------------------------------------------------
     def step(self, now: float) -> list:
-        plant = self.plant
-        u = (self.torque["L"], self.torque["R"])
-        if self._last_now is not None and self.release_time is not None:
-            dt = now - max(self._last_now, self.release_time)
-            if dt > 0:
-                plant.advance(u, dt)
-        self._last_now = now
+        plant, drivetrain = self.plant, self.drivetrain
+        if not self._started:
+            drivetrain.t = now
+            self._started = True
+        drivetrain.advance(plant, now)
+        self._log_physics(now)
+        if self.release_time is None and self._gates_seen:
+            self.release_time = now
+            plant.held = False
+            plant.t = 0.0
+            self.log(now, "HELD -> RELEASED: a power stage switched its gates on; t = 0")
         t_rel = plant.t
         x = plant.x
-        raw = self.sensors.sample(x, plant.derivative(u), self.handlebar(t_rel))
-        w_l, w_r = wheel_speeds(x, plant.params)
+        u = drivetrain.torques
+        sensors = self.sensors
+        raw = sensors.sample(x, plant.derivative(u), self.handlebar(t_rel))
         port = self.port
-        out = [
-            port.encode("PLANT_SENSORS", {"AccelFwd": raw.accel_fwd, "AccelUp": raw.accel_up,
-                                          "Gyro": raw.gyro, "Handlebar": raw.handlebar}, now),
-            port.encode("PLANT_HALL_L", {"HallSpeed": self.sensors.hall_counts(w_l)}, now),
-            port.encode("PLANT_HALL_R", {"HallSpeed": self.sensors.hall_counts(w_r)}, now),
-        ]
+        out = [port.encode("PLANT_SENSORS", {"AccelFwd": raw.accel_fwd, "AccelUp": raw.accel_up,
+                                             "Gyro": raw.gyro, "Handlebar": raw.handlebar}, now)]
+        for side, speed in zip(SIDES, wheel_speeds(x, plant.params)):
+            motor = drivetrain.motors[side]
+            sample = sensors.motor_sample(speed, motor.current_a, motor.temperature_c)
+            out.append(port.encode(f"PLANT_MOTOR_{side}_SENSE", {
+                "HallSpeed": sample.hall_speed, "PhaseCurrent": sample.phase_current,
+                "WindingTemp": sample.winding_temp}, now))
         if self.release_time is not None and self.on_state is not None:
             self.on_state((t_rel, *x, u[0], u[1], *self.estimates))
         return out
+
+    def _log_physics(self, now: float) -> None:
+        """Power-stage watchdog trips and the fall, as they happened."""
+        events = self.drivetrain.events
+        for t, side, _ in events[self._events_logged:]:
+            stage = self.drivetrain.motors[side]
+            self.log(t, f"MOTOR_{side} power stage: no MOTOR_{side}_DRIVE for "
+                        f"{stage.watchdog_s * 1e3:.0f} ms, gates off, the motor coasts")
+        self._events_logged = len(events)
+        fall = self.plant.fall
+        if fall.fell and not self._fall_logged:
+            self._fall_logged = True
+            self.log(now, f"RELEASED -> FALLEN: |theta| = {abs(fall.theta_rad):.3f} rad "
+                          f"({math.degrees(abs(fall.theta_rad)):.1f} deg) at t = {fall.time_s:.3f} s")
 
     def node_state(self) -> int:
         if self.plant.fall.fell:

@@ -1,4 +1,9 @@
-"""Fixed-step RK4 and the plant simulator that advances the scooter one control period at a time."""
+"""Fixed-step RK4 and the rigid body of the scooter, advanced one sub-step or one period at a time.
+
+``Plant`` is the body alone, driven by wheel torques. Held over a step (zero-order hold) they
+are what the algorithm testbench applies; ``plant.drivetrain`` instead gives the torques the hub
+motors produce over each sub-step, sampled at RK4's stage times.
+"""
 
 from __future__ import annotations
 
@@ -8,19 +13,25 @@ from dataclasses import dataclass
 from plant.dynamics import f
 from plant.params import ScooterParams
 
-# Largest RK4 sub-step: one step per period at the default 500 Hz. The fastest closed-loop pitch
-# pole is about 30 rad/s, so h*|lambda| <= 0.06 and RK4's local error (~(h*lambda)^5/120, 7e-9
-# relative) is far below sensor noise; the torques are held per period anyway.
+# Largest RK4 sub-step. The fastest closed-loop pitch pole is about 30 rad/s, so h*|lambda| <=
+# 0.06 and RK4's local error (~(h*lambda)^5/120, 7e-9 relative) is far below sensor noise.
 MAX_SUBSTEP_S = 2e-3
 
 
-def rk4_step(fun, t: float, x, u, params, h: float) -> tuple[float, ...]:
-    """One classical Runge-Kutta step of size h, input u held constant (zero-order hold)."""
+def rk4_step(fun, t: float, x, u, params, h: float, u_mid=None, u_end=None) -> tuple[float, ...]:
+    """One classical Runge-Kutta step of size h for x' = fun(t, x, u(t), params).
+
+    ``u`` is the input at t; ``u_mid`` and ``u_end`` at t + h/2 and t + h, where RK4 evaluates
+    the derivative (by default u is held: zero-order hold). An input known along the step, such
+    as a motor current rising after a setpoint step, then keeps RK4's fourth order.
+    """
+    u_mid = u if u_mid is None else u_mid
+    u_end = u_mid if u_end is None else u_end
     k1 = fun(t, x, u, params)
     half = 0.5 * h
-    k2 = fun(t + half, [xi + half * ki for xi, ki in zip(x, k1)], u, params)
-    k3 = fun(t + half, [xi + half * ki for xi, ki in zip(x, k2)], u, params)
-    k4 = fun(t + h, [xi + h * ki for xi, ki in zip(x, k3)], u, params)
+    k2 = fun(t + half, [xi + half * ki for xi, ki in zip(x, k1)], u_mid, params)
+    k3 = fun(t + half, [xi + half * ki for xi, ki in zip(x, k2)], u_mid, params)
+    k4 = fun(t + h, [xi + h * ki for xi, ki in zip(x, k3)], u_end, params)
     h6 = h / 6.0
     # List comprehensions rather than tuple(generator): cheaper in this hot loop.
     return tuple([xi + h6 * (a + 2.0 * (b + c) + d) for xi, a, b, c, d in zip(x, k1, k2, k3, k4)])
@@ -39,7 +50,7 @@ class FallReport:
 
 
 class Plant:
-    """The scooter's rigid-body state, advanced by RK4 with the wheel torques held per period.
+    """The scooter's rigid-body state, advanced by RK4 from the wheel torques.
 
     ``held`` models the stand (or a helper's hands) that keeps the scooter still at its initial
     state while the master calibrates; releasing it starts the dynamics.
@@ -56,7 +67,7 @@ class Plant:
         self.fall = FallReport()
 
     def advance(self, u, dt: float) -> tuple[float, ...]:
-        """Integrate over dt with torques u = (C_L, C_R); stops for good at a fall."""
+        """Integrate over dt with torques u = (C_L, C_R) held; stops for good at a fall."""
         if self.fall.fell or self.held:
             self.t += dt
             return self.x
@@ -71,6 +82,19 @@ class Plant:
                 break
         self.x = x
         self.t = self.t + dt
+        return x
+
+    def step(self, h: float, u, u_mid, u_end) -> tuple[float, ...]:
+        """One RK4 sub-step of h (at most ``max_substep_s``) with the torques at its start,
+        middle and end; held or fallen, only the time moves."""
+        t = self.t
+        self.t = t + h
+        if self.fall.fell or self.held:
+            return self.x
+        x = rk4_step(f, t, self.x, u, self.params, h, u_mid, u_end)
+        self.x = x
+        if abs(x[0]) > self.params.fall_angle:
+            self.fall = FallReport(True, t + h, x[0])
         return x
 
     def derivative(self, u) -> tuple[float, ...]:

@@ -75,6 +75,15 @@ HALL_TACHO = AnalogSensor(
     part="hub-motor hall sensors (SS411A-class) into an LM2907-class F/V converter, direction-signed",
     unit="rad/s", si_per_unit=1.0, zero_v=1.65, volts_per_unit=0.040, full_scale=40.0,
 )
+# The motor slave's own analog inputs besides the tachometer.
+PHASE_CURRENT = AnalogSensor(
+    part="ACS770-class hall-effect current sensor on the phase, bidirectional, ratiometric",
+    unit="A", si_per_unit=1.0, zero_v=1.65, volts_per_unit=0.025, full_scale=60.0,
+)
+WINDING_THERMOMETER = AnalogSensor(
+    part="winding NTC through a linearising front end, TMP36-like scale (0.5 V at 0 degC)",
+    unit="degC", si_per_unit=1.0, zero_v=0.5, volts_per_unit=0.010, full_scale=250.0,
+)
 
 
 @dataclass(frozen=True)
@@ -96,6 +105,15 @@ class SensorConfig:
         for name in ("accel_noise_g", "gyro_noise_rad_s", "pot_noise_v", "hall_noise_rad_s"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0")
+
+
+@dataclass(frozen=True)
+class MotorSample:
+    """One conversion of a motor slave's three analog inputs (counts 0..4095)."""
+
+    hall_speed: int
+    phase_current: int
+    winding_temp: int
 
 
 @dataclass(frozen=True)
@@ -146,3 +164,10 @@ class SensorSuite:
         """One wheel's hall tachometer reading as ADC counts (the motor slave's ADC)."""
         noise = self._rng.gauss(0.0, self.config.hall_noise_rad_s) if self.config.hall_noise_rad_s else 0.0
         return self.config.adc.counts(HALL_TACHO.volts(wheel_speed_rad_s + noise))
+
+    def motor_sample(self, wheel_speed_rad_s: float, current_a: float,
+                     temperature_c: float) -> MotorSample:
+        """A motor slave's ADC inputs: hall tachometer, phase current, winding temperature."""
+        counts = self.config.adc.counts
+        return MotorSample(self.hall_counts(wheel_speed_rad_s), counts(PHASE_CURRENT.volts(current_a)),
+                           counts(WINDING_THERMOMETER.volts(temperature_c)))

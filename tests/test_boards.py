@@ -31,26 +31,55 @@ def decoded(frames, name):
     return [m.decode(f.data) for f in frames if f.arbitration_id == m.frame_id]
 
 
-def test_motor_applies_command_then_drops_torque_on_timeout_and_emergency():
-    master = Peer("MASTER")
+def sense(plant, side="L", speed_counts=2048, current_a=0.0, temp_c=25.0):
+    """PLANT_MOTOR_x_SENSE as the plant's ADC would fill it."""
+    lsb = 3.3 / 4096
+    return plant(f"PLANT_MOTOR_{side}_SENSE", HallSpeed=speed_counts,
+                 PhaseCurrent=round((1.65 + 0.025 * current_a) / lsb),
+                 WindingTemp=round((0.5 + 0.010 * temp_c) / lsb))
+
+
+def test_motor_slave_drives_a_current_and_reports_what_it_measures():
+    master, plant = Peer("MASTER"), Peer("PLANT")
     motor = MotorBoard(DB, "L", T)
-    for k in range(50):
-        out = motor.tick(k * T, [master("MASTER_TORQUE_CMD_L", TorqueCmd=10.0, Enable=1)])
+    out = motor.tick(0.0, [master("MASTER_TORQUE_CMD_L", TorqueCmd=12.0, Enable=1),
+                           sense(plant, current_a=7.5)])
+    drive = decoded(out, "MOTOR_L_DRIVE")[-1]
+    # The setpoint is the command over the datasheet Kt = 1.2 N m/A: 10 A, gates on.
+    assert drive["CurrentSetpoint"] == pytest.approx(10.0) and drive["GateEnable"] == "ON"
+    # The status is what the slave measures, not what it commanded: 7.5 A -> 9 N m.
     status = decoded(out, "MOTOR_L_STATUS")[-1]
-    assert status["TorqueApplied"] == pytest.approx(10.0, abs=0.02) and status["Faults"] == 0
-    # No command for longer than 20 ms: torque to zero, fault bit 2.
-    for k in range(50, 100):
-        out = motor.tick(k * T, [])
-    status = decoded(out, "MOTOR_L_STATUS")[-1]
-    assert status["Faults"] & FAULT_COMMAND_TIMEOUT and abs(status["TorqueApplied"]) < 0.05
-    # Commands again, then EMERGENCY: zero torque even with Enable = 1.
-    for k in range(100, 150):
-        motor.tick(k * T, [master("MASTER_TORQUE_CMD_L", TorqueCmd=10.0, Enable=1)])
-    motor.tick(150 * T, [master("EMERGENCY", FaultCode=1, MasterState=3)])
-    for k in range(151, 200):
-        out = motor.tick(k * T, [master("MASTER_TORQUE_CMD_L", TorqueCmd=10.0, Enable=1)])
-    assert abs(decoded(out, "MOTOR_L_STATUS")[-1]["TorqueApplied"]) < 0.05
-    last = decoded(motor.shutdown(200 * T), "MOTOR_L_STATUS")[-1]
+    assert status["Current"] == pytest.approx(7.5, abs=0.2) and status["Faults"] == 0
+    assert status["TorqueApplied"] == pytest.approx(1.2 * 7.5, abs=0.05)
+    assert status["Temperature"] == pytest.approx(25.0, abs=1)
+
+
+def test_motor_slave_ramps_down_on_command_timeout_and_stops_on_emergency():
+    master, plant = Peer("MASTER"), Peer("PLANT")
+    motor = MotorBoard(DB, "L", T)
+    assert motor._watchdog.limit_s == pytest.approx(0.020)  # DBC: 10 cycles of 2 ms
+    motor.tick(0.0, [master("MASTER_TORQUE_CMD_L", TorqueCmd=48.0, Enable=1), sense(plant)])
+    # The last command was at 0; from 22 ms on it is missing: fault bit 2, the 40 A setpoint
+    # ramps down at 2000 A/s (4 A per period), the gates switch off at zero.
+    setpoints, gates, faults = [], [], []
+    for k in range(1, 30):
+        out = motor.tick(k * T, [sense(plant)])
+        drive, status = decoded(out, "MOTOR_L_DRIVE")[-1], decoded(out, "MOTOR_L_STATUS")[-1]
+        setpoints.append(drive["CurrentSetpoint"])
+        gates.append(drive["GateEnable"])
+        faults.append(status["Faults"])
+    assert setpoints[:10] == pytest.approx([40.0] * 10)  # up to 20 ms: still within the timeout
+    assert not any(f & FAULT_COMMAND_TIMEOUT for f in faults[:10])
+    assert setpoints[10:20] == pytest.approx([36.0 - 4 * j for j in range(10)])
+    assert all(f & FAULT_COMMAND_TIMEOUT for f in faults[10:])
+    assert gates[18] == "ON" and gates[19] == "OFF" and setpoints[-1] == 0.0
+    # Commands again, then EMERGENCY: gates off at once even with Enable = 1.
+    for k in range(30, 40):
+        motor.tick(k * T, [master("MASTER_TORQUE_CMD_L", TorqueCmd=10.0, Enable=1), sense(plant)])
+    out = motor.tick(40 * T, [master("EMERGENCY", FaultCode=1, MasterState=3),
+                              master("MASTER_TORQUE_CMD_L", TorqueCmd=10.0, Enable=1)])
+    assert decoded(out, "MOTOR_L_DRIVE")[-1]["GateEnable"] == "OFF"
+    last = decoded(motor.shutdown(41 * T), "MOTOR_L_STATUS")[-1]
     assert last["TorqueApplied"] == 0.0
 
 

@@ -13,7 +13,7 @@ import pytest
 
 from firmware.app.kalman import FIRMWARE_TUNING, PAPER_TUNING
 from firmware.config import MasterConfig
-from firmware.hal.motor_drive import BldcParams
+from plant.drivetrain import HubMotorParams
 from hil.direct import DirectSetup, run_direct
 from hil.metrics import max_abs_after, rms, settle_time, value_at
 from plant.params import ScooterParams
@@ -73,7 +73,7 @@ def test_adc_kalman_path_gravity_accel_meets_same_criteria(ideal, theta0, firmwa
 
 def physical(theta0, duration, firmware=MasterConfig(), **kw):
     return run_direct(DirectSetup(theta0=theta0, duration_s=duration, sensors=SensorConfig(),
-                                  motor=BldcParams(), master=firmware, **kw))
+                                  motor=HubMotorParams(), master=firmware, **kw))
 
 
 def test_specific_force_rest_rms_below_fig18():

@@ -40,8 +40,8 @@ def test_every_signal_has_scale_offset_unit_and_range():
 def test_ids_ordered_by_priority():
     ids = {m.name: m.frame_id for m in DB.messages}
     # Emergency first, then the control loop in data-path order, telemetry/HMI, heartbeats last.
-    order = ["EMERGENCY", "PLANT_SENSORS", "PLANT_HALL_L", "MASTER_TORQUE_CMD_L", "MOTOR_L_STATUS",
-             "MASTER_TELEMETRY", "MASTER_HMI", "MASTER_HEARTBEAT"]
+    order = ["EMERGENCY", "PLANT_SENSORS", "PLANT_MOTOR_L_SENSE", "MASTER_TORQUE_CMD_L",
+             "MOTOR_L_DRIVE", "MOTOR_L_STATUS", "MASTER_TELEMETRY", "MASTER_HMI", "MASTER_HEARTBEAT"]
     assert [ids[n] for n in order] == sorted(ids[n] for n in order)
     assert all(ids[m.name] >= 0x700 for m in DB.messages if m.name.endswith("_HEARTBEAT"))
 
@@ -59,8 +59,9 @@ def test_round_trip_at_signal_minimum_and_maximum(msg):
 
 def test_control_critical_frames_are_e2e_protected():
     protected = {m.name for m in DB.messages if is_protected(m)}
-    assert protected == {"PLANT_SENSORS", "PLANT_HALL_L", "PLANT_HALL_R", "MASTER_TORQUE_CMD_L",
-                         "MASTER_TORQUE_CMD_R", "MOTOR_L_STATUS", "MOTOR_R_STATUS"}
+    assert protected == {"PLANT_SENSORS", "PLANT_MOTOR_L_SENSE", "PLANT_MOTOR_R_SENSE",
+                         "MASTER_TORQUE_CMD_L", "MASTER_TORQUE_CMD_R", "MOTOR_L_DRIVE",
+                         "MOTOR_R_DRIVE", "MOTOR_L_STATUS", "MOTOR_R_STATUS"}
     for name in protected:  # CRC is the last byte, counter 4 bits
         m = DB.get_message_by_name(name)
         assert m.get_signal_by_name("CRC").start == 8 * (m.length - 1)
@@ -75,10 +76,38 @@ def test_bus_load_at_default_rates_at_most_half():
     # Worst-case stuffing: 8-byte frame 135 bits (7 407 frames/s at 1 Mbit/s), 111 without.
     assert frame_bits(8) == 135 and frame_bits(8, worst_case_stuffing=False) == 111
     assert frame_bits(0) == 55  # 47 + floor(33/4)
-    _, load = bus_load(DB, 500.0)
-    assert load <= 0.50
-    _, load_1k = bus_load(DB, 1000.0)
-    assert load_1k > load  # control-loop frames follow the rate
+    _, vehicle, total = bus_load(DB, 500.0)
+    assert vehicle <= 0.50 and total > vehicle  # the I/O frames ride on the emulator's bus only
+    _, vehicle_1k, _ = bus_load(DB, 1000.0)
+    assert vehicle_1k > vehicle  # control-loop frames follow the rate
+
+
+def test_bench_io_is_marked_apart_from_the_vehicle_can():
+    # The frames that stand for wiring: the plant's sensor samples, each slave's analog inputs,
+    # each power stage's drive, the plant's own heartbeat. Everything else is the scooter's CAN.
+    io = {m.name for m in DB.messages if can_dbc.is_io(m)}
+    assert io == {"PLANT_SENSORS", "PLANT_MOTOR_L_SENSE", "PLANT_MOTOR_R_SENSE", "MOTOR_L_DRIVE",
+                  "MOTOR_R_DRIVE", "PLANT_HEARTBEAT"}
+    assert {can_dbc.role(m) for m in DB.messages} == {"vehicle", "io"}
+    # The plant neither reads what a board reports about itself nor a vehicle frame that
+    # could change the physics: its inputs are the drive frames (and telemetry to record).
+    plant_rx = {m.name for m in DB.messages if "PLANT" in m.receivers}
+    assert plant_rx == {"MOTOR_L_DRIVE", "MOTOR_R_DRIVE", "MASTER_TELEMETRY"}
+
+
+def test_timeouts_come_from_the_dbc_in_cycles():
+    # SilTimeoutCycles x the cycle time: control-loop frames cycle at the control period.
+    sensors, status = DB.get_message_by_name("PLANT_SENSORS"), DB.get_message_by_name("MOTOR_L_STATUS")
+    assert can_dbc.timeout_s(sensors, 500.0) == pytest.approx(0.020)
+    assert can_dbc.timeout_s(sensors, 100.0) == pytest.approx(0.100)
+    assert can_dbc.timeout_s(status, 500.0) == pytest.approx(0.050)
+    assert can_dbc.timeout_s(DB.get_message_by_name("MASTER_HEARTBEAT"), 500.0) == pytest.approx(0.3)
+    assert can_dbc.timeout_s(DB.get_message_by_name("MASTER_TELEMETRY"), 500.0) is None
+    assert can_dbc.bitrate(DB) == 1_000_000
+    # The boards take them from there.
+    master = MasterBoard(DB)
+    assert master._sensor_watchdog.limit_s == pytest.approx(0.020)
+    assert master._motor_watchdogs["L"].limit_s == pytest.approx(0.050)
 
 
 def test_enums_match_dbc_value_tables():

@@ -317,7 +317,7 @@ def test_dump_follows_replay_over_udp_multicast(fig7_run, spawn, tmp_path):
     assert decoded.returncode == 0, decoded.stderr
     db = can_dbc.default_database()
     names = {db.get_message_by_frame_id(m.arbitration_id).name for m in recorded}
-    assert len(names) == 14  # every message but EMERGENCY
+    assert names == {m.name for m in db.messages} - {"EMERGENCY"}  # never in FAULT
     text = decoded.stdout.decode()
     for name in names:
         assert f"{name}(" in text, name

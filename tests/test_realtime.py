@@ -146,7 +146,7 @@ def test_killed_board_is_reported_by_name(tmp_path, reaper):
         assert len(victims) == 1
         os.kill(victims[0], signal.SIGKILL)
         rc = run.proc.wait(60)
-        assert rc == 2
+        assert rc == 4  # verdict "stopped": the run could not complete
         assert "board motor-right died (exit status -9)" in run.stderr
         summary = json.loads((out / "summary.json").read_text())
         assert not summary["completed"] and "motor-right" in summary["stopped_because"]
@@ -203,17 +203,22 @@ def test_dump_of_a_live_run_decodes_every_message(tmp_path, reaper):
     scenario.write_text("duration_s = 5.0\n[initial]\ntheta_rad = 0.05\n"
                         "[[kill]]\nboard = 'motor-left'\nt_s = 1.0\n")
     bus = udp_bus()
-    dump = Proc(cli("dump", "--bus", bus, "-L", "--timeout", "5" if not IN_VM else "60"))
+    # dump writes to a file, not a pipe nobody reads during the run: a full pipe would block it
+    # and its socket would overflow.
+    dump_out = open(tmp_path / "dump.log", "w")
+    dump = Proc(cli("dump", "--bus", bus, "-L", "--timeout", "5" if not IN_VM else "60"), stdout=dump_out)
     try:
         assert dump.wait_for("listening", READY_WAIT_S), dump.stderr
         out = tmp_path / "run"
         res = subprocess.run(run_cmd(out, bus, "--scenario", str(scenario)), cwd=ROOT,
                              capture_output=True, text=True, timeout=READY_WAIT_S + 60)
-        assert res.returncode == 0, res.stderr[-3000:]
+        assert res.returncode == 1, res.stderr[-3000:]  # verdict "fell"
         s = json.loads((out / "summary.json").read_text())
         assert s["injected_faults"] == [{"kill": "motor-left", "t_s": 1.0}]
         assert s["fell"] and s["frames_by_message"]["EMERGENCY"] > 0
-        lines, _ = dump.proc.communicate(timeout=120)
+        dump.proc.wait(timeout=120)
+        dump_out.close()
+        lines = (tmp_path / "dump.log").read_text()
     finally:
         dump.proc.kill()
     assert lines.count("\n") == sum(s["frames_by_message"].values())

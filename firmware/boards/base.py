@@ -4,13 +4,21 @@ A runner (lockstep scheduler or real-time process) calls ``tick(now, frames)`` o
 with the frames its CAN controller received since the last tick. ``tick`` is fixed: it hands
 every frame the board listens to (per the DBC) to ``on_frame`` and then calls ``step``, whose
 returned frames the runner sends. Subclasses fill ``on_frame`` and ``step``; they get the time
-only through ``now``, own all their state, and never touch the bus themselves.
+only through ``now`` (and each frame's receive timestamp, on the same clock), own all their
+state, and never touch the bus themselves.
+
+A board has a debug port (``log``, a text stream the runner gives it: ``logs/<board>.log``)
+where it writes its state transitions with their cause and evidence. No frame can raise out of
+``tick``: frames that fail the checks are counted by the CAN port, and a frame whose values the
+board cannot take (an enum value the DBC allows but the firmware does not know) is counted as a
+bad value and dropped.
 """
 
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from collections.abc import Iterable
+from typing import TextIO
 
 import can
 import cantools
@@ -25,13 +33,15 @@ class Board(ABC):
     #: DBC node name of the board; also the name used on the command line (lower-case, dashed).
     node: str = ""
 
-    def __init__(self, db: cantools.database.Database, period_s: float, phase: float = 0.0):
+    def __init__(self, db: cantools.database.Database, period_s: float, phase: float = 0.0,
+                 log: TextIO | None = None):
         if period_s <= 0:
             raise ValueError("board period must be > 0")
         self.period_s = period_s
         #: offset of this board's tick inside the period, as a fraction (lockstep schedule)
         self.phase = phase
         self.port = CanPort(db, self.node)
+        self.debug_port = log
         self._heartbeat = Every(HEARTBEAT_INTERVAL_S)
         self._heartbeat_name = f"{self.node}_HEARTBEAT"
         self._alive = 0
@@ -43,7 +53,14 @@ class Board(ABC):
         for frame in frames:
             decoded = decode(frame)
             if decoded is not None:
-                self.on_frame(decoded[0], decoded[1], now)
+                try:
+                    self.on_frame(decoded[0], decoded[1], now, frame.timestamp)
+                except ValueError as exc:  # e.g. an enum value this firmware does not know
+                    stats = self.port.stats
+                    stats.bad_values += 1
+                    if stats.bad_values == 1:
+                        self.log(now, f"dropped a {decoded[0]} frame with a value the firmware "
+                                      f"cannot take ({exc}); further ones are only counted")
         out = self.step(now)
         if self._heartbeat.due(now):
             out.append(self.port.encode(self._heartbeat_name,
@@ -53,14 +70,21 @@ class Board(ABC):
         self.ticks += 1
         return out
 
+    def log(self, now: float, text: str) -> None:
+        """One line on the board's debug port: its time, its name, what happened."""
+        if self.debug_port is not None:
+            self.debug_port.write(f"[{now:10.4f}] {self.node} {text}\n")
+            self.debug_port.flush()
+
     @property
     def rx_ids(self) -> frozenset[int]:
         return self.port.rx_ids
 
     # -- hooks ------------------------------------------------------------------------------
     @abstractmethod
-    def on_frame(self, name: str, signals: dict, now: float) -> None:
-        """A received, E2E-checked frame of a message this board listens to."""
+    def on_frame(self, name: str, signals: dict, now: float, stamp: float) -> None:
+        """A received, E2E-checked frame of a message this board listens to; ``stamp`` is
+        when the board's controller received it, on the clock of ``now``."""
 
     @abstractmethod
     def step(self, now: float) -> list[can.Message]:

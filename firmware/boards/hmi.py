@@ -1,4 +1,8 @@
-"""HMI slave: shows speed, pitch, master state and fault, and which boards are alive."""
+"""HMI slave: shows speed, pitch, master state and fault, and which boards are alive.
+
+A board counts as alive while its heartbeat is younger than the DBC's timeout of that
+heartbeat; losing and regaining one is written to the debug port.
+"""
 
 from __future__ import annotations
 
@@ -10,7 +14,6 @@ from firmware.hal.display import Display, NullDisplay
 from firmware.hal.timer import Every
 
 REFRESH_S = 0.1
-ALIVE_TIMEOUT_S = 0.35  # three missed 100 ms heartbeats
 NODES = ("MASTER", "MOTOR_L", "MOTOR_R", "PLANT")
 
 
@@ -18,8 +21,8 @@ class HmiBoard(Board):
     node = "HMI"
 
     def __init__(self, db: cantools.database.Database, period_s: float = REFRESH_S,
-                 display: Display | None = None, phase: float = 0.75):
-        super().__init__(db, period_s, phase)
+                 display: Display | None = None, phase: float = 0.75, log=None):
+        super().__init__(db, period_s, phase, log)
         self.display = display or NullDisplay()
         self.speed_m_s = 0.0
         self.pitch_deg = 0.0
@@ -27,23 +30,27 @@ class HmiBoard(Board):
         self.fault = FaultCode.NONE
         self.emergency = False
         self.last_seen: dict[str, float] = {}
+        # Heartbeats are not control-loop frames: their timeout does not depend on the rate.
+        self.alive_timeout_s = {n: self.port.rx_timeout_s(f"{n}_HEARTBEAT", period_s) for n in NODES}
+        self._was_alive = dict.fromkeys(NODES, False)
         self._refresh = Every(REFRESH_S)
         self._shown: tuple | None = None
 
-    def on_frame(self, name: str, signals: dict, now: float) -> None:
+    def on_frame(self, name: str, signals: dict, now: float, stamp: float) -> None:
         if name == "MASTER_HMI":
-            self.speed_m_s = signals["Speed"]
-            self.pitch_deg = signals["Pitch"]
-            self.state = MasterState(signals["State"])
-            self.fault = FaultCode(signals["FaultCode"])
+            # Enums first: a value this firmware does not know raises before anything changes.
+            state, fault = MasterState(signals["State"]), FaultCode(signals["FaultCode"])
+            self.speed_m_s, self.pitch_deg = signals["Speed"], signals["Pitch"]
+            self.state, self.fault = state, fault
         elif name == "EMERGENCY":
-            self.emergency = True
             self.fault = FaultCode(signals["FaultCode"])
+            self.emergency = True
         elif name.endswith("_HEARTBEAT"):
             self.last_seen[name[: -len("_HEARTBEAT")]] = now
 
     def alive(self, now: float) -> dict[str, bool]:
-        return {n: n in self.last_seen and now - self.last_seen[n] <= ALIVE_TIMEOUT_S for n in NODES}
+        seen = self.last_seen
+        return {n: n in seen and now - seen[n] <= self.alive_timeout_s[n] for n in NODES}
 
     def screen(self, now: float) -> list[str]:
         alive = " ".join(f"{n}{'+' if ok else '-'}" for n, ok in self.alive(now).items())
@@ -55,7 +62,14 @@ class HmiBoard(Board):
 
     def step(self, now: float) -> list:
         if self._refresh.due(now):
-            key = (self.state, self.fault, self.emergency, tuple(self.alive(now).values()))
+            alive = self.alive(now)
+            for n, ok in alive.items():
+                if ok != self._was_alive[n]:
+                    self.log(now, f"{n} alive" if ok else f"{n} lost: no {n}_HEARTBEAT for "
+                             f"{(now - self.last_seen[n]) * 1e3:.0f} ms, limit "
+                             f"{self.alive_timeout_s[n] * 1e3:.0f} ms")
+                    self._was_alive[n] = ok
+            key = (self.state, self.fault, self.emergency, tuple(alive.values()))
             self.display.show(now, self.screen(now), key != self._shown)
             self._shown = key
         return []

@@ -32,12 +32,16 @@ class ChannelCalibration:
         return ADC_LSB_V / self.volts_per_si
 
 
-# accelerometer: 300 mV/g, 1.65 V at 0 g; gyro: 2.5 mV/(deg/s), 1.23 V at rest;
-# handlebar pot: 10 mV/deg, 1.65 V centred; hall tacho: 40 mV/(rad/s), 1.65 V at standstill.
+# The master's inputs: accelerometer 300 mV/g, 1.65 V at 0 g; gyro 2.5 mV/(deg/s), 1.23 V at
+# rest; handlebar pot 10 mV/deg, 1.65 V centred.
 ACCEL = ChannelCalibration(zero_v=1.65, volts_per_si=0.300 / G_STANDARD)
 GYRO = ChannelCalibration(zero_v=1.23, volts_per_si=0.0025 / DEG)
 HANDLEBAR = ChannelCalibration(zero_v=1.65, volts_per_si=0.010 / DEG)
+# A motor slave's inputs: hall tacho 40 mV/(rad/s), 1.65 V at standstill; phase current
+# 25 mV/A, 1.65 V at 0 A; winding temperature 10 mV/degC, 0.5 V at 0 degC.
 HALL = ChannelCalibration(zero_v=1.65, volts_per_si=0.040)
+PHASE_CURRENT = ChannelCalibration(zero_v=1.65, volts_per_si=0.025)
+WINDING_TEMP = ChannelCalibration(zero_v=0.5, volts_per_si=0.010)
 
 
 def accel_tilt(f_fwd: float, f_up: float) -> float:

@@ -3,8 +3,11 @@
 Messages are resolved once from the DBC at construction; the hot path calls
 ``encode(..., strict=False)``, and a value beyond a signal's raw range is saturated to the DBC
 range rather than wrapped (firmware saturates). In this DBC every declared range is the full raw
-range, except TorqueCmd (bounded upstream by the torque limit) and the enum signals. Received frames of E2E-protected messages (those with ``Counter`` and
-``CRC`` signals) are rejected on a bad CRC or a bad counter, and counted in ``stats``.
+range, except TorqueCmd (bounded upstream by the torque limit) and the enum signals.
+
+Received frames of E2E-protected messages (those with ``Counter`` and ``CRC`` signals) are
+rejected on a bad CRC or a bad counter; a frame whose length is not its message's DLC is
+rejected before any decoding. All of it is counted in ``stats``, never raised.
 """
 
 from __future__ import annotations
@@ -14,6 +17,7 @@ from dataclasses import dataclass
 import can
 import cantools
 
+import can_dbc
 from firmware.hal.e2e import COUNTER_MODULO, CounterCheck, frame_crc
 
 
@@ -28,9 +32,12 @@ class RxStats:
     crc_errors: int = 0
     counter_errors: int = 0  # repeated or out-of-sequence counters
     lost: int = 0  # frames missing between two accepted ones (counter gaps)
+    wrong_dlc: int = 0  # a frame of one of our messages with another length than the DBC's
+    bad_values: int = 0  # decoded, but a value the firmware cannot take (counted by the board)
 
     @property
     def rejected(self) -> int:
+        """Frames the E2E checks refused (CRC or counter)."""
         return self.crc_errors + self.counter_errors
 
 
@@ -63,9 +70,18 @@ class CanPort:
         if node not in {n.name for n in db.nodes}:
             raise ValueError(f"node {node!r} is not in the DBC (nodes: {[n.name for n in db.nodes]})")
         self.node = node
+        self.db = db
         self._tx = {m.name: _Tx(m) for m in db.messages if node in m.senders}
         self._rx = {m.frame_id: _Rx(m) for m in db.messages if node in m.receivers}
         self.stats = RxStats()
+
+    def rx_timeout_s(self, name: str, control_period_s: float) -> float:
+        """How long this board waits for message ``name`` before it is missing: the DBC's
+        SilTimeoutCycles cycle times (control-loop messages cycle at the control period)."""
+        timeout = can_dbc.timeout_s(self.db.get_message_by_name(name), 1.0 / control_period_s)
+        if timeout is None:
+            raise ValueError(f"the DBC gives {name} no receive timeout (SilTimeoutCycles)")
+        return timeout
 
     @property
     def rx_ids(self) -> frozenset[int]:
@@ -114,11 +130,11 @@ class CanPort:
     def decode(self, frame: can.Message) -> tuple[str, dict] | None:
         """(message name, physical signal values) or None if not ours or rejected."""
         rx = self._rx.get(frame.arbitration_id)
-        if rx is None or frame.is_error_frame or frame.is_remote_frame:
+        if rx is None or frame.is_extended_id or frame.is_error_frame or frame.is_remote_frame:
             return None
         data = frame.data
         if len(data) != rx.length:
-            self.stats.crc_errors += 1  # wrong DLC: treat as corrupted
+            self.stats.wrong_dlc += 1
             return None
         if rx.protected and frame_crc(frame.arbitration_id, data) != data[-1]:
             self.stats.crc_errors += 1

@@ -36,7 +36,8 @@ class Timeout:
         self.last = now
 
     def expired(self, now: float) -> bool:
-        return self.last is not None and now - self.last > self.limit_s
+        # 1 ns of slack: period multiples on a float clock must not expire at exactly the limit.
+        return self.last is not None and now - self.last > self.limit_s + 1e-9
 
     @property
     def started(self) -> bool:

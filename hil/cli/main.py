@@ -8,9 +8,10 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import signal
 import sys
 
-from hil.errors import EscooterError
+from hil.errors import EscooterError, Terminated
 
 SUBCOMMANDS = ("run", "dbc", "node", "dump", "replay", "plot")
 
@@ -30,17 +31,29 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _terminate(signum, frame) -> None:
+    """SIGTERM stops a command as Ctrl-C does (its own exit status, 143); once only, so the
+    clean-up that follows is not interrupted again."""
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    raise Terminated()
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "_main", None):
         parser.print_help()
         return 2
+    if args.command != "node":  # a node handles its signals itself (a clean stop of its loop)
+        signal.signal(signal.SIGTERM, _terminate)
     try:
         return int(args._main(args) or 0)
     except EscooterError as exc:
         print(f"escooter-sil {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except Terminated:
+        print(f"escooter-sil {args.command}: terminated (SIGTERM)", file=sys.stderr)
+        return 143
     except KeyboardInterrupt:
         print(f"escooter-sil {args.command}: interrupted", file=sys.stderr)
         return 130

@@ -5,12 +5,18 @@ nodes started separately still share one schedule, and runs until SIGINT or SIGT
 also stops when its scenario is over). `escooter-sil run` starts nodes with --supervised: they
 then report on stdout, wait for the orchestrator's start time and stop when it goes away.
 SIGINT/SIGTERM stop a node cleanly: motor slaves command zero torque first, logs are flushed.
+
+The board's debug port (its state transitions with cause and evidence) is this process's
+stderr, which `run` writes to logs/<board>.log. The node runs under SCHED_FIFO where it may
+(``hil.host``) and says in one line when it may not.
+
+Test-only: ESCOOTER_TEST_STALL=BOARD@T:MS makes that board's process sleep MS milliseconds once,
+at board time T s (seconds since the start), like a host that did not schedule it.
 """
 
 from __future__ import annotations
 
 import argparse
-import gc
 import json
 import math
 import os
@@ -25,14 +31,18 @@ from hil.boards import BOARD_NAMES, build_board
 from hil.cli.common import add_dbc_argument, load_dbc
 from hil.cli.run import add_scenario_arguments, load_scenario
 from hil.errors import EscooterError
+from hil.host import Collector, use_normal_scheduling, use_realtime_scheduling
 from hil.orchestrator import PROTOCOL_PREFIX
-from hil.outputs import STATES_CSV, StatesWriter
+from hil.outputs import STATES_CSV, StatesWriter, receive_errors
 from hil.realtime import NodeRunner
 from hil.transport.spec import add_bus_arguments, open_bus, spec_from_args
+from hil.verdict import tightest_timeouts
 
 NAME = "node"
 HELP = "run one board as a real-time process on a CAN bus"
 STATUS_INTERVAL_S = 1.0
+STALL_ENV = "ESCOOTER_TEST_STALL"
+GC_BUDGET_PERIODS = 0.5  # collect only when half a period is left before the next release
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -66,6 +76,19 @@ def _die_with_parent() -> None:
         pass
 
 
+def _test_stall(board: str) -> tuple[float, float] | None:
+    """ESCOOTER_TEST_STALL=master@2.0:40 -> (2.0, 0.040) for the master, None otherwise."""
+    text = os.environ.get(STALL_ENV, "")
+    name, _, rest = text.partition("@")
+    if name != board:
+        return None
+    at, _, ms = rest.partition(":")
+    try:
+        return float(at), float(ms) / 1e3
+    except ValueError:
+        raise EscooterError(f"{STALL_ENV}={text!r}: write BOARD@T_S:MS, e.g. master@2.0:40") from None
+
+
 def main(args: argparse.Namespace) -> int:
     sc = load_scenario(args)
     variants = sc.variants()
@@ -86,8 +109,14 @@ def main(args: argparse.Namespace) -> int:
     if args.board == "hmi":
         interactive = sys.stdout.isatty() and not args.supervised
         display = TerminalDisplay(sys.stdout) if interactive else LogDisplay(sys.stderr)
-    board = build_board(args.board, sc, db, states.write if states else None, display)
+    board = build_board(args.board, sc, db, states.write if states else None, display, sys.stderr)
+    limit = tightest_timeouts(db, sc.control_rate_hz).get(board.node)
+    stall = _test_stall(args.board)
     bus = open_bus(spec)
+    policy, why_not = use_realtime_scheduling()
+    if why_not:
+        print(f"{args.board}: {why_not}; running under {policy}, host stalls are more likely",
+              file=sys.stderr)
 
     stop_requested = threading.Event()
 
@@ -98,12 +127,15 @@ def main(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, on_signal)
 
     if args.supervised:
-        _emit("ready", {"board": args.board, "pid": os.getpid()})
+        _emit("ready", {"board": args.board, "pid": os.getpid(), "scheduling": policy,
+                        "scheduling_note": why_not})
         epoch = _wait_for_start(stop_requested)
     else:
         epoch = math.ceil(time.monotonic()) + 1.0
         print(f"{args.board}: {spec}, {board.period_s * 1e3:g} ms period, starting", file=sys.stderr)
-    runner = NodeRunner(board, bus, epoch if epoch is not None else time.monotonic())
+    collector = Collector(GC_BUDGET_PERIODS * board.period_s)
+    runner = NodeRunner(board, bus, epoch if epoch is not None else time.monotonic(), limit,
+                        stall=stall, collector=collector)
     if epoch is None:  # stopped (or orphaned) before the start
         runner.stop.set()
 
@@ -126,7 +158,7 @@ def main(args: argparse.Namespace) -> int:
 
     # Everything built so far lives for the whole run: keep the cyclic GC from walking it
     # (a full collection over numpy/scipy's objects is a multi-millisecond pause).
-    gc.freeze()
+    collector.start()
     cpu_at_start = time.process_time()
     profile_dir = os.environ.get("ESCOOTER_PROFILE_DIR")  # developers: where the time goes
     profiler = None
@@ -138,19 +170,35 @@ def main(args: argparse.Namespace) -> int:
     try:
         runner.run(on_period, parent)
     finally:
+        use_normal_scheduling()
         if profiler is not None:
             profiler.disable()
             Path(profile_dir).mkdir(parents=True, exist_ok=True)
             profiler.dump_stats(str(Path(profile_dir) / f"{args.board}.prof"))
+        collector.stop()
         runner.close()
         if states is not None:
             states.close()
+        edge = runner.bus
         report = {"board": args.board, **runner.stats.as_dict(),
+                  "scheduling": policy,
+                  "timeout_limit": ({"message": limit.message, "timeout_ms": round(limit.timeout_s * 1e3, 3),
+                                     "overrun_gap_ms": round(runner.overrun_gap_s * 1e3, 3)}
+                                    if limit else None),
                   "rejected_frames": board.port.stats.rejected,
                   "lost_frames": board.port.stats.lost,
-                  "dropped_own_frames": runner.bus.dropped_own,
+                  "receive_errors": receive_errors(board.port.stats, edge.errors),
+                  "sent": runner.sent_by_message(),
+                  "gc_collections": collector.collections,
+                  "dropped_own_frames": edge.dropped_own,
                   "cpu_s": round(time.process_time(), 3),
                   "cpu_in_loop_s": round(time.process_time() - cpu_at_start, 3)}
+        if args.board == "master":
+            report["state"], report["fault"] = board.state.name, board.fault.name
+        if args.board == "plant":
+            report["release_time_s"] = board.release_time
+            report["fell"] = board.plant.fall.fell
+            report["fall_time_s"] = board.plant.fall.time_s
         if args.out is not None:
             args.out.mkdir(parents=True, exist_ok=True)
             (args.out / f"node-{args.board}.json").write_text(json.dumps(report, indent=2) + "\n")

@@ -3,6 +3,12 @@
 With --lockstep the five boards run in one process on a simulated clock, as fast as the CPU
 allows, bit-identical for one seed. A scenario with a [sweep] runs once per combination, each
 into its own sub-folder of --out.
+
+The last line printed is the verdict, and the exit status tells them apart: 0 stayed up, 1 fell,
+3 host overrun (a board process was not scheduled for longer than a timeout on its frames
+allows: the firmware cannot be judged), 4 stopped (the run could not complete), 2 bad input,
+130 / 143 interrupted by SIGINT / SIGTERM (the summary is written all the same). A sweep exits
+with its worst verdict.
 """
 
 from __future__ import annotations
@@ -14,8 +20,10 @@ from pathlib import Path
 
 from hil import scenario as scenario_mod
 from hil.cli.common import add_dbc_argument, load_dbc
+from hil.errors import Terminated
 from hil.outputs import SUMMARY_JSON, format_table, new_run_dir
 from hil.progress import Progress
+from hil.verdict import EXIT_SIGINT, EXIT_SIGTERM, EXIT_STATUS, STOPPED, describe, worst
 
 NAME = "run"
 HELP = "run a scenario (real time, or --lockstep on a simulated clock)"
@@ -79,29 +87,49 @@ def main(args: argparse.Namespace) -> int:
     out = args.out or new_run_dir("runs", sc.name)
     variants = sc.variants()
     summaries = []
+    interrupted = None
     for i, v in enumerate(variants):
         vdir = out if len(variants) == 1 else out / v.label.replace(",", "_")
         record = None
         if args.record is not None:
             record = args.record if args.record.is_absolute() or len(variants) == 1 else vdir / args.record.name
         label = v.title
-        if args.lockstep:
-            from hil.lockstep import run_lockstep
+        try:
+            if args.lockstep:
+                from hil.lockstep import run_lockstep
 
-            summary = run_lockstep(v, vdir, db, record, Progress(v.duration_s, label))
-        else:
-            from hil.orchestrator import Orchestrator
+                summary = run_lockstep(v, vdir, db, record, Progress(v.duration_s, label))
+            else:
+                from hil.orchestrator import Orchestrator
 
-            print(f"{label}: real time on {spec}, output in {vdir}", file=sys.stderr)
-            summary = Orchestrator(v, _scenario_args(args, i), vdir, spec, db, record).run()
+                print(f"{label}: real time on {spec}, output in {vdir}", file=sys.stderr)
+                summary = Orchestrator(v, _scenario_args(args, i), vdir, spec, db, record).run()
+        except KeyboardInterrupt as exc:  # Ctrl-C or SIGTERM: the runner wrote the summary
+            if not (vdir / SUMMARY_JSON).exists():
+                raise
+            interrupted = exc
+            summary = json.loads((vdir / SUMMARY_JSON).read_text(encoding="utf-8"))
+        if summary["verdict"] == STOPPED and interrupted is None:
+            print(f"escooter-sil run: {summary['stopped_because']}", file=sys.stderr)
         print(f"\n{label}: {vdir}")
         print(format_table(summary))
         summaries.append(summary)
+        if interrupted is not None:
+            break
     if len(variants) > 1:
         (out / SUMMARY_JSON).write_text(json.dumps({"scenario": sc.name, "variants": summaries},
                                                    indent=2) + "\n", encoding="utf-8")
-    if args.plot:
+    if args.plot and interrupted is None:
         from hil.cli import plot
 
         plot.main(argparse.Namespace(run=out, output=None))
-    return 0
+    for v, summary in zip(variants, summaries):
+        prefix = f"{v.title}: " if len(variants) > 1 else ""
+        print(prefix + describe(summary), flush=True)
+    if len(summaries) > 1:
+        verdicts = [s["verdict"] for s in summaries]
+        counts = ", ".join(f"{verdicts.count(k)} {k}" for k in dict.fromkeys(verdicts))
+        print(f"verdict: {worst(verdicts)} ({counts} of {len(variants)} variants)", flush=True)
+    if interrupted is not None:
+        return EXIT_SIGTERM if isinstance(interrupted, Terminated) else EXIT_SIGINT
+    return EXIT_STATUS[worst(s["verdict"] for s in summaries)]

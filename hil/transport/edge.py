@@ -1,28 +1,48 @@
-"""The wrapper between a board and its bus: where transport quirks (and, next, faults) live.
+"""The wrapper between a board (or the recorder) and its bus: where transport quirks live.
 
-``EdgeBus`` wraps any python-can bus. It drops frames the board itself sent when the transport
-hands them back (udp_multicast's multicast loopback; python-can 4.6 raises NotImplementedError
-for ``receive_own_messages`` there): the DBC says which IDs a board sends, so those are the IDs
-it never needs to receive. Fault injection (drop, delay, corrupt, duplicate, silence) is meant to
-be another wrapper of this shape, seeded, stacked at the same place.
+``EdgeBus`` wraps any python-can bus. It
+
+- drops frames the board itself sent when the transport hands them back (udp_multicast's
+  multicast loopback; python-can 4.6 raises NotImplementedError for ``receive_own_messages``
+  there): the DBC says which IDs a board sends, so those are the IDs it never needs to receive;
+- applies the board's acceptance filters (pushed down to the kernel on SocketCAN);
+- survives whatever arrives: a datagram that is no python-can frame (python-can raises
+  ``CanOperationError: could not unpack received message``) and a frame whose ID is not in the
+  DBC are counted in ``errors`` and skipped, never raised into the board's loop. Only a failure
+  of the transport itself (the socket is gone) is raised.
+
+Fault injection (drop, delay, corrupt, duplicate, silence) is meant to be another wrapper of
+this shape, seeded, stacked at the same place.
 """
 
 from __future__ import annotations
 
 import time
+from collections import Counter
 
 import can
 
 from hil.transport.filters import exact_ids
 
+MAX_ERRORS_PER_CALL = 10_000  # a socket that only ever yields errors is broken, not noisy
+
+
+def is_transport_failure(exc: can.CanOperationError) -> bool:
+    """A failure of the socket itself (raised), not of one bad datagram (counted)."""
+    return isinstance(exc.__cause__, OSError)
+
 
 class EdgeBus(can.BusABC):
-    def __init__(self, inner: can.BusABC, drop_ids=(), can_filters=None, **kwargs):
+    def __init__(self, inner: can.BusABC, drop_ids=(), can_filters=None, known_ids=None, **kwargs):
         self.inner = inner
         self.drop_ids = frozenset(drop_ids)
+        #: IDs of the DBC (11-bit); a frame with another ID, or a 29-bit one, is counted
+        self.known_ids = None if known_ids is None else frozenset(known_ids)
         self._exact_ids: frozenset[int] | None = None
         self.channel_info = f"edge({inner.channel_info})"
         self.dropped_own = 0
+        self.errors: Counter[str] = Counter()  # undecodable, unknown_id
+        self.first_error: str | None = None
         super().__init__(channel=getattr(inner, "channel", None), can_filters=can_filters, **kwargs)
 
     def _apply_filters(self, filters) -> None:
@@ -36,13 +56,32 @@ class EdgeBus(can.BusABC):
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         self.inner.send(msg, timeout)
 
+    def _count(self, kind: str, detail: str) -> None:
+        self.errors[kind] += 1
+        if self.first_error is None:
+            self.first_error = f"{kind}: {detail}"
+
     def _recv_internal(self, timeout: float | None):
         deadline = None if timeout is None else time.monotonic() + timeout
+        known = self.known_ids
+        errors_here = 0
         while True:
             left = None if deadline is None else max(0.0, deadline - time.monotonic())
-            msg = self.inner.recv(left)
+            try:
+                msg = self.inner.recv(left)
+            except can.CanOperationError as exc:
+                errors_here += 1
+                if is_transport_failure(exc) or errors_here > MAX_ERRORS_PER_CALL:
+                    raise
+                cause = exc.__cause__
+                self._count("undecodable", f"{exc}" + (f" ({cause})" if cause else ""))
+                continue
             if msg is None:
                 return None, False
+            if known is not None and (msg.is_extended_id or msg.arbitration_id not in known) \
+                    and not msg.is_error_frame:
+                self._count("unknown_id", f"frame {msg.arbitration_id:X}, not in the DBC")
+                continue
             if msg.arbitration_id in self.drop_ids:
                 self.dropped_own += 1
             elif self._exact_ids is None:

@@ -1,0 +1,68 @@
+"""What a real-time node asks of its host: a scheduling policy, and no collector pauses.
+
+- ``SCHED_FIFO`` where the user may have it (root, CAP_SYS_NICE, or an RLIMIT_RTPRIO of at
+  least the priority): a node then preempts every normal process, a CPU hog included, the
+  moment its period is released. Otherwise the node stays on the normal policy and says so.
+  Nodes sleep between periods and their ticks take well under a period, so they cannot starve
+  the machine (and the kernel keeps 5 % of each second for normal processes anyway).
+- The cyclic garbage collector is switched off inside the loop: everything built at start-up is
+  frozen out of its reach (``gc.freeze``), so a collection only walks what the loop made since,
+  and it runs in the slack after a tick, when the next release is far enough away.
+"""
+
+from __future__ import annotations
+
+import gc
+import os
+import resource
+
+RT_PRIORITY = 10  # SCHED_FIFO priority of the board processes (1..99; kernel threads use 50+)
+POLICY_NORMAL = "SCHED_OTHER"
+GEN0_THRESHOLD = gc.get_threshold()[0]  # CPython's own trigger (700 container allocations)
+
+
+def use_realtime_scheduling(priority: int = RT_PRIORITY) -> tuple[str, str | None]:
+    """(policy in use, why SCHED_FIFO could not be had or None)."""
+    if not hasattr(os, "sched_setscheduler"):
+        return POLICY_NORMAL, "this platform has no sched_setscheduler"
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except PermissionError:
+        soft, _ = resource.getrlimit(resource.RLIMIT_RTPRIO)
+        return POLICY_NORMAL, (f"SCHED_FIFO not permitted (needs root, CAP_SYS_NICE or "
+                               f"RLIMIT_RTPRIO >= {priority}; it is {soft})")
+    except OSError as exc:
+        return POLICY_NORMAL, f"SCHED_FIFO refused ({exc.strerror or exc})"
+    return f"SCHED_FIFO {priority}", None
+
+
+def use_normal_scheduling() -> None:
+    """Back to SCHED_OTHER once the loop is over: a node that writes its report and exits
+    must not hold off the nodes still running at the same real-time priority."""
+    if hasattr(os, "sched_setscheduler"):
+        try:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        except OSError:
+            pass
+
+
+class Collector:
+    """The cyclic GC, run by the loop instead of by allocation counts."""
+
+    def __init__(self, budget_s: float):
+        self.budget_s = budget_s  # collect only when at least this much time is left
+        self.collections = 0
+
+    def start(self) -> None:
+        gc.collect()
+        gc.freeze()  # start-up objects (numpy, scipy, cantools...) live for the whole run
+        gc.disable()
+
+    def in_slack(self, time_left_s: float) -> None:
+        """After a tick: collect when there is garbage to look at and time to do it."""
+        if gc.get_count()[0] >= GEN0_THRESHOLD and time_left_s >= self.budget_s:
+            gc.collect()
+            self.collections += 1
+
+    def stop(self) -> None:
+        gc.enable()

@@ -1,0 +1,117 @@
+"""The verdict of a run, and what makes a host stall an overrun rather than a firmware fault.
+
+A run ends in one of four verdicts, each with its exit status (the CLI's last line names it):
+
+==============  ======  ====================================================================
+verdict         status  meaning
+==============  ======  ====================================================================
+stayed up       0       the scenario ran to its end and the scooter did not fall
+fell            1       the scooter fell: the firmware's doing (no host overrun)
+host overrun    3       a board process was not scheduled for longer than a timeout on its
+                        frames allows: whatever happened, the firmware cannot be judged
+stopped         4       the run did not complete (a board died, the master never balanced);
+                        interrupted by SIGINT / SIGTERM it exits 130 / 143 instead
+==============  ======  ====================================================================
+
+(Exit status 2 is bad input, refused before anything ran.)
+
+A board's frames are supervised by receive timeouts (the DBC's SilTimeoutCycles); the
+tightest one on any frame a board sends or receives is its limit. A board whose periodic task
+did not run for longer than that limit minus one period can make a watchdog expire somewhere
+(firmware time advances in whole periods), so such a gap is a host overrun.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import can_dbc
+
+STAYED_UP, FELL, HOST_OVERRUN, STOPPED = "stayed up", "fell", "host overrun", "stopped"
+EXIT_STATUS = {STAYED_UP: 0, FELL: 1, HOST_OVERRUN: 3, STOPPED: 4}
+EXIT_SIGINT, EXIT_SIGTERM = 130, 143
+SEVERITY = (STAYED_UP, FELL, HOST_OVERRUN, STOPPED)  # a sweep exits with the worst
+
+
+@dataclass(frozen=True)
+class TimeoutLimit:
+    """The tightest receive timeout on the frames one board sends or receives."""
+
+    timeout_s: float
+    message: str
+
+    def overrun_gap_s(self, period_s: float) -> float:
+        """A scheduling gap longer than this can trip that timeout."""
+        return self.timeout_s - period_s
+
+
+def tightest_timeouts(db, control_rate_hz: float) -> dict[str, TimeoutLimit]:
+    """Per DBC node, the tightest timeout among the messages it sends or receives."""
+    out: dict[str, TimeoutLimit] = {}
+    for msg in db.messages:
+        timeout = can_dbc.timeout_s(msg, control_rate_hz)
+        if timeout is None:
+            continue
+        for node in {*msg.senders, *msg.receivers}:
+            if node not in out or timeout < out[node].timeout_s:
+                out[node] = TimeoutLimit(timeout, msg.name)
+    return out
+
+
+def decide(completed: bool, fell: bool, host_overruns: list) -> str:
+    if host_overruns:
+        return HOST_OVERRUN
+    if not completed:
+        return STOPPED
+    return FELL if fell else STAYED_UP
+
+
+def worst(verdicts) -> str:
+    return max(verdicts, key=SEVERITY.index)
+
+
+def describe(summary: dict) -> str:
+    """The CLI's last line: the verdict, why, and every count of what went wrong meanwhile."""
+    verdict = summary.get("verdict", STOPPED)
+    text = f"verdict: {verdict}"
+    if verdict == HOST_OVERRUN:
+        o = summary["host_overruns"][0]
+        text += (f": {o['board']} not scheduled for {o['gap_ms']:.0f} ms at {_when(o)}; "
+                 f"{o['message']} times out after {o['timeout_ms']:.0f} ms")
+        if len(summary["host_overruns"]) > 1:
+            text += f" (+{len(summary['host_overruns']) - 1} more)"
+        text += "; the firmware cannot be judged"
+    elif verdict == FELL:
+        text += f" at t = {summary.get('fall_time_s') or 0:.3f} s"
+    elif verdict == STOPPED:
+        text += f": {summary.get('stopped_because', 'did not complete')}"
+    fault = summary.get("master_fault")
+    if fault and fault != "NONE":
+        text += f"; master {summary.get('master_state', 'FAULT')} {fault}"
+    problems = problem_counts(summary)
+    if problems:
+        text += "; " + ", ".join(problems)
+    return text
+
+
+def problem_counts(summary: dict) -> list[str]:
+    """'3 frames with a wrong DLC at master', ...: the harness's own troubles, never silent."""
+    out = []
+    labels = {"undecodable": "undecodable datagrams", "unknown_id": "frames with an ID not in the DBC",
+              "wrong_dlc": "frames with a wrong DLC", "bad_value": "frames with a value the firmware rejects"}
+    for board, errors in (summary.get("receive_errors") or {}).items():
+        for kind, n in (errors or {}).items():
+            if n:
+                out.append(f"{n} {labels.get(kind, kind)} at {board}")
+    for board, n in (summary.get("rejected_frames") or {}).items():
+        if n:
+            out.append(f"{n} frames failed E2E at {board}")
+    for board, n in (summary.get("tx_errors") or {}).items():
+        if n:
+            out.append(f"{n} frames {board} could not send")
+    return out
+
+
+def _when(overrun: dict) -> str:
+    t = overrun.get("t_s")
+    return f"t = {t:.2f} s" if t is not None and t >= 0 else f"{overrun['at_s']:.2f} s after the start (before release)"
