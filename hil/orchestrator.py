@@ -331,6 +331,7 @@ class Orchestrator:
             fall_time_s=plant.get("fall_time_s"),
             host_overruns=overruns,
             sim_time_s=round(sim_time, 6),
+            release_time_s=plant.get("release_time_s"),
             wall_time_s=round(window, 3) if window else None,
             # simulated time the plant advanced (periods it ran) per wall second: 1.0 unless the
             # plant process skipped periods

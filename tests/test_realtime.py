@@ -22,7 +22,6 @@ import numpy as np
 import pytest
 
 import can_dbc
-from hil.busload import cycle_s
 from hil.metrics import max_abs_after, value_at
 from hil.outputs import read_states
 from hil.transport.spec import socketcan_state
@@ -30,6 +29,7 @@ from tests.processes import kill_all, pids_with, wait_gone
 
 ROOT = Path(__file__).resolve().parent.parent
 DB = can_dbc.default_database()
+BOARDS = ("plant", "master", "motor-left", "motor-right", "hmi")
 IN_VM = os.environ.get("ESCOOTER_SLOW_MACHINE") == "1"  # set inside ../shared/bin/vcan-vm
 READY_WAIT_S = 600 if IN_VM else 120
 vcan_up = pytest.mark.skipif(socketcan_state("vcan0") != "up",
@@ -97,24 +97,45 @@ def run_cmd(out: Path, bus: str, *extra) -> list[str]:
     return cli("run", "--bus", bus, "--out", str(out), *extra)
 
 
+def node_reports(out: Path) -> dict[str, dict]:
+    return {n: json.loads((out / f"node-{n}.json").read_text()) for n in BOARDS}
+
+
+def check_host_overruns_are_real(s: dict, reports: dict) -> None:
+    """A "host overrun" verdict must rest on a gap the node measured beyond its limit."""
+    assert s["host_overruns"]
+    for o in s["host_overruns"]:
+        assert o["gap_ms"] > reports[o["board"]]["timeout_limit"]["overrun_gap_ms"]
+
+
 def check_balanced_run(out: Path, theta0: float, jitter_deg: float) -> dict:
+    """The run's own account, checked against what the nodes report (periods they ran, frames
+    they sent), never against what a wall clock expects: a busy host may skip periods. A host
+    that could not keep real time is a "host overrun" verdict: then the balance is not judged."""
     s = json.loads((out / "summary.json").read_text())
+    reports = node_reports(out)
+    assert s["completed"], s["stopped_because"]
+    # Every frame a node handed to the transport reached the recorder.
+    assert s["frames_by_message"] == s["frames_sent_by_message"]
+    # One control-loop frame per period a node ran; the slaves add one of each on shutdown.
+    plant, master = reports["plant"], reports["master"]
+    assert plant["sent"]["PLANT_SENSORS"] == plant["periods"] == plant["sent"]["PLANT_MOTOR_L_SENSE"]
+    assert master["sent"]["MASTER_TORQUE_CMD_L"] == master["periods"] == master["sent"]["MASTER_TORQUE_CMD_R"]
+    for board, side in (("motor-left", "L"), ("motor-right", "R")):
+        r = reports[board]
+        assert r["sent"][f"MOTOR_{side}_DRIVE"] == r["sent"][f"MOTOR_{side}_STATUS"] == r["periods"] + 1
+    assert all(r["receive_errors"] == dict.fromkeys(r["receive_errors"], 0) for r in reports.values())
+    if s["verdict"] == "host overrun":
+        check_host_overruns_are_real(s, reports)
+        return s
+    assert s["verdict"] == "stayed up" and not s["fell"], s["verdict"]
     rows = np.array(read_states(out / "states.csv"))
     t, th = rows[:, 0], rows[:, 1]
-    assert s["completed"] and not s["fell"], s["stopped_because"]
     assert th[0] == pytest.approx(theta0)
     assert abs(value_at(t, th, 0.5)) < 0.1 * abs(theta0)
     # Lockstep stays below 0.5 deg from 1 s on. In real time the transport latency varies by up
     # to a period and the odd deadline is missed (2 cores, 6 processes), so allow jitter_deg.
     assert max_abs_after(t, th, 1.0) < math.radians(jitter_deg)
-    # Frame counts match the DBC cycle times over the recording window, within 5 %.
-    window = s["frame_window_s"]
-    for m in DB.messages:
-        if m.name == "EMERGENCY":
-            continue
-        expected = window / cycle_s(m, s["control_rate_hz"])
-        assert s["frames_by_message"][m.name] == pytest.approx(expected, rel=0.05, abs=2), m.name
-    assert set(s["deadline_misses"]) == {"plant", "master", "motor-left", "motor-right", "hmi"}
     return s
 
 
@@ -122,11 +143,14 @@ def test_multiprocess_balances_on_udp_multicast(tmp_path, reaper):
     out = tmp_path / "run"
     res = subprocess.run(run_cmd(out, udp_bus(), "--scenario", "paper_fig7", "--duration", "2.5"),
                          cwd=ROOT, capture_output=True, text=True, timeout=READY_WAIT_S + 60)
-    assert res.returncode == 0, res.stderr[-3000:]
+    assert res.returncode in (0, 3), res.stderr[-3000:]  # stayed up, or a host overrun
     assert "escooter-sil dump --bus udp_multicast:[ff01::" in res.stderr  # how to watch it
     s = check_balanced_run(out, 0.1, jitter_deg=1.0)
+    assert res.stdout.strip().splitlines()[-1].startswith(f"verdict: {s['verdict']}")
     assert s["mode"] == "realtime" and s["exit_status"] == dict.fromkeys(s["exit_status"], 0)
-    assert 0.9 < s["realtime_factor"] <= 1.01
+    # The logs say what each board went through.
+    assert "CALIBRATE -> BALANCE" in (out / "logs" / "master.log").read_text()
+    assert "HELD -> RELEASED" in (out / "logs" / "plant.log").read_text()
     assert wait_gone(reaper, 5) == []  # no board process left
 
 
@@ -156,14 +180,20 @@ def test_killed_board_is_reported_by_name(tmp_path, reaper):
         run.proc.kill()
 
 
-def test_ctrl_c_stops_everything_and_keeps_the_recording(tmp_path, reaper):
+@pytest.mark.parametrize("sig,status,because", [
+    (signal.SIGINT, 130, "interrupted (Ctrl-C)"), (signal.SIGTERM, 143, "terminated (SIGTERM)")],
+    ids=["SIGINT", "SIGTERM"])
+def test_ctrl_c_or_sigterm_stops_everything_and_keeps_the_recording(tmp_path, reaper, sig, status, because):
     out = tmp_path / "run"
     run = balancing_run(out, "60")
     try:
-        run.proc.send_signal(signal.SIGINT)
-        assert run.proc.wait(60) == 130
+        run.proc.send_signal(sig)
+        assert run.proc.wait(60) == status
         summary = json.loads((out / "summary.json").read_text())
-        assert summary["stopped_because"] == "interrupted (Ctrl-C)" and not summary["completed"]
+        assert summary["stopped_because"] == because and not summary["completed"]
+        assert summary["verdict"] == "stopped"
+        out_text, _ = run.proc.communicate(timeout=10)
+        assert out_text.strip().splitlines()[-1] == f"verdict: stopped: {because}"
         assert sum(summary["frames_by_message"].values()) > 100
         assert len((out / "bus.log").read_text().splitlines()) == sum(summary["frames_by_message"].values())
         assert len(read_states(out / "states.csv")) > 10  # the plant flushed its rows
@@ -216,6 +246,7 @@ def test_dump_of_a_live_run_decodes_every_message(tmp_path, reaper):
         s = json.loads((out / "summary.json").read_text())
         assert s["injected_faults"] == [{"kill": "motor-left", "t_s": 1.0}]
         assert s["fell"] and s["frames_by_message"]["EMERGENCY"] > 0
+        check_killed_motor_coasts(out, s)
         dump.proc.wait(timeout=120)
         dump_out.close()
         lines = (tmp_path / "dump.log").read_text()
@@ -226,6 +257,91 @@ def test_dump_of_a_live_run_decodes_every_message(tmp_path, reaper):
                              input=lines, capture_output=True, text=True, timeout=300).stdout
     for m in DB.messages:
         assert f"{m.name}(" in decoded, m.name
+    assert wait_gone(reaper, 10) == []
+
+
+def check_killed_motor_coasts(out: Path, s: dict) -> None:
+    """The killed slave's power stage holds its last setpoint until its watchdog (the DBC's
+    20 ms), then the motor coasts: C_L is exactly 0 in states.csv from then on."""
+    import can
+
+    drive = DB.get_message_by_name("MOTOR_L_DRIVE")
+    with can.LogReader(str(out / "bus.log")) as reader:
+        last_drive = max(m.timestamp for m in reader if m.arbitration_id == drive.frame_id)
+    # bus.log has the recorder's receive times (wall clock); its epoch and the plant's release
+    # put them on the states.csv axis, to within the two sockets' receive times (< 1 ms).
+    t_last = last_drive - s["recording_started_unix"] - s["release_time_s"]
+    timeout = can_dbc.timeout_s(drive, s["control_rate_hz"])
+    rows = np.array(read_states(out / "states.csv"))
+    t, c_l = rows[:, 0], rows[:, 7]
+    assert np.all(c_l[t >= t_last + timeout + 0.001] == 0.0)
+    held = (t > t_last + 0.002) & (t < t_last + timeout - 0.002)
+    assert held.sum() >= 6 and np.all(c_l[held] != 0.0)
+    assert f"no MOTOR_L_DRIVE for {timeout * 1e3:.0f} ms, gates off" in (out / "logs" / "plant.log").read_text()
+
+
+def send_junk_datagram(bus_spec: str) -> None:
+    """One UDP datagram that is no python-can frame, to the run's interface-local group."""
+    import socket
+
+    group, port = bus_spec.split("[", 1)[1].split("]:")
+    with socket.socket(socket.AF_INET6, socket.SOCK_DGRAM) as sock:
+        sock.setsockopt(socket.IPPROTO_IPV6, socket.IPV6_MULTICAST_HOPS, 1)
+        sock.sendto(b"\x00 not a CAN frame", (group, int(port)))
+
+
+def test_malformed_frames_and_junk_datagrams_are_counted_not_fatal(tmp_path, reaper):
+    # A candump log with what a live bus must survive: data with an odd number of hex digits
+    # (python-can sends 3 bytes with DLC 2: no receiver can unpack it), PLANT_SENSORS with 2
+    # bytes instead of 8, and an ID that is not in the DBC.
+    log = tmp_path / "bad.log"
+    log.write_text("(1.000000) vcan0 080#F8979\n(1.001000) vcan0 080#0102\n(1.002000) vcan0 7FF#00\n")
+    out = tmp_path / "run"
+    bus = udp_bus()
+    run = Proc(run_cmd(out, bus, "--scenario", "rest_10s", "--duration", "3"))
+    try:
+        assert run.wait_for("plant RELEASED", READY_WAIT_S), run.stderr
+        send_junk_datagram(bus)
+        replay = subprocess.run(cli("replay", str(log), "--fast", "--bus", bus), cwd=ROOT,
+                                capture_output=True, text=True, timeout=120)
+        assert replay.returncode == 0, replay.stderr
+        rc = run.proc.wait(120)
+        stdout = run.proc.stdout.read()
+    finally:
+        run.proc.kill()
+    s = json.loads((out / "summary.json").read_text())
+    assert rc in (0, 3) and s["completed"], run.stderr[-2000:]
+    errors = s["receive_errors"]
+    for board in BOARDS:  # udp_multicast hands every process every datagram
+        assert errors[board]["undecodable"] == 2, (board, errors[board])
+        assert errors[board]["unknown_id"] == 1, (board, errors[board])
+    assert errors["master"]["wrong_dlc"] == 1  # the only board that listens to PLANT_SENSORS
+    assert errors["recorder"]["undecodable"] == 2
+    last = stdout.strip().splitlines()[-1]
+    assert "2 undecodable datagrams at master" in last and "1 frames with a wrong DLC at master" in last
+    assert "receive error, dropped (undecodable" in (out / "logs" / "master.log").read_text()
+    assert wait_gone(reaper, 10) == []
+
+
+def test_a_stalled_master_is_a_host_overrun_not_a_firmware_fault(tmp_path, reaper):
+    # The test-only hook makes the master's process sleep 40 ms once, 1.5 s after the start
+    # (1 s after release): longer than the 20 ms timeouts on its frames allow.
+    out = tmp_path / "run"
+    env = {**os.environ, "ESCOOTER_TEST_STALL": "master@1.5:40"}
+    res = subprocess.run(run_cmd(out, udp_bus(), "--scenario", "rest_10s", "--duration", "2.5"),
+                         cwd=ROOT, capture_output=True, text=True, timeout=READY_WAIT_S + 60, env=env)
+    assert res.returncode == 3, res.stderr[-3000:]
+    s = json.loads((out / "summary.json").read_text())
+    assert s["verdict"] == "host overrun"
+    worst = s["host_overruns"][0]
+    assert worst["board"] == "master" and worst["gap_ms"] >= 40.0
+    assert worst["message"] in ("PLANT_SENSORS", "MASTER_TORQUE_CMD_L", "MASTER_TORQUE_CMD_R")
+    assert worst["t_s"] == pytest.approx(1.5 - s["release_time_s"], abs=0.01)
+    last = res.stdout.strip().splitlines()[-1]
+    assert last.startswith("verdict: host overrun: master not scheduled for 4"), last
+    assert "times out after 20 ms" in last
+    log = (out / "logs" / "master.log").read_text()
+    assert "host overrun: this process ran no period for 4" in log and "not the firmware's doing" in log
     assert wait_gone(reaper, 10) == []
 
 
