@@ -5,6 +5,9 @@
   moment its period is released. Otherwise the node stays on the normal policy and says so.
   Nodes sleep between periods and their ticks take well under a period, so they cannot starve
   the machine (and the kernel keeps 5 % of each second for normal processes anyway).
+  Priorities are rate-monotonic: the boards at the control rate get ``RT_PRIORITY``, a slower
+  one (the HMI, 10 Hz) one less, so its long tick (it drains 100 ms of bus traffic at once)
+  never holds off a control-loop board.
 - The cyclic garbage collector is switched off inside the loop: everything built at start-up is
   frozen out of its reach (``gc.freeze``), so a collection only walks what the loop made since,
   and it runs in the slack after a tick, when the next release is far enough away.
@@ -12,13 +15,36 @@
 
 from __future__ import annotations
 
+import argparse
 import gc
 import os
 import resource
 
-RT_PRIORITY = 10  # SCHED_FIFO priority of the board processes (1..99; kernel threads use 50+)
+RT_PRIORITY = 10  # SCHED_FIFO priority of the control-rate boards (1..99; kernel threads use 50+)
+
+
+def rate_monotonic_priority(period_s: float, control_period_s: float) -> int:
+    """Shorter period, higher priority (the textbook order for fixed-priority scheduling)."""
+    return RT_PRIORITY if period_s <= control_period_s * (1 + 1e-9) else RT_PRIORITY - 1
 POLICY_NORMAL = "SCHED_OTHER"
 GEN0_THRESHOLD = gc.get_threshold()[0]  # CPython's own trigger (700 container allocations)
+
+
+SCHEDULING_CHOICES = ("fifo", "normal")
+
+
+def add_scheduling_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--scheduling", choices=SCHEDULING_CHOICES, default="fifo",
+                        help="the board processes' scheduling policy: fifo = SCHED_FIFO where "
+                             "permitted (root, CAP_SYS_NICE or RLIMIT_RTPRIO), else normal "
+                             "with a note; normal = never ask (default: fifo)")
+
+
+def use_scheduling(choice: str, priority: int = RT_PRIORITY) -> tuple[str, str | None]:
+    """(policy in use, why SCHED_FIFO is not in use, or None)."""
+    if choice == "normal":
+        return POLICY_NORMAL, None
+    return use_realtime_scheduling(priority)
 
 
 def use_realtime_scheduling(priority: int = RT_PRIORITY) -> tuple[str, str | None]:

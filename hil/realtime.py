@@ -76,6 +76,9 @@ class DeadlineStats:
             "lateness_p50_ms": round(float(np.percentile(late, 50)) * 1e3, 4),
             "lateness_p99_ms": round(float(np.percentile(late, 99)) * 1e3, 4),
             "lateness_max_ms": round(float(late.max()) * 1e3, 4),
+            # releases more than half a period late: what cyclictest's late wake-ups are
+            # counted as in bench/realtime_holds.py
+            "late_wakeups": int(np.count_nonzero(late > 0.5 * self.period_s)),
             "longest_stall_ms": round(self.longest_stall_s * 1e3, 3),
             "longest_stall_at_s": round(self.longest_stall_at_s, 3),
             "longest_gap_ms": round(self.longest_gap_s * 1e3, 3),

@@ -61,3 +61,16 @@ def wait_listening(proc: subprocess.Popen, timeout: float = 15.0) -> str:
             seen += chunk
     sel.close()
     return seen.decode()
+
+
+def without_network(cmd: list) -> list:
+    """``cmd`` inside a fresh network namespace (``unshare -n``: loopback only, and down). A
+    test that checks a multicast group which can leave the host is refused runs the command
+    this way: should the refusal regress, the traffic still cannot leave the machine."""
+    import pytest
+
+    probe = subprocess.run(["unshare", "-n", "true"], capture_output=True)
+    if probe.returncode != 0:
+        pytest.skip("unshare -n is not permitted here: refusing to risk opening a group that "
+                    "can leave the host")
+    return ["unshare", "-n", *map(str, cmd)]

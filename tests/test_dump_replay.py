@@ -28,7 +28,7 @@ from hil.errors import EscooterError, LogReadError
 from hil.lockstep import run_lockstep
 from hil.replay import read_log, replay_into_board
 from hil.transport.spec import BusSpec, fresh_group, open_bus, parse_spec, socketcan_state
-from tests.processes import wait_listening
+from tests.processes import wait_listening, without_network
 
 REPO = Path(__file__).resolve().parent.parent
 TORQUE_IDS = (0x100, 0x101)  # MASTER_TORQUE_CMD_L/R
@@ -411,7 +411,10 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, case):
     if case == "no vcan0" and socketcan_state("vcan0") == "up":
         pytest.skip("vcan0 exists and is up on this machine")
     args, expect = bad_input_cases(tmp_path)[case]
-    r = subprocess.run(escooter(*args), cwd=REPO, capture_output=True, text=True, timeout=30)
+    cmd = escooter(*args)
+    if "ff01::/16" in expect:  # a group that can leave the host: never let it be opened
+        cmd = without_network(cmd)
+    r = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=30)
     assert r.returncode == 2, (r.stdout, r.stderr)
     assert r.stdout == ""
     lines = r.stderr.splitlines()

@@ -25,7 +25,7 @@ import can_dbc
 from hil.metrics import max_abs_after, value_at
 from hil.outputs import read_states
 from hil.transport.spec import socketcan_state
-from tests.processes import kill_all, pids_with, wait_gone
+from tests.processes import kill_all, pids_with, wait_gone, without_network
 
 ROOT = Path(__file__).resolve().parent.parent
 DB = can_dbc.default_database()
@@ -351,7 +351,8 @@ def test_a_stalled_master_is_a_host_overrun_not_a_firmware_fault(tmp_path, reape
     (["node", "master", "--bus", "udp_multicast:[239.1.2.3]:43000"], "only interface-local"),
 ])
 def test_bad_bus_spec_is_one_line_exit_2(args, expect):
-    res = subprocess.run(cli(*args), cwd=ROOT, capture_output=True, text=True, timeout=120)
+    cmd = without_network(cli(*args)) if "interface-local" in expect else cli(*args)
+    res = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert res.returncode == 2 and expect in res.stderr and "Traceback" not in res.stderr
     assert len(res.stderr.strip().splitlines()) == 1
 

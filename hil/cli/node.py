@@ -31,7 +31,8 @@ from hil.boards import BOARD_NAMES, build_board
 from hil.cli.common import add_dbc_argument, load_dbc
 from hil.cli.run import add_scenario_arguments, load_scenario
 from hil.errors import EscooterError
-from hil.host import Collector, use_normal_scheduling, use_realtime_scheduling
+from hil.host import (Collector, add_scheduling_argument, rate_monotonic_priority,
+                      use_normal_scheduling, use_scheduling)
 from hil.orchestrator import PROTOCOL_PREFIX
 from hil.outputs import STATES_CSV, StatesWriter, receive_errors
 from hil.realtime import NodeRunner
@@ -55,6 +56,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="folder for the plant's states.csv and this node's report "
                         "(default: none, nothing is written)")
     add_dbc_argument(p)
+    add_scheduling_argument(p)
     p.add_argument("--supervised", action="store_true", help=argparse.SUPPRESS)
 
 
@@ -113,7 +115,8 @@ def main(args: argparse.Namespace) -> int:
     limit = tightest_timeouts(db, sc.control_rate_hz).get(board.node)
     stall = _test_stall(args.board)
     bus = open_bus(spec)
-    policy, why_not = use_realtime_scheduling()
+    policy, why_not = use_scheduling(
+        args.scheduling, rate_monotonic_priority(board.period_s, sc.master_config().period_s))
     if why_not:
         print(f"{args.board}: {why_not}; running under {policy}, host stalls are more likely",
               file=sys.stderr)

@@ -54,7 +54,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="also record the bus to FILE; its suffix picks python-can's writer "
                         "(.log candump, .asc, .blf, .csv, .trc; default: only bus.log)")
     add_dbc_argument(p)
+    from hil.host import add_scheduling_argument
     from hil.transport.spec import add_bus_arguments
+
+    add_scheduling_argument(p)
 
     add_bus_arguments(p)
 
@@ -72,7 +75,7 @@ def _scenario_args(args: argparse.Namespace, variant: int) -> list[str]:
             out += [flag, repr(value)]
     if args.dbc is not None:
         out += ["--dbc", str(args.dbc.resolve())]
-    return out + ["--variant", str(variant)]
+    return out + ["--scheduling", args.scheduling, "--variant", str(variant)]
 
 
 def main(args: argparse.Namespace) -> int:
