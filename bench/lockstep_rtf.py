@@ -41,10 +41,11 @@ AREAS = (  # (label, substring of the code path), first match wins
     ("in-process bus", "hil/transport/"),
     ("physics: dynamics + RK4", "plant/dynamics"),
     ("physics: dynamics + RK4", "plant/integrator"),
+    ("physics: hub motors + power stages", "plant/drivetrain"),
     ("sensors + ADC", "plant/sensors"),
     ("plant board", "plant/board"),
     ("control algorithms", "firmware/app/"),
-    ("BLDC drive, timers, display", "firmware/hal/"),
+    ("calibration, timers, display", "firmware/hal/"),
     ("board logic", "firmware/boards/"),
     ("lockstep runner + recorder", "hil/"),
 )

@@ -83,8 +83,8 @@ def describe(summary: dict) -> str:
         text += "; the firmware cannot be judged"
     elif verdict == FELL:
         text += f" at t = {summary.get('fall_time_s') or 0:.3f} s"
-    elif verdict == STOPPED:
-        text += f": {summary.get('stopped_because', 'did not complete')}"
+    elif verdict == STOPPED:  # the first line: a dead board's log tail is printed before
+        text += f": {str(summary.get('stopped_because', 'did not complete')).splitlines()[0]}"
     fault = summary.get("master_fault")
     if fault and fault != "NONE":
         text += f"; master {summary.get('master_state', 'FAULT')} {fault}"

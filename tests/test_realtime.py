@@ -172,6 +172,8 @@ def test_killed_board_is_reported_by_name(tmp_path, reaper):
         rc = run.proc.wait(60)
         assert rc == 4  # verdict "stopped": the run could not complete
         assert "board motor-right died (exit status -9)" in run.stderr
+        last = run.proc.stdout.read().strip().splitlines()[-1]
+        assert last.startswith("verdict: stopped: board motor-right died (exit status -9); last lines")
         summary = json.loads((out / "summary.json").read_text())
         assert not summary["completed"] and "motor-right" in summary["stopped_because"]
         assert (out / "bus.log").stat().st_size > 0  # what was recorded is kept
