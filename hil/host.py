@@ -55,8 +55,8 @@ def use_realtime_scheduling(priority: int = RT_PRIORITY) -> tuple[str, str | Non
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
     except PermissionError:
         soft, _ = resource.getrlimit(resource.RLIMIT_RTPRIO)
-        return POLICY_NORMAL, (f"SCHED_FIFO not permitted (needs root, CAP_SYS_NICE or "
-                               f"RLIMIT_RTPRIO >= {priority}; it is {soft})")
+        return POLICY_NORMAL, (f"SCHED_FIFO not permitted (needs CAP_SYS_NICE, which root "
+                               f"normally has, or an RLIMIT_RTPRIO of at least {priority}; it is {soft})")
     except OSError as exc:
         return POLICY_NORMAL, f"SCHED_FIFO refused ({exc.strerror or exc})"
     return f"SCHED_FIFO {priority}", None

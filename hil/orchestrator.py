@@ -176,9 +176,11 @@ class Orchestrator:
         return summary
 
     def _say_scheduling(self) -> None:
-        notes = {c.report_ready.get("scheduling_note") for c in self.children.values()} - {None}
-        for note in sorted(notes):
-            self._say(f"boards run under the normal scheduler: {note}; a busy host may then "
+        """One line when a board could not have SCHED_FIFO (the control boards' reason)."""
+        notes = [c.report_ready.get("scheduling_note") for c in self.children.values()]
+        notes = [n for n in notes if n]
+        if notes:
+            self._say(f"boards run under the normal scheduler: {notes[0]}; a busy host may then "
                       "stall them (a host overrun, named in the verdict)")
 
     def _say(self, text: str) -> None:

@@ -20,7 +20,7 @@ def test_fifo_where_permitted_else_normal_with_the_reason(monkeypatch):
 
     monkeypatch.setattr(os, "sched_setscheduler", refuse)
     policy, why = host.use_scheduling("fifo", 10)
-    assert policy == "SCHED_OTHER" and "not permitted" in why and "RLIMIT_RTPRIO >= 10" in why
+    assert policy == "SCHED_OTHER" and "not permitted" in why and "RLIMIT_RTPRIO of at least 10" in why
     assert host.use_scheduling("normal") == ("SCHED_OTHER", None)  # never asks
 
 
