@@ -16,6 +16,7 @@ import itertools
 import time
 from collections.abc import Callable
 from contextlib import ExitStack
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import can
@@ -34,6 +35,16 @@ RELEASE_TIMEOUT_S = 5.0  # simulated time after calibration for the master to st
 _channel_ids = itertools.count()
 
 
+@dataclass
+class _Progress:
+    """How far the simulation got: what the summary is made of, also after an interrupt."""
+
+    now: float = 0.0
+    stopped_because: str | None = None
+    killed: list[str] = field(default_factory=list)
+    wall_s: float | None = None
+
+
 def run_lockstep(scenario: Scenario, out_dir: Path, db, record: Path | None = None,
                  progress: Progress | None = None, display: Display | None = None,
                  edge: Callable[[str, can.BusABC], can.BusABC] | None = None) -> dict:
@@ -50,7 +61,7 @@ def run_lockstep(scenario: Scenario, out_dir: Path, db, record: Path | None = No
     channel = f"lockstep-{next(_channel_ids)}"
     buses: dict[str, can.BusABC] = {}
     boards: dict = {}
-    state = {"now": 0.0, "stopped_because": None, "killed": [], "wall": None}
+    state = _Progress()
     with ExitStack() as stack:
         try:
             for name in BOARD_NAMES:
@@ -65,7 +76,7 @@ def run_lockstep(scenario: Scenario, out_dir: Path, db, record: Path | None = No
                                         iface=LOCKSTEP_IFACE)
             _simulate(scenario, boards, buses, recorder, progress, state)
         except KeyboardInterrupt:
-            state["stopped_because"] = "interrupted (Ctrl-C)"
+            state.stopped_because = "interrupted (Ctrl-C)"
             _finish(scenario, out_dir, boards, recorder, state)
             raise
         finally:
@@ -75,7 +86,7 @@ def run_lockstep(scenario: Scenario, out_dir: Path, db, record: Path | None = No
     return _finish(scenario, out_dir, boards, recorder, state)
 
 
-def _simulate(scenario: Scenario, boards, buses, recorder, progress, state) -> None:
+def _simulate(scenario: Scenario, boards, buses, recorder, progress, state: _Progress) -> None:
     plant, master = boards["plant"], boards["master"]
     tap = buses["recorder"]
     order = {name: i for i, name in enumerate(BOARD_NAMES)}
@@ -90,16 +101,16 @@ def _simulate(scenario: Scenario, boards, buses, recorder, progress, state) -> N
     try:
         while queue:
             now, rank, k, name = heapq.heappop(queue)
-            state["now"] = now
+            state.now = now
             board, bus = boards[name], buses[name]
             if name in kills and plant.release_time is not None and \
                     now >= plant.release_time + kills[name] - 1e-9:
                 board.log(now, f"killed by the scenario ([[kill]] at t = {kills.pop(name):g} s): "
                                "no more ticks, no more frames")
-                state["killed"].append(name)
+                state.killed.append(name)
                 bus.shutdown()
                 if name == "plant":
-                    state["stopped_because"] = "plant killed (injected fault)"
+                    state.stopped_because = "plant killed (injected fault)"
                     break
                 continue
             for msg in board.tick(now, bus.drain()):
@@ -110,7 +121,7 @@ def _simulate(scenario: Scenario, boards, buses, recorder, progress, state) -> N
             if plant.finished:
                 break
             if plant.release_time is None and now > release_deadline:
-                state["stopped_because"] = (
+                state.stopped_because = (
                     f"the master never started balancing within {release_deadline:g} s "
                     f"(state {master.state.name}, fault {master.fault.name}; see logs/master.log)")
                 break
@@ -120,14 +131,14 @@ def _simulate(scenario: Scenario, boards, buses, recorder, progress, state) -> N
     finally:
         for frame in tap.drain():
             recorder.on_frame(frame)
-        state["wall"] = time.perf_counter() - wall0
+        state.wall_s = time.perf_counter() - wall0
     if progress is not None:
         progress.update(plant.plant.t if plant.release_time is not None else 0.0, final=True)
 
 
-def _finish(scenario: Scenario, out_dir: Path, boards, recorder, state) -> dict:
+def _finish(scenario: Scenario, out_dir: Path, boards, recorder, state: _Progress) -> dict:
     plant, master = boards.get("plant"), boards.get("master")
-    now, wall = state["now"], state["wall"]
+    now, wall = state.now, state.wall_s
     completed = plant is not None and plant.finished
     fell = bool(plant is not None and plant.plant.fall.fell)
     summary = summarise(
@@ -135,7 +146,7 @@ def _finish(scenario: Scenario, out_dir: Path, boards, recorder, state) -> dict:
         verdict=decide(completed, fell, []),
         fell=fell,
         completed=completed,
-        stopped_because=state["stopped_because"] or ("fell" if fell else "scenario complete"),
+        stopped_because=state.stopped_because or ("fell" if fell else "scenario complete"),
         fall_time_s=plant.plant.fall.time_s if plant is not None else None,
         sim_time_s=round(plant.plant.t, 9) if plant is not None and plant.release_time is not None else 0.0,
         total_sim_time_s=round(now, 9),
@@ -148,7 +159,7 @@ def _finish(scenario: Scenario, out_dir: Path, boards, recorder, state) -> dict:
         rejected_frames={n: b.port.stats.rejected for n, b in boards.items()},
         lost_frames={n: b.port.stats.lost for n, b in boards.items()},
         receive_errors={n: receive_errors(b.port.stats) for n, b in boards.items()},
-        injected_faults=[{"kill": n, "t_s": t} for n, t in scenario.kills if n in state["killed"]],
+        injected_faults=[{"kill": n, "t_s": t} for n, t in scenario.kills if n in state.killed],
         frames_by_message=recorder.frame_counts,
         mode="lockstep",
         **scenario_fields(scenario),

@@ -97,19 +97,23 @@ def describe(summary: dict) -> str:
 def problem_counts(summary: dict) -> list[str]:
     """'3 frames with a wrong DLC at master', ...: the harness's own troubles, never silent."""
     out = []
-    labels = {"undecodable": "undecodable datagrams", "unknown_id": "frames with an ID not in the DBC",
-              "wrong_dlc": "frames with a wrong DLC", "bad_value": "frames with a value the firmware rejects"}
+    labels = {"undecodable": "undecodable datagram{s}", "unknown_id": "frame{s} with an ID not in the DBC",
+              "wrong_dlc": "frame{s} with a wrong DLC", "bad_value": "frame{s} with a value the firmware rejects"}
     for board, errors in (summary.get("receive_errors") or {}).items():
         for kind, n in (errors or {}).items():
             if n:
-                out.append(f"{n} {labels.get(kind, kind)} at {board}")
+                out.append(f"{n} {_plural(labels.get(kind, kind), n)} at {board}")
     for board, n in (summary.get("rejected_frames") or {}).items():
         if n:
-            out.append(f"{n} frames failed E2E at {board}")
+            out.append(f"{n} {_plural('frame{s}', n)} failed E2E at {board}")
     for board, n in (summary.get("tx_errors") or {}).items():
         if n:
-            out.append(f"{n} frames {board} could not send")
+            out.append(f"{n} {_plural('frame{s}', n)} {board} could not send")
     return out
+
+
+def _plural(label: str, n: int) -> str:
+    return label.format(s="" if n == 1 else "s")
 
 
 def _when(overrun: dict) -> str:

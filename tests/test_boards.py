@@ -2,6 +2,7 @@
 
 import io
 
+import can
 import pytest
 
 import can_dbc
@@ -157,3 +158,28 @@ def test_terminal_display_redraws_in_place():
     text = out.getvalue()
     assert text.count("\x1b[3F") == 1  # cursor back up over the 3 lines drawn before
     assert text.endswith("\x1b[2Kd\n\x1b[2Ke\n\x1b[2Kf\n")
+
+
+def test_a_value_the_firmware_cannot_take_is_counted_not_raised():
+    # State is 4 bits on the wire but the master has 4 states: 7 decodes, and must not crash
+    # the HMI's loop (nor change what it shows).
+    master = Peer("MASTER")
+    log = io.StringIO()
+    hmi = HmiBoard(DB, display=LogDisplay(io.StringIO()), log=log)
+    hmi.tick(0.0, [master("MASTER_HMI", Speed=1.0, Pitch=0.5, State=2, FaultCode=0)])
+    frame = master("MASTER_HMI", Speed=9.0, Pitch=9.0, State=7, FaultCode=0)
+    for k in range(1, 4):
+        hmi.tick(0.1 * k, [frame])
+    assert hmi.port.stats.bad_values == 3 and hmi.state.name == "BALANCE" and hmi.speed_m_s == 1.0
+    assert log.getvalue().count("a value the firmware cannot take") == 1  # the first, then counted
+
+
+def test_a_frame_with_the_wrong_length_is_counted_apart_from_e2e():
+    plant = Peer("PLANT")
+    master = MasterBoard(DB)
+    good = _master_inputs(plant, Peer("MOTOR_L"), Peer("MOTOR_R"))[0]
+    short = can.Message(arbitration_id=good.arbitration_id, data=good.data[:2], is_extended_id=False)
+    ext = can.Message(arbitration_id=good.arbitration_id, data=good.data, is_extended_id=True)
+    master.tick(0.0, [short, ext])
+    stats = master.port.stats
+    assert stats.wrong_dlc == 1 and stats.rejected == 0 and stats.accepted == 0

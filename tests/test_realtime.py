@@ -320,7 +320,7 @@ def test_malformed_frames_and_junk_datagrams_are_counted_not_fatal(tmp_path, rea
     assert errors["master"]["wrong_dlc"] == 1  # the only board that listens to PLANT_SENSORS
     assert errors["recorder"]["undecodable"] == 2
     last = stdout.strip().splitlines()[-1]
-    assert "2 undecodable datagrams at master" in last and "1 frames with a wrong DLC at master" in last
+    assert "2 undecodable datagrams at master" in last and "1 frame with a wrong DLC at master" in last
     assert "receive error, dropped (undecodable" in (out / "logs" / "master.log").read_text()
     assert wait_gone(reaper, 10) == []
 

@@ -187,4 +187,4 @@ def test_the_last_line_names_every_receive_error():
     summary = {"verdict": STAYED_UP, "receive_errors": {"master": {"undecodable": 0, "wrong_dlc": 3},
                                                         "hmi": {"undecodable": 1}}}
     assert describe(summary) == ("verdict: stayed up; 3 frames with a wrong DLC at master, "
-                                 "1 undecodable datagrams at hmi")
+                                 "1 undecodable datagram at hmi")
