@@ -324,6 +324,11 @@ class Orchestrator:
         for r in reports.values():
             for name, n in (r.get("sent") or {}).items():
                 sent[name] = sent.get(name, 0) + n
+        recorded = recorder.frame_counts if recorder else {}
+        # A recorder starved of CPU (boards that cannot keep up, at a real-time priority) loses
+        # frames: never silently. A node killed on purpose reports nothing: not counted.
+        not_recorded = {name: n - recorded.get(name, 0) for name, n in sent.items()
+                        if n > recorded.get(name, 0)}
         summary = summarise(
             rows,
             verdict=decide(completed, fell, overruns),
@@ -354,8 +359,9 @@ class Orchestrator:
             exit_status={n: c.proc.returncode for n, c in self.children.items()},
             injected_faults=self.injected,
             push_recovery_s=push_recovery(rows, self.sc.pushes),
-            frames_by_message=recorder.frame_counts if recorder else {},
+            frames_by_message=recorded,
             frames_sent_by_message=sent,
+            frames_not_recorded=not_recorded,
             frame_window_s=round(window, 3) if window else None,
             recording_started_unix=wall_start,
             mode="realtime",

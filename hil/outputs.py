@@ -201,7 +201,7 @@ def format_table(summary: dict) -> str:
             if key == "frames_by_message":
                 total = sum(value.values())
                 rows.append((key, f"{total} frames in {len(value)} messages"))
-            elif key == "frames_sent_by_message":
+            elif key in ("frames_sent_by_message", "frames_not_recorded"):
                 rows.append((key, f"{sum(value.values())} frames"))
             else:
                 rows.append((key, ", ".join(f"{k}={show(v)}" for k, v in value.items())))

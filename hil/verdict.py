@@ -109,6 +109,9 @@ def problem_counts(summary: dict) -> list[str]:
     for board, n in (summary.get("tx_errors") or {}).items():
         if n:
             out.append(f"{n} {_plural('frame{s}', n)} {board} could not send")
+    missed = sum((summary.get("frames_not_recorded") or {}).values())
+    if missed:
+        out.append(f"{missed} {_plural('frame{s}', missed)} sent but not recorded in bus.log")
     return out
 
 

@@ -116,7 +116,7 @@ def check_balanced_run(out: Path, theta0: float, jitter_deg: float) -> dict:
     reports = node_reports(out)
     assert s["completed"], s["stopped_because"]
     # Every frame a node handed to the transport reached the recorder.
-    assert s["frames_by_message"] == s["frames_sent_by_message"]
+    assert s["frames_by_message"] == s["frames_sent_by_message"] and s["frames_not_recorded"] == {}
     # One control-loop frame per period a node ran; the slaves add one of each on shutdown.
     plant, master = reports["plant"], reports["master"]
     assert plant["sent"]["PLANT_SENSORS"] == plant["periods"] == plant["sent"]["PLANT_MOTOR_L_SENSE"]
@@ -383,8 +383,10 @@ def test_multiprocess_on_vcan0(tmp_path, reaper):
     # checks the chain on a real vcan0 - every board's frames cross the kernel's CAN stack, the
     # kernel acceptance filters hold, supervision and shutdown work - and that the firmware reacts
     # to the missed deadlines the safe way (FAULT, EMERGENCY, torque off), not the balance.
+    # Normal scheduling: boards that cannot keep real time anyway would, under SCHED_FIFO,
+    # starve the recorder (the summary then counts the frames it missed).
     res = subprocess.run(run_cmd(out, "socketcan:vcan0", "--scenario", "paper_fig7", "--duration",
-                                 "2.5", "--rate", "100"),
+                                 "2.5", "--rate", "100", "--scheduling", "normal"),
                          cwd=ROOT, capture_output=True, text=True, timeout=READY_WAIT_S + 300)
     summary = json.loads((out / "summary.json").read_text())
     names = {n for n, c in summary["frames_by_message"].items() if c > 0}
@@ -395,7 +397,10 @@ def test_multiprocess_on_vcan0(tmp_path, reaper):
     assert all(r["frames_received"] > 0 for r in reports.values())
     # Kernel filters: a motor slave only gets its command, its hall frame, heartbeats, EMERGENCY.
     assert reports["motor-left"]["frames_received"] < 0.5 * sum(summary["frames_by_message"].values())
-    if res.returncode != 0:
+    assert summary["frames_not_recorded"] == {}
+    if summary["verdict"] == "host overrun":  # the emulated host could not keep 100 Hz: said so
+        check_host_overruns_are_real(summary, reports)
+    elif res.returncode != 0:
         assert "never started balancing" in res.stderr or summary["fell"]
         assert summary["frames_by_message"].get("EMERGENCY", 0) > 0
         assert reports["master"]["deadline_misses"] > 0

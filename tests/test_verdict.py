@@ -185,6 +185,7 @@ def test_host_overruns_are_judged_up_to_the_scenario_end():
 
 def test_the_last_line_names_every_receive_error():
     summary = {"verdict": STAYED_UP, "receive_errors": {"master": {"undecodable": 0, "wrong_dlc": 3},
-                                                        "hmi": {"undecodable": 1}}}
+                                                        "hmi": {"undecodable": 1}},
+               "frames_not_recorded": {"PLANT_SENSORS": 2, "MOTOR_L_STATUS": 1}}
     assert describe(summary) == ("verdict: stayed up; 3 frames with a wrong DLC at master, "
-                                 "1 undecodable datagram at hmi")
+                                 "1 undecodable datagram at hmi, 3 frames sent but not recorded in bus.log")
