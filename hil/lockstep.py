@@ -23,6 +23,7 @@ import can
 
 from firmware.hal.display import Display, LogDisplay
 from hil.boards import BOARD_NAMES, build_board
+from hil.errors import Terminated
 from hil.outputs import (RunRecorder, logs_dir, push_recovery, receive_errors, scenario_fields,
                          summarise, write_summary)
 from hil.progress import Progress
@@ -75,8 +76,9 @@ def run_lockstep(scenario: Scenario, out_dir: Path, db, record: Path | None = No
             buses["recorder"] = can.Bus(interface="escooter_inproc", channel=channel,
                                         iface=LOCKSTEP_IFACE)
             _simulate(scenario, boards, buses, recorder, progress, state)
-        except KeyboardInterrupt:
-            state.stopped_because = "interrupted (Ctrl-C)"
+        except KeyboardInterrupt as exc:
+            state.stopped_because = ("terminated (SIGTERM)" if isinstance(exc, Terminated)
+                                     else "interrupted (Ctrl-C)")
             _finish(scenario, out_dir, boards, recorder, state)
             raise
         finally:

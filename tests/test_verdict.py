@@ -3,6 +3,7 @@ lost, the boards' own account of it, and the verdict and exit status of a run (l
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 
@@ -189,3 +190,27 @@ def test_the_last_line_names_every_receive_error():
                "frames_not_recorded": {"PLANT_SENSORS": 2, "MOTOR_L_STATUS": 1}}
     assert describe(summary) == ("verdict: stayed up; 3 frames with a wrong DLC at master, "
                                  "1 undecodable datagram at hmi, 3 frames sent but not recorded in bus.log")
+
+
+def test_sigterm_stops_a_lockstep_run_with_its_summary(tmp_path):
+    import signal
+    import time
+
+    out = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "hil.cli.main", "run", "--lockstep", "--scenario",
+                             "rest_10s", "--duration", "600", "--out", str(out)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        while not (out / "states.csv").exists() or (out / "states.csv").stat().st_size < 10_000:
+            assert time.monotonic() < deadline and proc.poll() is None
+            time.sleep(0.1)
+        proc.send_signal(signal.SIGTERM)
+        stdout, _ = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    assert proc.returncode == 143
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["verdict"] == STOPPED and summary["stopped_because"] == "terminated (SIGTERM)"
+    assert stdout.strip().splitlines()[-1] == "verdict: stopped: terminated (SIGTERM)"
+    assert summary["frames_by_message"]["PLANT_SENSORS"] > 100
