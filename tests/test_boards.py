@@ -7,7 +7,7 @@ import pytest
 
 import can_dbc
 from firmware.boards.hmi import HmiBoard
-from firmware.boards.master import FaultCode, MasterBoard, MasterState
+from firmware.boards.master import FaultCode, MasterBoard, MasterState, MasterWarning
 from firmware.boards.motor import FAULT_COMMAND_TIMEOUT, MotorBoard
 from firmware.config import MasterConfig
 from firmware.hal.can_port import CanPort
@@ -108,14 +108,24 @@ def test_master_state_machine_and_sensor_timeout():
     assert master.control.estimator.gyro_offset == pytest.approx(expected, rel=1e-12)
     out = master.tick((k + 1) * T, _master_inputs(plant, ml, mr))
     assert decoded(out, "MASTER_TORQUE_CMD_L")[0]["Enable"] == "ON"
-    # Sensors go quiet (motors keep reporting): FAULT after 10 periods, EMERGENCY goes out.
-    emergency = []
-    for j in range(k + 2, k + 20):
+    # Sensors go quiet (motors keep reporting). The DBC's timeout of PLANT_SENSORS is 10
+    # cycles (20 ms): the master keeps balancing on its prediction, torque on, SENSOR_LOSS on
+    # the HMI from the 11th silent period; after 5 timeouts (100 ms) FAULT and EMERGENCY.
+    last_sensor = (k + 1) * T
+    warned_after = None
+    for j in range(k + 2, k + 100):
         out = master.tick(j * T, _master_inputs(plant, ml, mr)[1:])
-        emergency += decoded(out, "EMERGENCY")
+        if master.state != MasterState.BALANCE:
+            break
+        assert decoded(out, "MASTER_TORQUE_CMD_L")[0]["Enable"] == "ON"
+        if master.warnings & MasterWarning.SENSOR_LOSS and warned_after is None:
+            warned_after = j * T - last_sensor
+    assert warned_after == pytest.approx(0.022, abs=1e-9)  # > 20 ms: the first period after
     assert master.state == MasterState.FAULT and master.fault == FaultCode.SENSOR_TIMEOUT
-    assert emergency and emergency[0]["FaultCode"] == "SENSOR_TIMEOUT"
+    assert j * T - last_sensor == pytest.approx(0.102, abs=1e-9)  # > 100 ms
     assert decoded(out, "MASTER_TORQUE_CMD_L")[0]["Enable"] == "OFF"
+    emergency = decoded(out, "EMERGENCY")
+    assert emergency and emergency[0]["FaultCode"] == "SENSOR_TIMEOUT"
 
 
 def test_master_faults_on_motor_fault_bits_and_motion_during_calibration():
@@ -137,7 +147,7 @@ def test_hmi_shows_speed_pitch_state_and_who_is_alive():
     master, motor = Peer("MASTER"), Peer("MOTOR_L")
     log = io.StringIO()
     hmi = HmiBoard(DB, display=LogDisplay(log, interval_s=1.0))
-    hmi.tick(0.0, [master("MASTER_HMI", Speed=2.5, Pitch=-1.25, State=2, FaultCode=0),
+    hmi.tick(0.0, [master("MASTER_HMI", Speed=2.5, Pitch=-1.25, State=2, FaultCode=0, Warnings=0),
                    master("MASTER_HEARTBEAT", NodeState=2, AliveCounter=0),
                    motor("MOTOR_L_HEARTBEAT", NodeState=2, AliveCounter=0)])
     screen = hmi.screen(0.0)
@@ -145,7 +155,7 @@ def test_hmi_shows_speed_pitch_state_and_who_is_alive():
     assert "MASTER+" in screen[2] and "MOTOR_L+" in screen[2] and "MOTOR_R-" in screen[2]
     hmi.tick(0.1, [])
     assert len(log.getvalue().splitlines()) == 1  # no change, interval not over: no new line
-    hmi.tick(0.2, [master("MASTER_HMI", Speed=0.0, Pitch=0.0, State=3, FaultCode=1)])
+    hmi.tick(0.2, [master("MASTER_HMI", Speed=0.0, Pitch=0.0, State=3, FaultCode=1, Warnings=0)])
     lines = log.getvalue().splitlines()
     assert len(lines) == 2 and "FAULT" in lines[1] and "SENSOR_TIMEOUT" in lines[1]
 
@@ -166,8 +176,8 @@ def test_a_value_the_firmware_cannot_take_is_counted_not_raised():
     master = Peer("MASTER")
     log = io.StringIO()
     hmi = HmiBoard(DB, display=LogDisplay(io.StringIO()), log=log)
-    hmi.tick(0.0, [master("MASTER_HMI", Speed=1.0, Pitch=0.5, State=2, FaultCode=0)])
-    frame = master("MASTER_HMI", Speed=9.0, Pitch=9.0, State=7, FaultCode=0)
+    hmi.tick(0.0, [master("MASTER_HMI", Speed=1.0, Pitch=0.5, State=2, FaultCode=0, Warnings=0)])
+    frame = master("MASTER_HMI", Speed=9.0, Pitch=9.0, State=7, FaultCode=0, Warnings=0)
     for k in range(1, 4):
         hmi.tick(0.1 * k, [frame])
     assert hmi.port.stats.bad_values == 3 and hmi.state.name == "BALANCE" and hmi.speed_m_s == 1.0

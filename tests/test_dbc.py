@@ -7,6 +7,7 @@ import pytest
 import can_dbc
 from firmware.boards.master import FaultCode, MasterBoard, MasterState
 from firmware.hal.can_port import CanPort, is_protected
+from firmware.hal.calibration import GYRO
 from firmware.hal.e2e import crc8_sae_j1850
 from hil.busload import bus_load, frame_bits
 
@@ -128,14 +129,14 @@ def test_receiving_board_rejects_flipped_bit_and_wrong_counter():
     master = MasterBoard(DB)
     good = _sensor_frame(plant_port)
     master.tick(0.0, [good])
-    assert master.port.stats.accepted == 1 and master._raw["Gyro"] == 1525
+    assert master.port.stats.accepted == 1 and master._sample.gyro_rate == GYRO.to_si(1525)
     # A flipped bit anywhere in the payload: CRC mismatch, frame dropped and counted.
     corrupt = _sensor_frame(plant_port, gyro=1600)
     data = bytearray(corrupt.data)
     data[3] ^= 0x04
     bad = can.Message(arbitration_id=corrupt.arbitration_id, data=data, is_extended_id=False)
     master.tick(0.002, [bad])
-    assert master.port.stats.crc_errors == 1 and master._raw["Gyro"] == 1525
+    assert master.port.stats.crc_errors == 1 and master._sample.gyro_rate == GYRO.to_si(1525)
     # The same (valid) frame again: repeated counter.
     master.tick(0.004, [good])
     assert master.port.stats.counter_errors == 1
@@ -145,5 +146,5 @@ def test_receiving_board_rejects_flipped_bit_and_wrong_counter():
     master.tick(0.006, [skipped])
     assert master.port.stats.counter_errors == 2
     master.tick(0.008, [_sensor_frame(plant_port, gyro=1530)])
-    assert master.port.stats.accepted == 2 and master._raw["Gyro"] == 1530
+    assert master.port.stats.accepted == 2 and master._sample.gyro_rate == GYRO.to_si(1530)
     assert master.port.stats.rejected == 3

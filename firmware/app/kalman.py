@@ -59,6 +59,13 @@ class PitchKalman:
             self._kf.B = np.array([[dt], [0.0]])
             self._dt = dt
 
+    def predict(self, dt: float, gyro_rate: float) -> float:
+        """Time update only: no measurement came this period."""
+        self._set_dt(dt)
+        self._u[0, 0] = gyro_rate
+        self._kf.predict(u=self._u)
+        return float(self._kf.x[0, 0])
+
     def step(self, dt: float, gyro_rate: float, accel_angle: float) -> float:
         self._set_dt(dt)
         self._u[0, 0] = gyro_rate

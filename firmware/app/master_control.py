@@ -20,6 +20,7 @@ class MasterControl:
         self.odometry = YawOdometry(WHEEL_RADIUS_M, TRACK_WIDTH_M)
         self.calibrator = GyroCalibrator()
         self.controller = BalanceController(config)
+        self._handlebar = 0.0
 
     def calibrate(self, dt: float, s: ImuSample) -> None:
         """While held still: average the gyro offset, and let the filter converge."""
@@ -35,8 +36,18 @@ class MasterControl:
     def step(self, dt: float, s: ImuSample, wheel_left: float, wheel_right: float) -> TorqueCommand:
         theta, theta_dot = self.estimator.step(dt, s.f_fwd, s.f_up, s.gyro_rate,
                                                0.5 * (wheel_left + wheel_right))
+        self._handlebar = s.handlebar
+        return self._control(dt, theta, theta_dot, wheel_left, wheel_right)
+
+    def predict_step(self, dt: float, wheel_left: float, wheel_right: float) -> TorqueCommand:
+        """A period without a sensor sample: balance on the filter's prediction (the last gyro
+        rate held, no accelerometer correction) and the last handlebar reading."""
+        theta, theta_dot = self.estimator.predict(dt)
+        return self._control(dt, theta, theta_dot, wheel_left, wheel_right)
+
+    def _control(self, dt, theta, theta_dot, wheel_left, wheel_right) -> TorqueCommand:
         delta, delta_dot = self.odometry.step(dt, wheel_left, wheel_right)
-        delta_ref = self.config.handlebar_yaw_gain * s.handlebar
+        delta_ref = self.config.handlebar_yaw_gain * self._handlebar
         return self.controller.step(dt, theta, theta_dot, delta, delta_dot, delta_ref)
 
     @property

@@ -70,6 +70,7 @@ class PitchEstimator:
         self.theta = angle0
         self.theta_dot = 0.0
         self.accel_angle = angle0
+        self._last_rate = 0.0
 
     def step(self, dt: float, f_fwd: float, f_up: float, gyro_rate: float,
              wheel_speed_mean: float | None = None) -> tuple[float, float]:
@@ -85,5 +86,13 @@ class PitchEstimator:
             f_up = f_up - a_x * s + h * rate * rate
         self.accel_angle = accel_tilt(f_fwd, f_up)
         self.theta = self.kalman.step(dt, rate, self.accel_angle)
+        self.theta_dot = rate - self.kalman.bias
+        self._last_rate = rate
+        return self.theta, self.theta_dot
+
+    def predict(self, dt: float) -> tuple[float, float]:
+        """A period without a sample: the filter's time update on the last gyro rate, held."""
+        rate = self._last_rate
+        self.theta = self.kalman.predict(dt, rate)
         self.theta_dot = rate - self.kalman.bias
         return self.theta, self.theta_dot

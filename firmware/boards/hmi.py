@@ -9,7 +9,7 @@ from __future__ import annotations
 import cantools
 
 from firmware.boards.base import Board
-from firmware.boards.master import FaultCode, MasterState
+from firmware.boards.master import FaultCode, MasterState, MasterWarning
 from firmware.hal.display import Display, NullDisplay
 from firmware.hal.timer import Every
 
@@ -28,6 +28,7 @@ class HmiBoard(Board):
         self.pitch_deg = 0.0
         self.state = MasterState.BOOT
         self.fault = FaultCode.NONE
+        self.warnings = MasterWarning.NONE
         self.emergency = False
         self.last_seen: dict[str, float] = {}
         # Heartbeats are not control-loop frames: their timeout does not depend on the rate.
@@ -42,6 +43,7 @@ class HmiBoard(Board):
             state, fault = MasterState(signals["State"]), FaultCode(signals["FaultCode"])
             self.speed_m_s, self.pitch_deg = signals["Speed"], signals["Pitch"]
             self.state, self.fault = state, fault
+            self.warnings = MasterWarning(signals["Warnings"])
         elif name == "EMERGENCY":
             self.fault = FaultCode(signals["FaultCode"])
             self.emergency = True
@@ -56,7 +58,8 @@ class HmiBoard(Board):
         alive = " ".join(f"{n}{'+' if ok else '-'}" for n, ok in self.alive(now).items())
         return [
             f"speed {self.speed_m_s * 3.6:6.1f} km/h   pitch {self.pitch_deg:+6.2f} deg",
-            f"state {self.state.name:<9} fault {self.fault.name:<17}{' EMERGENCY' if self.emergency else ''}",
+            f"state {self.state.name:<9} fault {self.fault.name:<17}{' EMERGENCY' if self.emergency else ''}"
+            + (f" warn {self.warnings.name}" if self.warnings else ""),
             f"boards {alive}",
         ]
 
@@ -69,7 +72,7 @@ class HmiBoard(Board):
                              f"{(now - self.last_seen[n]) * 1e3:.0f} ms, limit "
                              f"{self.alive_timeout_s[n] * 1e3:.0f} ms")
                     self._was_alive[n] = ok
-            key = (self.state, self.fault, self.emergency, tuple(alive.values()))
+            key = (self.state, self.fault, self.warnings, self.emergency, tuple(alive.values()))
             self.display.show(now, self.screen(now), key != self._shown)
             self._shown = key
         return []

@@ -4,29 +4,49 @@ State machine::
 
     BOOT --(sensor frames and both motor statuses seen)--> CALIBRATE
     CALIBRATE --(calibration_s of gyro samples, scooter held still)--> BALANCE
-    any --(sensor or motor timeout, motor fault, tilt beyond cutoff, gyro moved)--> FAULT
+    any --(sensors lost beyond the prediction limit, motor status timeout, motor fault, too
+           many bad frames, tilt beyond cutoff, gyro moved, a non-finite result)--> FAULT
 
-In FAULT the torque commands go out with Enable = 0 and an EMERGENCY frame every 100 ms; the
-master stays there until reset (a real scooter needs the rider to step off and on again). The
-timeouts are the DBC's (SilTimeoutCycles of PLANT_SENSORS and MOTOR_x_STATUS); every
-transition is written to the debug port with its cause and the evidence.
+Reactions, with the DBC's timeouts (SilTimeoutCycles) as their clock:
+
+- a period without PLANT_SENSORS: the master balances on the Kalman filter's prediction (the
+  last gyro rate held, no accelerometer correction). After the message's timeout (10 cycles)
+  the HMI shows SENSOR_LOSS; after ``SENSOR_PREDICTION_TIMEOUTS`` timeouts the prediction is
+  too far off to trust: FAULT SENSOR_TIMEOUT. Torque off is a fall too, but one at standstill;
+  a controller balancing blind on a drifting estimate drives the wheels away under the rider.
+- a rejected frame (wrong DLC, CRC, counter, or a sensor sample no sensor can give) adds to its
+  message's bad-frame score (``firmware.hal.e2e.ErrorScore``); at ``BAD_FRAME_WEIGHT`` x its
+  timeout cycles: FAULT BAD_FRAMES. All frames bad: detected within the message's timeout.
+- MOTOR_x_STATUS older than its timeout: FAULT MOTOR_TIMEOUT (a wheel whose slave is silent
+  may have no torque: both wheels off rather than a one-wheel spin).
+
+In FAULT the torque commands go out with Enable = 0 and an EMERGENCY frame at once and every
+100 ms; the master stays there until reset (a real scooter needs the rider to step off and on
+again). Every transition is written to the debug port with its cause and the evidence.
 """
 
 from __future__ import annotations
 
 import math
-from enum import IntEnum
+from enum import IntEnum, IntFlag
 
 import cantools
 
+import can_dbc
 from firmware.app.master_control import MasterControl
 from firmware.boards.base import Board
 from firmware.config import WHEEL_RADIUS_M, MasterConfig
-from firmware.hal.calibration import imu_sample
+from firmware.hal.calibration import G_STANDARD, imu_sample
+from firmware.hal.e2e import BAD_FRAME_WEIGHT
 from firmware.hal.timer import Every, Timeout
 
 MOTOR_FAULT_MASK = 0x03  # over-speed, over-temperature: the motor can no longer hold torque
 CALIBRATION_MAX_RATE = 0.2  # rad/s: a gyro reading above this while "held still" is motion
+SENSOR_PREDICTION_TIMEOUTS = 5  # balance on prediction for 5 sensor timeouts (100 ms at 500 Hz)
+# A sample no part on the board can give: the accelerometer's magnitude far from 1 g (riding
+# moves it by well under 1 g), the gyro at its +/-400 deg/s rail.
+PLAUSIBLE_ACCEL_G = (0.25, 2.5)
+PLAUSIBLE_GYRO_RAD_S = math.radians(380.0)
 SENSOR_MESSAGE = "PLANT_SENSORS"
 STATUS_MESSAGES = {"L": "MOTOR_L_STATUS", "R": "MOTOR_R_STATUS"}
 
@@ -44,8 +64,17 @@ class FaultCode(IntEnum):
     MOTOR_TIMEOUT = 2
     MOTOR_FAULT = 3
     TILT_LIMIT = 4
-    BAD_FRAMES = 5  # unused: rejected frames do not kick the watchdogs, which then fault
+    BAD_FRAMES = 5
     CALIBRATION_MOVED = 6
+    NON_FINITE = 7  # the control law produced NaN or infinity: never sent as a torque
+
+
+class MasterWarning(IntFlag):
+    """What the HMI shows while the master still balances (MASTER_HMI Warnings)."""
+
+    NONE = 0
+    SENSOR_LOSS = 0x01  # no PLANT_SENSORS for longer than its timeout: balancing on prediction
+    FRAMES_REJECTED = 0x02  # frames of a supervised message are being rejected (score > 0)
 
 
 class MasterBoard(Board):
@@ -59,11 +88,17 @@ class MasterBoard(Board):
         self.fault = FaultCode.NONE
         self.control = MasterControl(config)
         self._calibration_end: float | None = None
-        self._raw: dict | None = None
+        self._sample = None  # the last plausible sensor sample, in SI units
+        self._fresh = False  # a new one arrived since the last period
+        self.warnings = MasterWarning.NONE
         period = config.period_s
         self._sensor_watchdog = Timeout(self.port.rx_timeout_s(SENSOR_MESSAGE, period))
+        self.prediction_limit_s = SENSOR_PREDICTION_TIMEOUTS * self._sensor_watchdog.limit_s
         self._motor_watchdogs = {side: Timeout(self.port.rx_timeout_s(name, period))
                                  for side, name in STATUS_MESSAGES.items()}
+        self._score_limits = {name: BAD_FRAME_WEIGHT * can_dbc.message_attribute(
+            db.get_message_by_name(name), "SilTimeoutCycles")
+            for name in (SENSOR_MESSAGE, *STATUS_MESSAGES.values())}
         self._wheel_speed = {"L": 0.0, "R": 0.0}
         self._motor_faults = {"L": 0, "R": 0}
         self._telemetry = Every(0.01)
@@ -73,7 +108,15 @@ class MasterBoard(Board):
     # -- inputs -------------------------------------------------------------------------------
     def on_frame(self, name: str, signals: dict, now: float, stamp: float) -> None:
         if name == SENSOR_MESSAGE:
-            self._raw = signals
+            sample = imu_sample(signals["AccelFwd"], signals["AccelUp"], signals["Gyro"],
+                                signals["Handlebar"])
+            why = self._implausible(sample)
+            if why:
+                self.port.reject_implausible(name)
+                if self.port.stats.implausible == 1:
+                    self.log(now, f"rejected an implausible {name} ({why}); further ones are counted")
+                return
+            self._sample, self._fresh = sample, True
             self._sensor_watchdog.kick(now)
         elif name in ("MOTOR_L_STATUS", "MOTOR_R_STATUS"):
             side = name[6]
@@ -85,20 +128,25 @@ class MasterBoard(Board):
     def step(self, now: float) -> list:
         dt = self.period_s
         self._supervise(now)
+        fresh, self._fresh = self._fresh, False
         c_left = c_right = 0.0
-        raw = self._raw  # a period without a new sensor frame reuses the last one (watchdog-bounded)
-        if raw is not None and self.state in (MasterState.CALIBRATE, MasterState.BALANCE):
-            sample = imu_sample(raw["AccelFwd"], raw["AccelUp"], raw["Gyro"], raw["Handlebar"])
-            if self.state == MasterState.CALIBRATE:
-                self._calibrate(now, sample)
-            else:
-                cmd = self.control.step(dt, sample, self._wheel_speed["L"], self._wheel_speed["R"])
-                c_left, c_right = cmd.c_left, cmd.c_right
-                if abs(self.control.theta) > self.config.tilt_cutoff_rad:
-                    self._enter_fault(now, FaultCode.TILT_LIMIT,
-                                      f"pitch estimate {self.control.theta:+.3f} rad beyond "
-                                      f"+/-{self.config.tilt_cutoff_rad:g} rad")
-                    c_left = c_right = 0.0
+        if self._sample is not None and self.state == MasterState.CALIBRATE and fresh:
+            self._calibrate(now, self._sample)
+        elif self._sample is not None and self.state == MasterState.BALANCE:
+            w_l, w_r = self._wheel_speed["L"], self._wheel_speed["R"]
+            cmd = (self.control.step(dt, self._sample, w_l, w_r) if fresh
+                   else self.control.predict_step(dt, w_l, w_r))  # no sample this period
+            c_left, c_right = cmd.c_left, cmd.c_right
+            if not (math.isfinite(c_left) and math.isfinite(c_right)):
+                self._enter_fault(now, FaultCode.NON_FINITE,
+                                  f"the control law gave C_L = {c_left}, C_R = {c_right} "
+                                  f"(theta_hat {self.control.theta}); torque off")
+                c_left = c_right = 0.0
+            elif abs(self.control.theta) > self.config.tilt_cutoff_rad:
+                self._enter_fault(now, FaultCode.TILT_LIMIT,
+                                  f"pitch estimate {self.control.theta:+.3f} rad beyond "
+                                  f"+/-{self.config.tilt_cutoff_rad:g} rad")
+                c_left = c_right = 0.0
         enable = int(self.state == MasterState.BALANCE)
         port = self.port
         out = [
@@ -113,7 +161,8 @@ class MasterBoard(Board):
         if self._hmi.due(now):
             out.append(port.encode("MASTER_HMI", {
                 "Speed": self.speed_m_s, "Pitch": math.degrees(self.control.theta),
-                "State": int(self.state), "FaultCode": int(self.fault)}, now))
+                "State": int(self.state), "FaultCode": int(self.fault),
+                "Warnings": int(self.warnings)}, now))
         if self.state == MasterState.FAULT and self._emergency.due(now):
             out.append(port.encode("EMERGENCY", {"FaultCode": int(self.fault),
                                                  "MasterState": int(self.state)}, now))
@@ -133,26 +182,69 @@ class MasterBoard(Board):
         if self.state == MasterState.FAULT:
             return
         if self.state == MasterState.BOOT:
-            if self._raw is not None and all(w.started for w in self._motor_watchdogs.values()):
+            if self._sample is not None and all(w.started for w in self._motor_watchdogs.values()):
                 self._calibration_end = now + self.config.calibration_s
                 self._transition(now, MasterState.CALIBRATE,
                                  f"{SENSOR_MESSAGE} and both motor statuses received; holding "
                                  f"still for {self.config.calibration_s:g} s")
             return
-        if self._sensor_watchdog.expired(now):
-            self._enter_fault(now, FaultCode.SENSOR_TIMEOUT,
-                              self._missing(now, SENSOR_MESSAGE, self._sensor_watchdog))
+        if self._supervise_sensors(now):
             return
         for side, watchdog in self._motor_watchdogs.items():
             if watchdog.expired(now):
                 self._enter_fault(now, FaultCode.MOTOR_TIMEOUT,
                                   self._missing(now, STATUS_MESSAGES[side], watchdog))
                 return
+        rejecting = False
+        for name, limit in self._score_limits.items():
+            score = self.port.error_score(name)
+            rejecting = rejecting or score > 0
+            if score >= limit:
+                self._enter_fault(now, FaultCode.BAD_FRAMES,
+                                  f"{name}: bad-frame score {score}, limit {limit} (+"
+                                  f"{BAD_FRAME_WEIGHT} per rejected frame, -1 per good one)")
+                return
+        self._warn(now, MasterWarning.FRAMES_REJECTED, rejecting, "frames are being rejected")
         for side, faults in self._motor_faults.items():
             if faults & MOTOR_FAULT_MASK:
                 self._enter_fault(now, FaultCode.MOTOR_FAULT,
                                   f"{STATUS_MESSAGES[side]} reports Faults = 0x{faults:X}")
                 return
+
+    def _supervise_sensors(self, now: float) -> bool:
+        """Sensor loss: a warning after the timeout, FAULT after the prediction limit."""
+        watchdog = self._sensor_watchdog
+        if not watchdog.expired(now):
+            self._warn(now, MasterWarning.SENSOR_LOSS, False, "")
+            return False
+        silent = now - watchdog.last
+        if silent > self.prediction_limit_s + 1e-9:
+            self._enter_fault(now, FaultCode.SENSOR_TIMEOUT,
+                              f"{self._missing(now, SENSOR_MESSAGE, watchdog)}; balanced on "
+                              f"prediction up to {self.prediction_limit_s * 1e3:.0f} ms")
+            return True
+        self._warn(now, MasterWarning.SENSOR_LOSS, True,
+                   f"{self._missing(now, SENSOR_MESSAGE, watchdog)}: balancing on prediction for "
+                   f"up to {self.prediction_limit_s * 1e3:.0f} ms")
+        return False
+
+    def _warn(self, now: float, warning: MasterWarning, on: bool, cause: str) -> None:
+        if on and not self.warnings & warning:
+            self.warnings |= warning
+            self.log(now, f"warning {warning.name}: {cause}")
+        elif not on and self.warnings & warning:
+            self.warnings &= ~warning
+            self.log(now, f"warning {warning.name} cleared")
+
+    @staticmethod
+    def _implausible(sample) -> str | None:
+        g = math.hypot(sample.f_fwd, sample.f_up) / G_STANDARD
+        lo, hi = PLAUSIBLE_ACCEL_G
+        if not lo <= g <= hi:
+            return f"accelerometer reads {g:.2f} g, plausible {lo:g} to {hi:g} g"
+        if abs(sample.gyro_rate) > PLAUSIBLE_GYRO_RAD_S:
+            return f"gyro at {math.degrees(sample.gyro_rate):+.0f} deg/s, its rail"
+        return None
 
     @staticmethod
     def _missing(now: float, name: str, watchdog: Timeout) -> str:

@@ -18,7 +18,7 @@ import can
 import cantools
 
 import can_dbc
-from firmware.hal.e2e import COUNTER_MODULO, CounterCheck, frame_crc
+from firmware.hal.e2e import COUNTER_MODULO, CounterCheck, ErrorScore, frame_crc
 
 
 def is_protected(msg: cantools.database.Message) -> bool:
@@ -34,6 +34,8 @@ class RxStats:
     lost: int = 0  # frames missing between two accepted ones (counter gaps)
     wrong_dlc: int = 0  # a frame of one of our messages with another length than the DBC's
     bad_values: int = 0  # decoded, but a value the firmware cannot take (counted by the board)
+    implausible: int = 0  # decoded and valid, but physically impossible (the board's own check)
+    tx_nonfinite: int = 0  # NaN or infinite values this board tried to send (sent saturated)
 
     @property
     def rejected(self) -> int:
@@ -53,7 +55,7 @@ class _Tx:
 
 
 class _Rx:
-    __slots__ = ("msg", "name", "length", "protected", "sequence")
+    __slots__ = ("msg", "name", "length", "protected", "sequence", "score")
 
     def __init__(self, msg):
         self.msg = msg
@@ -61,6 +63,7 @@ class _Rx:
         self.length = msg.length
         self.protected = is_protected(msg)
         self.sequence = CounterCheck()
+        self.score = ErrorScore()  # bad frames of this message (DLC, CRC, counter, plausibility)
 
 
 class CanPort:
@@ -73,8 +76,18 @@ class CanPort:
         self.db = db
         self._tx = {m.name: _Tx(m) for m in db.messages if node in m.senders}
         self._rx = {m.frame_id: _Rx(m) for m in db.messages if node in m.receivers}
+        self._rx_by_name = {rx.name: rx for rx in self._rx.values()}
         self.stats = RxStats()
 
+    def error_score(self, name: str) -> int:
+        """The leaky bad-frame score of a received message (``e2e.ErrorScore``)."""
+        return self._rx_by_name[name].score.value
+
+    def reject_implausible(self, name: str) -> None:
+        """The board found a frame that passed every check physically impossible: it counts
+        as a bad frame of that message."""
+        self.stats.implausible += 1
+        self._rx_by_name[name].score.bad()
     def rx_timeout_s(self, name: str, control_period_s: float) -> float:
         """How long this board waits for message ``name`` before it is missing: the DBC's
         SilTimeoutCycles cycle times (control-loop messages cycle at the control period)."""
@@ -119,11 +132,12 @@ class CanPort:
         return can.Message(arbitration_id=tx.frame_id, data=data, is_extended_id=False,
                            timestamp=timestamp)
 
-    @staticmethod
-    def _saturated(tx: _Tx, signals: dict) -> dict:
+    def _saturated(self, tx: _Tx, signals: dict) -> dict:
         out = {}
         for key, value in signals.items():
             lo, hi = tx.limits[key]
+            if value != value or value in (float("inf"), float("-inf")):
+                self.stats.tx_nonfinite += 1  # the board should never get here: counted
             out[key] = 0 if value != value else lo if value < lo else hi if value > hi else value
         return out
 
@@ -135,16 +149,20 @@ class CanPort:
         data = frame.data
         if len(data) != rx.length:
             self.stats.wrong_dlc += 1
+            rx.score.bad()
             return None
         if rx.protected and frame_crc(frame.arbitration_id, data) != data[-1]:
             self.stats.crc_errors += 1
+            rx.score.bad()
             return None
         signals = rx.msg.decode(data, decode_choices=False)
         if rx.protected:
             verdict, lost = rx.sequence.check(signals["Counter"])
             if verdict != "ok":
                 self.stats.counter_errors += 1
+                rx.score.bad()
                 return None
             self.stats.lost += lost
         self.stats.accepted += 1
+        rx.score.good()
         return rx.name, signals

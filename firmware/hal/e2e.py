@@ -7,6 +7,11 @@ last, which carries the CRC; including the ID catches a payload arriving under t
 The counter check follows AUTOSAR E2E profile 1: a frame whose counter did not advance is a
 repeat, one that advanced by more than ``MAX_COUNTER_DELTA`` is out of sequence (stale, or too
 many lost in between); both are rejected, and the receiver re-synchronises on the latter.
+
+``ErrorScore`` decides when rejected frames become a fault, like a CAN controller's error
+counter: a bad frame adds ``BAD_FRAME_WEIGHT``, a good one takes 1 off. Frames that are all bad
+reach a limit of ``BAD_FRAME_WEIGHT`` x N after N frames; with fewer than one bad frame in
+``BAD_FRAME_WEIGHT`` + 1 the score drifts back to zero, so scattered losses never add up.
 """
 
 from __future__ import annotations
@@ -18,6 +23,7 @@ CRC8_INIT = 0xFF
 CRC8_XOROUT = 0xFF
 COUNTER_MODULO = 16
 MAX_COUNTER_DELTA = 3  # accept up to two lost frames in a row
+BAD_FRAME_WEIGHT = 4
 
 
 def _table(poly: int) -> tuple[int, ...]:
@@ -67,3 +73,19 @@ class CounterCheck:
         if delta > MAX_COUNTER_DELTA:
             return "out_of_sequence", 0
         return "ok", delta - 1
+
+
+class ErrorScore:
+    """Leaky count of one message's bad frames (see the module's docstring)."""
+
+    __slots__ = ("value",)
+
+    def __init__(self) -> None:
+        self.value = 0
+
+    def bad(self) -> None:
+        self.value += BAD_FRAME_WEIGHT
+
+    def good(self) -> None:
+        if self.value:
+            self.value -= 1
