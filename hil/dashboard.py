@@ -71,7 +71,8 @@ class Dashboard:
         self._height = 0
         self._next_line = 0.0
 
-    def lines(self, elapsed: float, misses: dict[str, int], overruns: dict[str, int] | None = None) -> list[str]:
+    def lines(self, elapsed: float, misses: dict[str, int], overruns: dict[str, int] | None = None,
+              faults: int | None = None) -> list[str]:
         m = self.monitor
         fps, load, per = m.rates()
         hmi = m.hmi
@@ -85,6 +86,8 @@ class Dashboard:
         line = f"deadline misses: {miss}"
         if overruns and any(overruns.values()):
             line += "   HOST OVERRUNS: " + " ".join(f"{k}={v}" for k, v in overruns.items() if v)
+        if faults is not None:
+            line += f"   faults injected: {faults}"
         out = [head, line]
         if self.tty:
             items = [f"{k} {v:.0f}/s" for k, v in per.items()]
@@ -92,8 +95,8 @@ class Dashboard:
         return out
 
     def show(self, elapsed: float, misses: dict[str, int], final: bool = False,
-             overruns: dict[str, int] | None = None) -> None:
-        lines = self.lines(elapsed, misses, overruns)
+             overruns: dict[str, int] | None = None, faults: int | None = None) -> None:
+        lines = self.lines(elapsed, misses, overruns, faults)
         if self.tty:
             if self._height:
                 self.stream.write(f"\x1b[{self._height}F")

@@ -5,14 +5,18 @@ as each real board has its own CAN controller; a sixth bus listens to everything
 recorder. The schedule is time-triggered: within every control period the plant ticks first
 (samples sensors), then the master (phase 0.25), then the motor slaves (0.5); the HMI refreshes
 every 100 ms. Ties go in a fixed board order, and nothing reads wall time except the progress
-report, so one seed gives bit-identical bus.log and states.csv. A ``[[kill]]`` board stops at
-its time: no more ticks, no more frames, as if its power were cut.
+report, so one seed gives bit-identical bus.log, states.csv and faults.log.
+
+Fault rules (``hil.faults``) act at every board's edge through a ``FaultBus``; a kill fault
+stops a board at its time (no more ticks, no more frames, as if its power were cut) and, with
+``restart_s``, starts a fresh one (as after a power cycle) on the same bus.
 """
 
 from __future__ import annotations
 
 import heapq
 import itertools
+import math
 import time
 from collections.abc import Callable
 from contextlib import ExitStack
@@ -24,6 +28,9 @@ import can
 from firmware.hal.display import Display, LogDisplay
 from hil.boards import BOARD_NAMES, build_board
 from hil.errors import Terminated
+from hil.faults.bus import FaultBus
+from hil.faults.record import FAULTS_LOG, FaultRecord, summary_of
+from hil.faults.rules import resolve
 from hil.outputs import (RunRecorder, logs_dir, push_recovery, receive_errors, scenario_fields,
                          summarise, write_summary)
 from hil.progress import Progress
@@ -42,57 +49,94 @@ class _Progress:
 
     now: float = 0.0
     stopped_because: str | None = None
-    killed: list[str] = field(default_factory=list)
+    kills: list[dict] = field(default_factory=list)  # what the kill faults did, when
     wall_s: float | None = None
+
+
+class _Bench:
+    """The boards and their buses, wired as the scenario says; a board can be rebuilt."""
+
+    def __init__(self, scenario: Scenario, db, recorder: RunRecorder, display, logs: dict,
+                 edge, targets, fault_record: FaultRecord, state: _Progress):
+        self.scenario, self.db, self.recorder, self.display = scenario, db, recorder, display
+        self.logs, self.edge, self.targets = logs, edge, targets
+        self.fault_record, self.state = fault_record, state
+        self.channel = f"lockstep-{next(_channel_ids)}"
+        self.boards: dict = {}
+        self.buses: dict[str, can.BusABC] = {}
+        self.fault_buses: dict[str, FaultBus] = {}
+
+    def attach(self, name: str) -> None:
+        log = self.logs[name]
+        display = (self.display or LogDisplay(log)) if name == "hmi" else None
+        board = build_board(name, self.scenario, self.db, self.recorder.on_state, display, log)
+        bus = can.Bus(interface="escooter_inproc", channel=self.channel, iface=LOCKSTEP_IFACE,
+                      can_filters=acceptance_filters(board.rx_ids))
+        if self.edge is not None:
+            bus = self.edge(name, bus)
+        if any(t.board == name for t in self.targets):
+            plant = self.boards.get("plant") or board
+            bus = FaultBus(bus, name, self.targets, self.scenario.seed, self.db,
+                           clock=lambda: self.state.now, release=lambda: plant.release_time,
+                           record=self.fault_record)
+            self.fault_buses[name] = bus
+        self.boards[name], self.buses[name] = board, bus
+
+    def detach(self, name: str) -> None:
+        self.buses.pop(name).shutdown()
+        self.fault_buses.pop(name, None)
+
+    def shutdown(self) -> None:
+        for bus in self.buses.values():
+            bus.shutdown()
 
 
 def run_lockstep(scenario: Scenario, out_dir: Path, db, record: Path | None = None,
                  progress: Progress | None = None, display: Display | None = None,
                  edge: Callable[[str, can.BusABC], can.BusABC] | None = None) -> dict:
-    """Run one scenario variant; writes bus.log, states.csv, summary.json and logs/ into out_dir.
+    """Run one scenario variant; writes bus.log, states.csv, summary.json, logs/ and, with
+    fault rules, faults.log into out_dir.
 
-    ``edge(board, bus)`` may wrap each board's bus (the seam where faults act on frames); the
-    wrapper must offer the in-process bus's ``drain()``. Returns the summary, whose ``verdict``
-    says how it ended; interrupted, it writes a partial summary and re-raises.
+    ``edge(board, bus)`` may wrap each board's bus (under the fault layer); the wrapper must
+    offer the in-process bus's ``drain()``. Returns the summary, whose ``verdict`` says how it
+    ended; interrupted, it writes a partial summary and re-raises.
     """
+    targets = resolve(scenario.faults, db, BOARD_NAMES)  # a rule that does not fit: refused now
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     logs = logs_dir(out_dir)
     recorder = RunRecorder(out_dir, db, record)
-    channel = f"lockstep-{next(_channel_ids)}"
-    buses: dict[str, can.BusABC] = {}
-    boards: dict = {}
     state = _Progress()
     with ExitStack() as stack:
+        streams = {n: stack.enter_context(open(logs / f"{n}.log", "w", encoding="utf-8"))
+                   for n in BOARD_NAMES}
+        faults_log = (stack.enter_context(open(out_dir / FAULTS_LOG, "w", encoding="utf-8"))
+                      if scenario.faults else None)
+        fault_record = FaultRecord(faults_log, LOCKSTEP_IFACE)
+        bench = _Bench(scenario, db, recorder, display, streams, edge, targets, fault_record, state)
         try:
             for name in BOARD_NAMES:
-                log = stack.enter_context(open(logs / f"{name}.log", "w", encoding="utf-8"))
-                board_display = (display or LogDisplay(log)) if name == "hmi" else None
-                boards[name] = build_board(name, scenario, db, recorder.on_state, board_display, log)
-            for name, board in boards.items():
-                bus = can.Bus(interface="escooter_inproc", channel=channel, iface=LOCKSTEP_IFACE,
-                              can_filters=acceptance_filters(board.rx_ids))
-                buses[name] = edge(name, bus) if edge is not None else bus
-            buses["recorder"] = can.Bus(interface="escooter_inproc", channel=channel,
-                                        iface=LOCKSTEP_IFACE)
-            _simulate(scenario, boards, buses, recorder, progress, state)
+                bench.attach(name)
+            tap = can.Bus(interface="escooter_inproc", channel=bench.channel, iface=LOCKSTEP_IFACE)
+            bench.buses["recorder"] = tap
+            _simulate(scenario, bench, tap, progress, state)
         except KeyboardInterrupt as exc:
             state.stopped_because = ("terminated (SIGTERM)" if isinstance(exc, Terminated)
                                      else "interrupted (Ctrl-C)")
-            _finish(scenario, out_dir, boards, recorder, state)
+            _finish(scenario, out_dir, bench, fault_record, state)
             raise
         finally:
             recorder.close()
-            for bus in buses.values():
-                bus.shutdown()
-    return _finish(scenario, out_dir, boards, recorder, state)
+            bench.shutdown()
+    return _finish(scenario, out_dir, bench, fault_record, state)
 
 
-def _simulate(scenario: Scenario, boards, buses, recorder, progress, state: _Progress) -> None:
-    plant, master = boards["plant"], boards["master"]
-    tap = buses["recorder"]
+def _simulate(scenario: Scenario, bench: _Bench, tap, progress, state: _Progress) -> None:
+    boards, recorder = bench.boards, bench.recorder
+    plant = boards["plant"]
     order = {name: i for i, name in enumerate(BOARD_NAMES)}
-    kills = dict(scenario.kills)  # board -> t_s after release
+    kills = {rule.board: rule for rule in scenario.kills}
+    dead: dict[str, float] = {}  # board -> board time it restarts (inf: never)
     # (time, board order, tick count, name): time = (k + phase) * period, never accumulated.
     queue = [(b.phase * b.period_s, order[n], 0, n) for n, b in boards.items()]
     heapq.heapify(queue)
@@ -104,17 +148,35 @@ def _simulate(scenario: Scenario, boards, buses, recorder, progress, state: _Pro
         while queue:
             now, rank, k, name = heapq.heappop(queue)
             state.now = now
-            board, bus = boards[name], buses[name]
-            if name in kills and plant.release_time is not None and \
-                    now >= plant.release_time + kills[name] - 1e-9:
-                board.log(now, f"killed by the scenario ([[kill]] at t = {kills.pop(name):g} s): "
+            board = boards[name]
+            if name in dead:
+                if now < dead[name] - 1e-9:
+                    continue
+                del dead[name]
+                bench.attach(name)  # a fresh board, as after a power cycle
+                board = boards[name]
+                board.log(now, "restarted by the scenario (kill fault restart_s)")
+                next(k for k in reversed(state.kills) if k["kill"] == name)["restarted_at_s"] = now
+            elif name in kills and plant.release_time is not None and \
+                    now >= plant.release_time + kills[name].start_s - 1e-9:
+                rule = kills.pop(name)
+                board.log(now, f"killed by the scenario (fault {rule.index}: {rule.text}): "
                                "no more ticks, no more frames")
-                state.killed.append(name)
-                bus.shutdown()
+                state.kills.append({"kill": name, "t_s": rule.start_s, "at_s": now,
+                                    "restart_s": rule.restart_s})
+                bench.detach(name)
                 if name == "plant":
                     state.stopped_because = "plant killed (injected fault)"
                     break
+                if rule.restart_s is None:
+                    continue
+                dead[name] = plant.release_time + rule.restart_s
+                first = math.ceil(dead[name] / board.period_s - board.phase - 1e-9)
+                heapq.heappush(queue, ((first + board.phase) * board.period_s, rank, first, name))
                 continue
+            for fault_bus in bench.fault_buses.values():
+                fault_bus.poll(now)  # frames delayed at their sender, due by now
+            bus = bench.buses[name]
             for msg in board.tick(now, bus.drain()):
                 bus.send(msg)
             if name == "plant" or plant.finished:  # the tap keeps send order; drain once a period
@@ -123,6 +185,7 @@ def _simulate(scenario: Scenario, boards, buses, recorder, progress, state: _Pro
             if plant.finished:
                 break
             if plant.release_time is None and now > release_deadline:
+                master = boards["master"]
                 state.stopped_because = (
                     f"the master never started balancing within {release_deadline:g} s "
                     f"(state {master.state.name}, fault {master.fault.name}; see logs/master.log)")
@@ -138,11 +201,18 @@ def _simulate(scenario: Scenario, boards, buses, recorder, progress, state: _Pro
         progress.update(plant.plant.t if plant.release_time is not None else 0.0, final=True)
 
 
-def _finish(scenario: Scenario, out_dir: Path, boards, recorder, state: _Progress) -> dict:
+def _finish(scenario: Scenario, out_dir: Path, bench: _Bench, fault_record: FaultRecord,
+            state: _Progress) -> dict:
+    boards, recorder = bench.boards, bench.recorder
     plant, master = boards.get("plant"), boards.get("master")
     now, wall = state.now, state.wall_s
     completed = plant is not None and plant.finished
     fell = bool(plant is not None and plant.plant.fall.fell)
+    released = plant is not None and plant.release_time is not None
+    counts = fault_record.counts()
+    for kill in state.kills:  # a kill rule acts once, on the runner
+        rule = next(r for r in scenario.kills if r.board == kill["kill"])
+        counts[rule.index] = {"matched": 1, "injected": 1}
     summary = summarise(
         recorder.rows,
         verdict=decide(completed, fell, []),
@@ -150,9 +220,9 @@ def _finish(scenario: Scenario, out_dir: Path, boards, recorder, state: _Progres
         completed=completed,
         stopped_because=state.stopped_because or ("fell" if fell else "scenario complete"),
         fall_time_s=plant.plant.fall.time_s if plant is not None else None,
-        sim_time_s=round(plant.plant.t, 9) if plant is not None and plant.release_time is not None else 0.0,
+        sim_time_s=round(plant.plant.t, 9) if released else 0.0,
         total_sim_time_s=round(now, 9),
-        release_time_s=round(plant.release_time, 9) if plant is not None and plant.release_time is not None else None,
+        release_time_s=round(plant.release_time, 9) if released else None,
         wall_time_s=round(wall, 3) if wall else None,
         realtime_factor=round(now / wall, 2) if wall else None,
         master_state=master.state.name if master is not None else None,
@@ -161,7 +231,8 @@ def _finish(scenario: Scenario, out_dir: Path, boards, recorder, state: _Progres
         rejected_frames={n: b.port.stats.rejected for n, b in boards.items()},
         lost_frames={n: b.port.stats.lost for n, b in boards.items()},
         receive_errors={n: receive_errors(b.port.stats) for n, b in boards.items()},
-        injected_faults=[{"kill": n, "t_s": t} for n, t in scenario.kills if n in state.killed],
+        faults=summary_of(scenario.faults, counts),
+        injected_faults=state.kills,
         frames_by_message=recorder.frame_counts,
         mode="lockstep",
         **scenario_fields(scenario),

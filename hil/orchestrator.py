@@ -30,6 +30,7 @@ import can
 from hil.boards import BOARD_NAMES
 from hil.dashboard import BusMonitor, Dashboard
 from hil.errors import RunError, Terminated
+from hil.faults.record import FAULTS_LOG, add_counts, merge_logs, summary_of
 from hil.lockstep import RELEASE_TIMEOUT_S
 from hil.outputs import (STATES_CSV, BusRecorder, logs_dir, push_recovery, read_states,
                          scenario_fields, summarise, write_summary)
@@ -124,7 +125,9 @@ class Orchestrator:
         self.events: queue.Queue = queue.Queue()
         self.status: dict[str, dict] = {}
         self.finished: dict | None = None
-        self.injected: list[dict] = []
+        self.injected: list[dict] = []  # what the kill faults did
+        self.epoch: float | None = None
+        self.release_time: float | None = None  # board time, from the plant
 
     # -- life cycle ---------------------------------------------------------------------------
     def run(self) -> dict:
@@ -147,11 +150,10 @@ class Orchestrator:
             notifier = BatchingNotifier(bus, [recorder, monitor])
             self._say(f"all boards ready on {self.spec}; watch it from another terminal with:\n"
                       f"  escooter-sil dump {' '.join(self.spec.cli_args)} --decode")
-            epoch = time.monotonic() + START_DELAY_S
+            epoch = self.epoch = time.monotonic() + START_DELAY_S
             wall_start = time.time() + START_DELAY_S
             for child in self.children.values():
-                child.proc.stdin.write(f"start {epoch!r}\n")
-                child.proc.stdin.flush()
+                self._tell(child, f"start {epoch!r}")
             stopped_because = self._supervise(epoch, monitor)
             stop_time = time.monotonic()
         except KeyboardInterrupt as exc:
@@ -188,21 +190,41 @@ class Orchestrator:
 
     def _spawn(self) -> None:
         for name in BOARD_NAMES:
-            log_path = self.out / "logs" / f"{name}.log"
-            log = open(log_path, "w")
-            proc = subprocess.Popen(node_command(name, self.spec, self.out, self.scenario_args),
-                                    stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=log,
-                                    text=True, bufsize=1)
-            log.close()
-            child = Child(name, proc, log_path)
-            self.children[name] = child
-            threading.Thread(target=_reader, args=(child, self.events), daemon=True).start()
+            self._spawn_one(name, "w")
+
+    def _spawn_one(self, name: str, mode: str) -> Child:
+        log_path = self.out / "logs" / f"{name}.log"
+        log = open(log_path, mode)
+        proc = subprocess.Popen(node_command(name, self.spec, self.out, self.scenario_args),
+                                stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=log,
+                                text=True, bufsize=1)
+        log.close()
+        child = Child(name, proc, log_path)
+        self.children[name] = child
+        threading.Thread(target=_reader, args=(child, self.events), daemon=True).start()
+        return child
+
+    def _tell(self, child: Child, line: str) -> None:
+        if child.proc.poll() is None:
+            try:
+                child.proc.stdin.write(line + "\n")
+                child.proc.stdin.flush()
+            except (BrokenPipeError, OSError):
+                pass  # it died meanwhile: supervision reports that
 
     def _handle(self, name: str, kind: str, payload: dict) -> None:
         child = self.children[name]
         if kind == "ready":
             child.ready = True
             child.report_ready = payload
+            if self.epoch is not None:  # a board restarted by a kill fault joins the run
+                self._tell(child, f"start {self.epoch!r}")
+                if self.release_time is not None:
+                    self._tell(child, f"release {self.release_time!r}")
+        elif kind == "released":
+            self.release_time = float(payload["t"])
+            for other in self.children.values():
+                self._tell(other, f"release {self.release_time!r}")
         elif kind == "status":
             self.status[name] = payload
         elif kind == "exit":
@@ -232,8 +254,8 @@ class Orchestrator:
 
     def _supervise(self, epoch: float, monitor: BusMonitor) -> str:
         dashboard = Dashboard(monitor, self.stream)
-        kills = sorted(self.sc.kills, key=lambda k: k[1])
-        release_seen: float | None = None
+        kills = sorted(self.sc.kills, key=lambda rule: rule.start_s)
+        restarts: list[tuple[float, str, dict]] = []  # (board time, board, its kill record)
         hold_limit = epoch + self.sc.master_config().calibration_s + RELEASE_TIMEOUT_S
         run_limit = None
         next_draw = 0.0
@@ -244,9 +266,9 @@ class Orchestrator:
             except queue.Empty:
                 pass
             now = time.monotonic()
-            if release_seen is None and monitor.plant_state != "HELD":
-                release_seen = now
-                run_limit = now + self.sc.duration_s + 10.0
+            release = self.release_time
+            if release is not None and run_limit is None:
+                run_limit = epoch + release + self.sc.duration_s + 10.0
             if self.finished is not None:
                 return "fell" if self.finished.get("fell") else "scenario complete"
             plant = self.children["plant"]
@@ -255,21 +277,34 @@ class Orchestrator:
             for child in self.children.values():
                 if child.proc.poll() is not None and not child.killed_on_purpose:
                     raise self._died(child)
-            while kills and release_seen is not None and now >= release_seen + kills[0][1]:
-                board, t_s = kills.pop(0)
-                child = self.children[board]
+            board_now = now - epoch
+            while kills and release is not None and board_now >= release + kills[0].start_s:
+                rule = kills.pop(0)
+                child = self.children[rule.board]
                 child.killed_on_purpose = True
                 child.proc.kill()
-                self.injected.append({"kill": board, "t_s": t_s})
-                self._say(f"injected fault: killed {board} at t = {t_s:g} s")
-            if release_seen is None and now > hold_limit:
+                record = {"kill": rule.board, "t_s": rule.start_s, "at_s": round(board_now, 4),
+                          "restart_s": rule.restart_s}
+                self.injected.append(record)
+                self._say(f"injected fault: killed {rule.board} at t = {rule.start_s:g} s")
+                if rule.restart_s is not None:
+                    restarts.append((release + rule.restart_s, rule.board, record))
+            for item in [r for r in restarts if board_now >= r[0]]:
+                restarts.remove(item)
+                _, name, record = item
+                self.children[name].proc.wait()
+                self._spawn_one(name, "a")  # joins at the next period once it is ready
+                record["restarted_at_s"] = round(board_now, 4)
+                self._say(f"injected fault: restarted {name}")
+            if release is None and now > hold_limit:
                 raise RunError("the master never started balancing (plant still held after "
                                f"{hold_limit - epoch:g} s); see {self.out / 'logs' / 'master.log'}")
             if run_limit is not None and now > run_limit:
                 raise RunError("the plant did not finish its scenario in time; "
                                f"see {self.out / 'logs' / 'plant.log'}")
             if now >= next_draw:
-                dashboard.show(max(0.0, now - epoch), self._misses(), overruns=self._overruns())
+                dashboard.show(max(0.0, now - epoch), self._misses(), overruns=self._overruns(),
+                               faults=self._faults_injected())
                 next_draw = now + 0.2
 
     def _misses(self) -> dict[str, int]:
@@ -277,6 +312,11 @@ class Orchestrator:
 
     def _overruns(self) -> dict[str, int]:
         return {n: int(s.get("host_overruns", 0)) for n, s in sorted(self.status.items())}
+
+    def _faults_injected(self) -> int | None:
+        if not self.sc.faults:
+            return None
+        return sum(int(s.get("faults_injected", 0)) for s in self.status.values()) + len(self.injected)
 
     def _stop_all(self) -> None:
         for child in self.children.values():
@@ -321,9 +361,16 @@ class Orchestrator:
         if bus is not None:  # what the recorder's own handle could not decode
             receive["recorder"] = {"undecodable": bus.errors["undecodable"]}
         sent: dict[str, int] = {}
+        fault_counts: dict[int, dict[str, int]] = {}
         for r in reports.values():
             for name, n in (r.get("sent") or {}).items():
                 sent[name] = sent.get(name, 0) + n
+            add_counts(fault_counts, r.get("faults"))
+        for record in self.injected:  # a kill rule acts once, on this process
+            rule = next(k for k in self.sc.kills if k.board == record["kill"])
+            fault_counts[rule.index] = {"matched": 1, "injected": 1}
+        if self.sc.faults:
+            merge_logs(sorted(logs_dir(self.out).glob("faults-*.log")), self.out / FAULTS_LOG)
         recorded = recorder.frame_counts if recorder else {}
         # A recorder starved of CPU (boards that cannot keep up, at a real-time priority) loses
         # frames: never silently. A node killed on purpose reports nothing: not counted.
@@ -357,6 +404,7 @@ class Orchestrator:
             receive_errors=receive,
             tx_errors={n: r.get("tx_errors") for n, r in reports.items()},
             exit_status={n: c.proc.returncode for n, c in self.children.items()},
+            faults=summary_of(self.sc.faults, fault_counts),
             injected_faults=self.injected,
             push_recovery_s=push_recovery(rows, self.sc.pushes),
             frames_by_message=recorded,

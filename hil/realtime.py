@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import array
 import errno
+import math
 import os
 import threading
 import time
@@ -31,6 +32,8 @@ import can
 import numpy as np
 
 from firmware.boards.base import Board
+from hil.faults.bus import FaultBus
+from hil.faults.record import FaultRecord
 from hil.host import Collector
 from hil.transport.edge import EdgeBus
 from hil.transport.filters import acceptance_filters
@@ -92,25 +95,37 @@ class DeadlineStats:
 
 
 class NodeRunner:
-    """Drives one board in real time until ``stop`` is set (or ``should_stop()`` says so).
+    """Drives one board in real time until ``stop`` is set.
 
     ``limit`` is the tightest receive timeout on the board's frames (``hil.verdict``);
     ``stall`` = (board time, seconds) makes the process sleep once, on purpose: a test-only
-    hook that stands for a host that did not schedule it.
+    hook that stands for a host that did not schedule it. ``faults`` = (board name, targets,
+    seed, record) stacks the fault layer on the edge; ``release_time`` (board time) is when
+    the plant let go, which fault windows count from (the orchestrator passes it on).
     """
 
     def __init__(self, board: Board, bus: can.BusABC, epoch: float, limit: TimeoutLimit | None = None,
                  clock: Callable[[], float] = time.monotonic, wall: Callable[[], float] = time.time,
-                 stall: tuple[float, float] | None = None, collector: Collector | None = None):
+                 stall: tuple[float, float] | None = None, collector: Collector | None = None,
+                 faults: tuple[str, list, int, FaultRecord] | None = None):
         self.board = board
         db = board.port.db
-        self.bus = EdgeBus(bus, drop_ids=board.port.tx_ids, can_filters=acceptance_filters(board.rx_ids),
-                           known_ids={m.frame_id for m in db.messages})
         self.epoch = epoch
         self.clock = clock
         self.wall = wall
         # Wall-clock time of the epoch: receive timestamps minus this are on the board's clock.
         self.wall_epoch = epoch + (wall() - clock())
+        self.edge = EdgeBus(bus, drop_ids=board.port.tx_ids, can_filters=acceptance_filters(board.rx_ids),
+                            known_ids={m.frame_id for m in db.messages}, clock_offset=self.wall_epoch)
+        self.now = 0.0  # board time of the current tick
+        self.release_time: float | None = None
+        self.bus: can.BusABC = self.edge
+        self.fault_bus: FaultBus | None = None
+        if faults is not None and any(t.board == faults[0] for t in faults[1]):
+            name, targets, seed, record = faults
+            self.fault_bus = self.bus = FaultBus(self.edge, name, targets, seed, db,
+                                                 clock=lambda: self.now,
+                                                 release=lambda: self.release_time, record=record)
         self.limit = limit
         self.overrun_gap_s = limit.overrun_gap_s(board.period_s) if limit else float("inf")
         self.stall = stall
@@ -145,11 +160,13 @@ class NodeRunner:
     def run(self, on_period: Callable[[], None] | None = None, parent_pid: int | None = None) -> None:
         board, bus, clock, stats = self.board, self.bus, self.clock, self.stats
         period, phase, epoch = board.period_s, board.phase, self.epoch
-        wall_epoch, overrun_gap = self.wall_epoch, self.overrun_gap_s
+        overrun_gap = self.overrun_gap_s
         inbox: list[can.Message] = []
-        k = 0
+        # A board started late (restarted after a kill) joins at the next period, none missed.
+        k = max(0, math.ceil((clock() - epoch) / period - phase))
         now = 0.0
         last_start: float | None = None
+        fault_bus = self.fault_bus
         stall = self.stall
         collector = self.collector
         first_error_logged = False
@@ -184,12 +201,16 @@ class NodeRunner:
                 release += skipped * period
                 late = start - release
             stats.lateness.append(late)
+            now = self.now = release - epoch
+            if fault_bus is not None:
+                if self.release_time is None and getattr(board, "release_time", None) is not None:
+                    self.release_time = board.release_time  # the plant knows it first-hand
+                fault_bus.poll(now)
             while (msg := bus.recv(0)) is not None:
-                msg.timestamp -= wall_epoch  # onto the board's clock
                 inbox.append(msg)
-            now = release - epoch
-            if bus.first_error is not None and not first_error_logged:
-                board.log(now, f"receive error, dropped ({bus.first_error}); further ones are counted")
+            edge = self.edge
+            if edge.first_error is not None and not first_error_logged:
+                board.log(now, f"receive error, dropped ({edge.first_error}); further ones are counted")
                 first_error_logged = True
             stats.frames_received += len(inbox)
             self._send(board.tick(now, inbox))

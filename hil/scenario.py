@@ -4,7 +4,9 @@ Every key is declared in ``SCHEMA`` with its type, range, unit and default; an u
 wrong type or a value out of range raises ``ScenarioError`` naming the file, the key and what is
 allowed. Times in profiles and pushes count from the release (t = 0 when the master starts to
 balance). ``[sweep]`` lists keys with several values: the run repeats once per combination
-(``paper_fig11`` sweeps the yaw damping).
+(``paper_fig11`` sweeps the yaw damping). ``[[fault]]`` tables are fault rules
+(``hil.faults.rules``), the same grammar as ``run --fault``; ``[[kill]]`` (board, t_s) is short
+for a kill fault.
 """
 
 from __future__ import annotations
@@ -22,12 +24,14 @@ from firmware.app.yaw_pd import YawTuning
 from firmware.config import CONTROL_RATE_RANGE_HZ, MasterConfig
 from firmware.app.motor_control import MotorControlConfig
 from hil.errors import ScenarioError
+from hil.faults import rules as fault_rules
 from plant.drivetrain import HubMotorParams
 from plant.params import Push, ScooterParams
 from plant.profiles import Profile
 from plant.sensors import ACCEL_MODELS, SensorConfig
 
 SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
+BOARD_CHOICES = ("plant", "master", "motor-left", "motor-right", "hmi")
 
 
 @dataclass(frozen=True)
@@ -83,9 +87,27 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "height_m": F("float", None, 0, 2.5, "m", "height above the axle (default: body CoG)"),
     },
     "kill": {  # array of tables [[kill]]: a board dies (real time: SIGKILL; lockstep: stops)
-        "board": F("choice", None, choices=("plant", "master", "motor-left", "motor-right", "hmi"),
-                   help="board to kill"),
+        "board": F("choice", None, choices=BOARD_CHOICES, help="board to kill"),
         "t_s": F("float", None, 0, 600, "s", "when, after release"),
+    },
+    "fault": {  # array of tables [[fault]]: see hil.faults.rules (the same keys as run --fault)
+        "kind": F("choice", None, choices=fault_rules.KINDS, help="what the fault does"),
+        "message": F("str", None, help="DBC name or 0x ID (default: every vehicle message)"),
+        "board": F("choice", None, choices=BOARD_CHOICES, help="where it acts (default: all)"),
+        "direction": F("choice", "rx", choices=("rx", "tx"),
+                       help="rx: at the receiving board; tx: at the sender"),
+        "start_s": F("float", None, 0, 600, "s", "window start after release (default: run start)"),
+        "end_s": F("float", None, 0, 600, "s", "window end after release (default: run end)"),
+        "p": F("float", 1.0, 0, 1, "", "probability per matching frame"),
+        "burst": F("int", None, 1, 1_000_000, "frames", "drop: N consecutive frames from start_s"),
+        "p_good_bad": F("float", None, 0, 1, "", "drop, Gilbert-Elliott: good -> bad per frame"),
+        "p_bad_good": F("float", None, 0, 1, "", "drop, Gilbert-Elliott: bad -> good per frame"),
+        "loss_bad": F("float", None, 0, 1, "", "drop, Gilbert-Elliott: loss in the bad state"),
+        "delay_ms": F("float", None, 0, 10_000, "ms", "delay: how late"),
+        "jitter_ms": F("float", 0.0, 0, 10_000, "ms", "delay: plus up to this much, uniform"),
+        "bits": F("int", 1, 1, 64, "", "corrupt: bits flipped (the CRC fails)"),
+        "valid_crc": F("bool", False, help="corrupt: change a value and recompute the CRC"),
+        "restart_s": F("float", None, 0, 600, "s", "kill: start the board again, after release"),
     },
     "sensors": {
         "accel_model": F("choice", "specific_force", choices=ACCEL_MODELS,
@@ -140,7 +162,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "note": F("str", None, help="what the paper shows"),
     },
 }
-SECTIONS_AS_ARRAY = {"push", "kill"}
+SECTIONS_AS_ARRAY = {"push", "kill", "fault"}
 
 
 def _fmt_key(section: str, key: str) -> str:
@@ -152,7 +174,7 @@ class Scenario:
     path: Path | None
     values: dict[tuple[str, str], Any]
     pushes: tuple[Push, ...] = ()
-    kills: tuple[tuple[str, float], ...] = ()  # (board, t_s after release)
+    faults: tuple[fault_rules.FaultRule, ...] = ()
     sweep: tuple[tuple[tuple[str, str], tuple[Any, ...]], ...] = ()
     label: str = ""
 
@@ -187,6 +209,11 @@ class Scenario:
     def theta0(self) -> float:
         deg, rad = self.get("initial", "theta_deg"), self.get("initial", "theta_rad")
         return math.radians(deg) if deg is not None else float(rad or 0.0)
+
+    @property
+    def kills(self) -> tuple[fault_rules.FaultRule, ...]:
+        """The kill faults: a board dies at start_s (and comes back at restart_s)."""
+        return tuple(f for f in self.faults if f.kind == "kill")
 
     @property
     def paper(self) -> dict[str, Any]:
@@ -270,6 +297,17 @@ class Scenario:
             out.append(replace(self, values=values, sweep=(), label=label))
         return out
 
+    def with_faults(self, texts) -> Scenario:
+        """Fault rules given on the command line (``--fault "KIND key=value ..."``), after the
+        scenario's own, validated with the same schema."""
+        faults = list(self.faults)
+        for text in texts or ():
+            where = f"--fault {text!r}"
+            table = fault_rules.cli_table(text)
+            values = {k: v for (_, k), v in _check_table(table, "fault", where).items()}
+            faults.append(fault_rules.from_values(values, len(faults) + 1, text, where))
+        return replace(self, faults=tuple(faults))
+
     def with_overrides(self, **overrides: Any) -> Scenario:
         """Top-level keys replaced (CLI --seed, --duration, --rate), validated like the file."""
         values = dict(self.values)
@@ -278,6 +316,13 @@ class Scenario:
                 continue
             values[("", key)] = _check_value(SCHEMA[""][key], "", key, value, "command line")
         return replace(self, values=values)
+
+
+def _spell(value) -> str:
+    """A value as it would be written after key= (the --fault spelling of a [[fault]])."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    return f"{value:g}" if isinstance(value, float) else str(value)
 
 
 def _or(value, default):
@@ -341,7 +386,7 @@ def _check_table(table: Any, section: str, where: str) -> dict[tuple[str, str], 
 def parse(data: dict, where: str = "<scenario>", path: Path | None = None) -> Scenario:
     values: dict[tuple[str, str], Any] = {}
     pushes: list[Push] = []
-    kills: list[tuple[str, float]] = []
+    faults: list[fault_rules.FaultRule] = []
     sweep: list[tuple[tuple[str, str], tuple[Any, ...]]] = []
     top = {}
     for key, value in data.items():
@@ -364,6 +409,12 @@ def parse(data: dict, where: str = "<scenario>", path: Path | None = None) -> Sc
             for i, item in enumerate(value):
                 entry = _check_table(item, key, f"{where} ([[{key}]] #{i + 1})")
                 g = {k: v for (_, k), v in entry.items()}
+                if key == "fault":
+                    text = " ".join([str(g.get("kind"))] + [f"{k}={_spell(v)}" for k, v in g.items()
+                                                             if k != "kind"])
+                    faults.append(fault_rules.from_values(g, len(faults) + 1, text,
+                                                          f"{where} ([[fault]] #{i + 1})"))
+                    continue
                 required = ("t_s", "force_n") if key == "push" else ("board", "t_s")
                 missing = [k for k in required if k not in g]
                 if missing:
@@ -372,7 +423,10 @@ def parse(data: dict, where: str = "<scenario>", path: Path | None = None) -> Sc
                     pushes.append(Push(g["t_s"], g.get("duration_s", SCHEMA["push"]["duration_s"].default),
                                        g["force_n"], g.get("height_m")))
                 else:
-                    kills.append((g["board"], g["t_s"]))
+                    text = f"kill board={g['board']} start_s={g['t_s']:g}"
+                    faults.append(fault_rules.from_values(
+                        {"kind": "kill", "board": g["board"], "start_s": g["t_s"]},
+                        len(faults) + 1, text, where))
         elif key in SCHEMA and key != "":
             values.update(_check_table(value, key, where))
         else:
@@ -380,7 +434,7 @@ def parse(data: dict, where: str = "<scenario>", path: Path | None = None) -> Sc
     values.update(_check_table(top, "", where))
     if ("initial", "theta_deg") in values and ("initial", "theta_rad") in values:
         raise ScenarioError(f"{where}: give [initial] theta_deg or theta_rad, not both")
-    scenario = Scenario(path, values, tuple(pushes), tuple(kills), tuple(sweep))
+    scenario = Scenario(path, values, tuple(pushes), tuple(faults), tuple(sweep))
     for variant in scenario.variants():  # cross-field checks the dataclasses make
         try:
             variant.scooter_params(), variant.master_config(), variant.hub_motor_params()

@@ -20,7 +20,8 @@ import can_dbc
 from hil import scenario as scenario_mod
 from hil.boards import build_board
 from hil.cli import main as cli
-from hil.cli.dump import Decoder, format_frame, format_log_frame, iface_label
+from hil.candump import format_frame, format_log_frame, iface_label
+from hil.cli.dump import Decoder
 from hil.transport.filters import (CAN_EFF_FLAG, CanFilter, FilterError, bus_filters, parse_filter,
                                    parse_filters, passes)
 from hil.cli.replay import outgoing

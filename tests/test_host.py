@@ -3,8 +3,6 @@
 import gc
 import os
 
-import pytest
-
 from hil import host
 
 

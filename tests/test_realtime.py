@@ -11,6 +11,7 @@ import json
 import math
 import os
 import random
+import re
 import signal
 import subprocess
 import sys
@@ -246,7 +247,7 @@ def test_dump_of_a_live_run_decodes_every_message(tmp_path, reaper):
                              capture_output=True, text=True, timeout=READY_WAIT_S + 60)
         assert res.returncode == 1, res.stderr[-3000:]  # verdict "fell"
         s = json.loads((out / "summary.json").read_text())
-        assert s["injected_faults"] == [{"kill": "motor-left", "t_s": 1.0}]
+        assert [(k["kill"], k["t_s"]) for k in s["injected_faults"]] == [("motor-left", 1.0)]
         assert s["fell"] and s["frames_by_message"]["EMERGENCY"] > 0
         check_killed_motor_coasts(out, s)
         dump.proc.wait(timeout=120)
@@ -259,6 +260,34 @@ def test_dump_of_a_live_run_decodes_every_message(tmp_path, reaper):
                              input=lines, capture_output=True, text=True, timeout=300).stdout
     for m in DB.messages:
         assert f"{m.name}(" in decoded, m.name
+    assert wait_gone(reaper, 10) == []
+
+
+def test_killed_motor_board_is_detected_by_the_master_and_rejoins_after_restart(tmp_path, reaper):
+    out = tmp_path / "run"
+    res = subprocess.run(run_cmd(out, udp_bus(), "--scenario", "rest_10s", "--duration", "3",
+                                 "--fault", "kill board=motor-left start_s=1.0 restart_s=1.4"),
+                         cwd=ROOT, capture_output=True, text=True, timeout=READY_WAIT_S + 60)
+    s = json.loads((out / "summary.json").read_text())
+    assert res.returncode in (1, 3), res.stderr[-3000:]  # no torque on the left: it falls
+    (kill,) = s["injected_faults"]
+    assert kill["kill"] == "motor-left" and kill["at_s"] == pytest.approx(s["release_time_s"] + 1.0, abs=0.06)
+    # The master's timeout of MOTOR_L_STATUS is the DBC's 25 cycles, 50 ms after the last
+    # status (sent at most a period before the kill), seen at its next tick.
+    master = (out / "logs" / "master.log").read_text()
+    fault = re.search(r"\[\s*([\d.]+)\] MASTER BALANCE -> FAULT: MOTOR_TIMEOUT: no MOTOR_L_STATUS", master)
+    assert fault, master
+    detected_after = float(fault.group(1)) - kill["at_s"]
+    assert 0.05 - 0.002 <= detected_after <= 0.05 + 2 * 0.002 + 0.005  # + the kill's own latency
+    # Restarted, it boots again, and the HMI shows it lost, then alive.
+    assert kill["restarted_at_s"] > kill["at_s"]
+    hmi = (out / "logs" / "hmi.log").read_text()
+    lost = re.search(r"\[\s*([\d.]+)\] HMI MOTOR_L lost", hmi)
+    back = re.search(r"\[\s*([\d.]+)\] HMI MOTOR_L alive", hmi[lost.end():])
+    assert lost and back and float(back.group(1)) > kill["restarted_at_s"]
+    assert "INIT -> READY" in (out / "logs" / "motor-left.log").read_text().split("RUNNING")[-1]
+    assert s["faults"] == [{"rule": 1, "fault": "kill board=motor-left start_s=1.0 restart_s=1.4",
+                            "matched": 1, "injected": 1}]
     assert wait_gone(reaper, 10) == []
 
 

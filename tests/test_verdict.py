@@ -41,7 +41,7 @@ def test_killed_motor_board_coasts_after_its_power_stage_timeout(tmp_path):
     summary = run_lockstep(kill_scenario(tmp_path, "motor-left"), out, DB)
     r = RunResult(out, summary)
     t, c_l, c_r = r["t"], r["C_L"], r["C_R"]
-    assert summary["injected_faults"] == [{"kill": "motor-left", "t_s": 1.0}]
+    assert [(k["kill"], k["t_s"]) for k in summary["injected_faults"]] == [("motor-left", 1.0)]
     # The board's last drive frame (board time) in plant time: the setpoint it carried is
     # held by the power stage until its watchdog (the DBC's 10 cycles, 20 ms), then coasting.
     t_last = last_frame_time(out / "bus.log", "MOTOR_L_DRIVE") - summary["release_time_s"]

@@ -29,12 +29,15 @@ from pathlib import Path
 from firmware.hal.display import LogDisplay, TerminalDisplay
 from hil.boards import BOARD_NAMES, build_board
 from hil.cli.common import add_dbc_argument, load_dbc
+from hil.candump import iface_label
 from hil.cli.run import add_scenario_arguments, load_scenario
 from hil.errors import EscooterError
+from hil.faults.record import FaultRecord
+from hil.faults.rules import resolve
 from hil.host import (Collector, add_scheduling_argument, rate_monotonic_priority,
                       use_normal_scheduling, use_scheduling)
 from hil.orchestrator import PROTOCOL_PREFIX
-from hil.outputs import STATES_CSV, StatesWriter, receive_errors
+from hil.outputs import STATES_CSV, StatesWriter, logs_dir, receive_errors
 from hil.realtime import NodeRunner
 from hil.transport.spec import add_bus_arguments, open_bus, spec_from_args
 from hil.verdict import tightest_timeouts
@@ -129,25 +132,41 @@ def main(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
 
+    link = None
     if args.supervised:
         _emit("ready", {"board": args.board, "pid": os.getpid(), "scheduling": policy,
                         "scheduling_note": why_not})
-        epoch = _wait_for_start(stop_requested)
+        link = SupervisorLink(stop_requested)
+        epoch = link.wait_for_start()
     else:
         epoch = math.ceil(time.monotonic()) + 1.0
         print(f"{args.board}: {spec}, {board.period_s * 1e3:g} ms period, starting", file=sys.stderr)
     collector = Collector(GC_BUDGET_PERIODS * board.period_s)
+    fault_log = None
+    faults = None
+    targets = resolve(sc.faults, db, BOARD_NAMES)
+    if any(t.board == args.board for t in targets):
+        if args.out is not None:  # merged into faults.log by `run`
+            fault_log = open(logs_dir(args.out) / f"faults-{args.board}.log", "w", encoding="utf-8")
+        faults = (args.board, targets, sc.seed, FaultRecord(fault_log, iface_label(spec)))
     runner = NodeRunner(board, bus, epoch if epoch is not None else time.monotonic(), limit,
-                        stall=stall, collector=collector)
+                        stall=stall, collector=collector, faults=faults)
     if epoch is None:  # stopped (or orphaned) before the start
         runner.stop.set()
+    if link is not None:
+        link.runner = runner
 
     next_status = [time.monotonic() + STATUS_INTERVAL_S]
     finished_told = [False]
+    release_told = [False]
 
     def on_period() -> None:
         if stop_requested.is_set():
             runner.stop.set()
+        if args.board == "plant" and args.supervised and not release_told[0] \
+                and board.release_time is not None:
+            _emit("released", {"t": board.release_time})  # fault windows count from here
+            release_told[0] = True
         if args.board == "plant" and board.finished:
             if args.supervised:
                 if not finished_told[0]:
@@ -157,7 +176,8 @@ def main(args: argparse.Namespace) -> int:
                 runner.stop.set()
         if args.supervised and time.monotonic() >= next_status[0]:
             next_status[0] += STATUS_INTERVAL_S
-            _emit("status", {"board": args.board, **runner.stats.counters()})
+            _emit("status", {"board": args.board, **runner.stats.counters(),
+                             "faults_injected": sum(faults[3].injected.values()) if faults else 0})
 
     # Everything built so far lives for the whole run: keep the cyclic GC from walking it
     # (a full collection over numpy/scipy's objects is a multi-millisecond pause).
@@ -182,7 +202,9 @@ def main(args: argparse.Namespace) -> int:
         runner.close()
         if states is not None:
             states.close()
-        edge = runner.bus
+        if fault_log is not None:
+            fault_log.close()
+        edge = runner.edge
         report = {"board": args.board, **runner.stats.as_dict(),
                   "scheduling": policy,
                   "timeout_limit": ({"message": limit.message, "timeout_ms": round(limit.timeout_s * 1e3, 3),
@@ -192,6 +214,7 @@ def main(args: argparse.Namespace) -> int:
                   "lost_frames": board.port.stats.lost,
                   "receive_errors": receive_errors(board.port.stats, edge.errors),
                   "sent": runner.sent_by_message(),
+                  "faults": faults[3].counts() if faults else {},
                   "gc_collections": collector.collections,
                   "dropped_own_frames": edge.dropped_own,
                   "cpu_s": round(time.process_time(), 3),
@@ -213,21 +236,43 @@ def main(args: argparse.Namespace) -> int:
     return 0
 
 
-def _wait_for_start(stop_requested: threading.Event) -> float | None:
-    """Block until the orchestrator writes 'start EPOCH' on stdin; None on EOF or a signal."""
-    result: list[float | None] = [None]
-    got = threading.Event()
+class SupervisorLink:
+    """The orchestrator's lines on stdin: ``start EPOCH`` once, ``release T`` (the plant's
+    release, board time) when it happens, which fault windows count from."""
 
-    def reader() -> None:
+    def __init__(self, stop_requested: threading.Event):
+        self.stop_requested = stop_requested
+        self.epoch: float | None = None
+        self._runner: NodeRunner | None = None
+        self._started = threading.Event()
+        self._release: float | None = None
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self) -> None:
         for line in sys.stdin:
             parts = line.split()
-            if len(parts) == 2 and parts[0] == "start":
-                result[0] = float(parts[1])
-                break
-        got.set()
+            if len(parts) == 2 and parts[0] == "start" and self.epoch is None:
+                self.epoch = float(parts[1])
+                self._started.set()
+            elif len(parts) == 2 and parts[0] == "release":
+                self._release = float(parts[1])
+                if self.runner is not None:
+                    self.runner.release_time = self._release
+        self._started.set()  # EOF: the orchestrator is gone
 
-    threading.Thread(target=reader, daemon=True).start()
-    while not got.wait(0.1):
-        if stop_requested.is_set():
-            return None
-    return result[0]
+    def wait_for_start(self) -> float | None:
+        """Block until 'start EPOCH'; None on EOF or a signal."""
+        while not self._started.wait(0.1):
+            if self.stop_requested.is_set():
+                return None
+        return self.epoch
+
+    @property
+    def runner(self) -> NodeRunner | None:
+        return self._runner
+
+    @runner.setter
+    def runner(self, runner: NodeRunner | None) -> None:
+        self._runner = runner
+        if runner is not None and self._release is not None:
+            runner.release_time = self._release

@@ -39,6 +39,12 @@ def add_scenario_arguments(p: argparse.ArgumentParser) -> None:
                    help="override the simulated time after release, s (default: the scenario's)")
     p.add_argument("--rate", type=float, default=None, metavar="HZ",
                    help="override the control rate, 100-1000 Hz (default: the scenario's, 500)")
+    p.add_argument("--fault", action="append", default=[], metavar='"KIND key=value ..."',
+                   help="a fault rule, after the scenario's [[fault]] tables; repeatable. KIND: "
+                        "drop, delay, corrupt, duplicate, stale, silence, kill; keys: message, "
+                        "board, direction (rx|tx), start_s, end_s, p, burst, p_good_bad, "
+                        "p_bad_good, loss_bad, delay_ms, jitter_ms, bits, valid_crc, restart_s "
+                        "(e.g. \"drop message=PLANT_SENSORS p=0.1\"; default: none)")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -64,7 +70,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def load_scenario(args: argparse.Namespace) -> scenario_mod.Scenario:
     sc = scenario_mod.load(args.scenario) if args.scenario else scenario_mod.default()
-    return sc.with_overrides(seed=args.seed, duration_s=args.duration, control_rate_hz=args.rate)
+    sc = sc.with_overrides(seed=args.seed, duration_s=args.duration, control_rate_hz=args.rate)
+    return sc.with_faults(args.fault)
 
 
 def _scenario_args(args: argparse.Namespace, variant: int) -> list[str]:
@@ -73,6 +80,8 @@ def _scenario_args(args: argparse.Namespace, variant: int) -> list[str]:
     for flag, value in (("--seed", args.seed), ("--duration", args.duration), ("--rate", args.rate)):
         if value is not None:
             out += [flag, repr(value)]
+    for text in args.fault:
+        out += ["--fault", text]
     if args.dbc is not None:
         out += ["--dbc", str(args.dbc.resolve())]
     return out + ["--scheduling", args.scheduling, "--variant", str(variant)]
@@ -82,6 +91,11 @@ def main(args: argparse.Namespace) -> int:
     # Validate everything before anything runs or any folder is made.
     sc = load_scenario(args)
     db = load_dbc(args.dbc)
+    from hil.boards import BOARD_NAMES
+    from hil.faults.rules import resolve
+
+    for v in sc.variants():
+        resolve(v.faults, db, BOARD_NAMES)  # every rule fits this DBC
     spec = None
     if not args.lockstep:
         from hil.transport.spec import spec_from_args

@@ -9,10 +9,11 @@
 - survives whatever arrives: a datagram that is no python-can frame (python-can raises
   ``CanOperationError: could not unpack received message``) and a frame whose ID is not in the
   DBC are counted in ``errors`` and skipped, never raised into the board's loop. Only a failure
-  of the transport itself (the socket is gone) is raised.
+  of the transport itself (the socket is gone) is raised;
+- moves receive timestamps (the kernel's, on the wall clock) onto the board's clock by
+  subtracting ``clock_offset``, as a CAN controller's timestamp counter runs on its board's clock.
 
-Fault injection (drop, delay, corrupt, duplicate, silence) is meant to be another wrapper of
-this shape, seeded, stacked at the same place.
+The fault layer (``hil.faults.bus.FaultBus``) stacks on top of it.
 """
 
 from __future__ import annotations
@@ -33,8 +34,10 @@ def is_transport_failure(exc: can.CanOperationError) -> bool:
 
 
 class EdgeBus(can.BusABC):
-    def __init__(self, inner: can.BusABC, drop_ids=(), can_filters=None, known_ids=None, **kwargs):
+    def __init__(self, inner: can.BusABC, drop_ids=(), can_filters=None, known_ids=None,
+                 clock_offset: float = 0.0, **kwargs):
         self.inner = inner
+        self.clock_offset = clock_offset
         self.drop_ids = frozenset(drop_ids)
         #: IDs of the DBC (11-bit); a frame with another ID, or a 29-bit one, is counted
         self.known_ids = None if known_ids is None else frozenset(known_ids)
@@ -84,10 +87,12 @@ class EdgeBus(can.BusABC):
                 continue
             if msg.arbitration_id in self.drop_ids:
                 self.dropped_own += 1
-            elif self._exact_ids is None:
-                return msg, False  # the base class applies the general filters
-            elif msg.arbitration_id in self._exact_ids:
-                return msg, True
+                continue
+            if self._exact_ids is not None and msg.arbitration_id not in self._exact_ids:
+                continue
+            msg.timestamp -= self.clock_offset  # each process has its own Message objects
+            # With exact IDs the filtering is done; otherwise the base class applies the filters.
+            return msg, self._exact_ids is not None
             # Not for us: try the next one. Once the time is up, inner.recv(0) still returns
             # what is already queued, so a drain with timeout 0 sees every pending frame.
 

@@ -1,0 +1,124 @@
+"""A small Python API for fault tests: run a lockstep scenario with fault rules, then look.
+
+    from hil import api as sil
+
+    result = sil.run("rest_10s", faults=["drop message=PLANT_SENSORS p=0.1"])
+    assert not result.fell and result.max_abs_pitch_deg < 2
+    assert result.frames("EMERGENCY") == []
+
+With the pytest plugin installed (it comes with escooter-sil), a test asks for the ``sil``
+fixture instead and each run goes into the test's own tmp folder::
+
+    def test_rides_out_sensor_loss(sil):
+        result = sil.run("rest_10s", faults=["drop message=PLANT_SENSORS p=0.1"])
+        assert not result.fell
+
+Faults use the grammar of ``escooter-sil run --fault`` (``hil.faults.rules``); a bad rule or
+scenario raises ``hil.errors.ScenarioError`` with the same one-line message the CLI prints.
+"""
+
+from __future__ import annotations
+
+import math
+import tempfile
+from functools import cached_property
+from pathlib import Path
+
+import can
+import numpy as np
+
+import can_dbc
+from hil import scenario as scenario_mod
+from hil.faults.record import FAULTS_LOG
+from hil.lockstep import run_lockstep
+from hil.outputs import BUS_LOG, LOGS_DIR, STATES_CSV, read_states
+from plant.board import STATE_COLUMNS
+
+
+class Result:
+    """One run's outputs: its summary, plant truth, frames, faults and logs."""
+
+    def __init__(self, out: Path, summary: dict, db):
+        self.out = Path(out)
+        self.summary = summary
+        self._db = db
+
+    @property
+    def verdict(self) -> str:
+        return self.summary["verdict"]
+
+    @property
+    def fell(self) -> bool:
+        return self.summary["fell"]
+
+    @property
+    def max_abs_pitch_deg(self) -> float:
+        rad = self.summary["max_abs_pitch_rad"]
+        return math.degrees(rad) if rad is not None else float("nan")
+
+    @property
+    def master_fault(self) -> str | None:
+        return self.summary.get("master_fault")
+
+    @cached_property
+    def states(self) -> dict[str, np.ndarray]:
+        """states.csv by column (t, theta, theta_dot, x, x_dot, delta, delta_dot, C_L, C_R,
+        theta_hat, g1_hat, tau_hat), t = 0 at release."""
+        rows = np.array(read_states(self.out / STATES_CSV), dtype=float).reshape(-1, len(STATE_COLUMNS))
+        return {name: rows[:, i] for i, name in enumerate(STATE_COLUMNS)}
+
+    def frames(self, message: str) -> list[dict]:
+        """Every frame of a DBC message on the wire, decoded, with its time ``t`` (board time,
+        as in bus.log) and choices by name (``FaultCode: 'SENSOR_TIMEOUT'``)."""
+        msg = self._db.get_message_by_name(message)
+        out = []
+        with can.LogReader(str(self.out / BUS_LOG)) as reader:
+            for frame in reader:
+                if frame.arbitration_id == msg.frame_id and len(frame.data) == msg.length:
+                    out.append({"t": frame.timestamp, **msg.decode(frame.data)})
+        return out
+
+    @property
+    def faults(self) -> list[dict]:
+        """Per rule: ``rule``, ``fault`` (as written), ``matched``, ``injected``."""
+        return self.summary.get("faults", [])
+
+    @property
+    def fault_events(self) -> list[str]:
+        """The lines of faults.log, one per injected fault."""
+        path = self.out / FAULTS_LOG
+        return path.read_text(encoding="utf-8").splitlines() if path.exists() else []
+
+    def log(self, board: str) -> str:
+        """A board's debug log (its state transitions with cause and evidence)."""
+        return (self.out / LOGS_DIR / f"{board}.log").read_text(encoding="utf-8")
+
+
+def run(scenario: str | Path = "default", faults=(), *, seed: int | None = None,
+        duration_s: float | None = None, rate_hz: float | None = None,
+        out: str | Path | None = None, dbc: str | Path | None = None) -> Result:
+    """Run a scenario (a shipped name or a TOML file) in lockstep with fault rules."""
+    from hil.cli.common import load_dbc
+
+    sc = scenario_mod.load(scenario)
+    sc = sc.with_overrides(seed=seed, duration_s=duration_s, control_rate_hz=rate_hz)
+    sc = sc.with_faults(list(faults))
+    if sc.sweep:
+        raise scenario_mod.ScenarioError(f"{scenario}: a scenario with a [sweep] runs several "
+                                         "variants; run each with its overrides instead")
+    db = load_dbc(Path(dbc) if dbc else None) if dbc else can_dbc.default_database()
+    out = Path(out) if out is not None else Path(tempfile.mkdtemp(prefix=f"escooter-{sc.name}-"))
+    return Result(out, run_lockstep(sc, out, db), db)
+
+
+class Session:
+    """What the pytest fixture ``sil`` hands a test: ``run`` into the test's tmp folder."""
+
+    def __init__(self, base: Path):
+        self.base = Path(base)
+        self._n = 0
+
+    def run(self, scenario: str | Path = "default", faults=(), **kwargs) -> Result:
+        self._n += 1
+        kwargs.setdefault("out", self.base / f"run{self._n}")
+        return run(scenario, faults, **kwargs)

@@ -1,0 +1,68 @@
+"""Every injected fault on record: ``faults.log`` and the per-rule counts of the summary.
+
+One line per injected event::
+
+    1.004500 rule 1 master rx drop (0000000001.004000) sil0 080#4A0C27F5E88B0A3C
+
+board time of the event, the rule, the board and direction, the action, and the frame as it
+was before the fault in candump -L form. Counts per rule: ``matched`` (frames inside the window
+that the rule looked at) and ``injected`` (frames it acted on).
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from pathlib import Path
+from typing import TextIO
+
+import can
+
+from hil.candump import format_log_frame
+
+FAULTS_LOG = "faults.log"
+
+
+class FaultRecord:
+    def __init__(self, stream: TextIO | None, iface: str = "sil0"):
+        self.stream = stream
+        self.iface = iface
+        self.matched: Counter[int] = Counter()
+        self.injected: Counter[int] = Counter()
+
+    def match(self, rule_index: int) -> None:
+        self.matched[rule_index] += 1
+
+    def inject(self, now: float, rule, board: str, direction: str, action: str,
+               msg: can.Message) -> None:
+        self.injected[rule.index] += 1
+        if self.stream is not None:
+            self.stream.write(f"{now:.6f} rule {rule.index} {board} {direction} {action} "
+                              f"{format_log_frame(msg, self.iface)}\n")
+
+    def counts(self) -> dict[int, dict[str, int]]:
+        return {i: {"matched": self.matched[i], "injected": self.injected[i]}
+                for i in sorted(set(self.matched) | set(self.injected))}
+
+
+def summary_of(rules, counts: dict[int, dict[str, int]]) -> list[dict]:
+    """summary.json's ``faults``: each rule as written, with what it did."""
+    return [{"rule": r.index, "fault": r.text, "matched": counts.get(r.index, {}).get("matched", 0),
+             "injected": counts.get(r.index, {}).get("injected", 0)} for r in rules]
+
+
+def add_counts(total: dict[int, dict[str, int]], more: dict) -> None:
+    for key, c in (more or {}).items():
+        t = total.setdefault(int(key), {"matched": 0, "injected": 0})
+        t["matched"] += c["matched"]
+        t["injected"] += c["injected"]
+
+
+def merge_logs(parts, out: Path) -> None:
+    """The nodes' own fault logs into one faults.log, in time order (stable per node)."""
+    lines = []
+    for order, path in enumerate(parts):
+        if Path(path).exists():
+            for line in Path(path).read_text(encoding="utf-8").splitlines():
+                lines.append((float(line.split(" ", 1)[0]), order, line))
+    lines.sort(key=lambda x: (x[0], x[1]))
+    Path(out).write_text("".join(line + "\n" for _, _, line in lines), encoding="utf-8")

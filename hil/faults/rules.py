@@ -1,0 +1,178 @@
+"""Fault rules: one grammar for a scenario's ``[[fault]]`` tables and ``run --fault "..."``.
+
+    --fault "drop message=PLANT_SENSORS p=0.1"
+    [[fault]]
+    kind = "drop"
+    message = "PLANT_SENSORS"
+    p = 0.1
+
+A rule's keys are validated by the scenario schema (``hil.scenario.SCHEMA["fault"]``); which
+keys a kind takes, and which it needs, is here. ``resolve`` then checks a rule against the DBC
+(the message exists, the board sends or receives it) and says, per board and direction, which
+frame IDs it looks at: every vehicle message when no message is named; an I/O frame (bench
+wiring) only when the rule names it.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass, fields
+
+import can_dbc
+from hil.errors import ScenarioError
+
+KINDS = ("drop", "delay", "corrupt", "duplicate", "stale", "silence", "kill")
+COMMON_KEYS = ("kind", "message", "board", "direction", "start_s", "end_s", "p")
+KIND_KEYS = {
+    "drop": ("burst", "p_good_bad", "p_bad_good", "loss_bad"),
+    "delay": ("delay_ms", "jitter_ms"),
+    "corrupt": ("bits", "valid_crc"),
+    "duplicate": (),
+    "stale": (),
+    "silence": (),
+    "kill": ("restart_s",),
+}
+NOT_FOR = {"silence": ("direction",), "kill": ("message", "direction", "p", "end_s")}
+REQUIRED = {"delay": ("delay_ms",), "silence": ("board",), "kill": ("board", "start_s")}
+GILBERT_ELLIOTT = ("p_good_bad", "p_bad_good", "loss_bad")
+# Keys whose value is a name, taken as written (message=0x080 stays the text "0x080").
+NAME_KEYS = ("kind", "message", "board", "direction")
+
+
+@dataclass(frozen=True)
+class FaultRule:
+    index: int  # 1-based: the scenario's [[fault]] tables first, then each --fault
+    text: str  # as the user wrote it, for faults.log and the summary
+    kind: str
+    message: str | None = None
+    board: str | None = None
+    direction: str = "rx"
+    start_s: float | None = None  # after release; None: from the start of the run
+    end_s: float | None = None  # after release; None: to the end
+    p: float = 1.0
+    burst: int | None = None
+    p_good_bad: float | None = None
+    p_bad_good: float | None = None
+    loss_bad: float | None = None
+    delay_ms: float = 0.0
+    jitter_ms: float = 0.0
+    bits: int = 1
+    valid_crc: bool = False
+    restart_s: float | None = None
+
+    @property
+    def gilbert_elliott(self) -> bool:
+        return self.p_good_bad is not None
+
+    def active(self, now: float, release: float | None) -> bool:
+        """Inside the window at board time ``now`` (release: the plant's, board time)."""
+        if self.start_s is not None and (release is None or now < release + self.start_s - 1e-9):
+            return False
+        return self.end_s is None or (release is not None and now < release + self.end_s - 1e-9)
+
+
+def cli_table(text: str) -> dict:
+    """``"drop message=PLANT_SENSORS p=0.1"`` -> {"kind": "drop", "message": ..., "p": 0.1};
+    values are read as TOML values (numbers, true/false), names as written."""
+    words = text.split()
+    if not words:
+        raise ScenarioError("--fault '': write KIND key=value ..., e.g. --fault \"drop "
+                            "message=PLANT_SENSORS p=0.1\"")
+    table: dict = {"kind": words[0]}
+    for word in words[1:]:
+        key, sep, value = word.partition("=")
+        if not sep or not key or not value:
+            raise ScenarioError(f"--fault {text!r}: {word!r} is not key=value")
+        if key in table:
+            raise ScenarioError(f"--fault {text!r}: {key} given twice")
+        if key in NAME_KEYS:
+            table[key] = value
+            continue
+        try:
+            table[key] = tomllib.loads(f"v = {value}")["v"]
+        except tomllib.TOMLDecodeError:
+            table[key] = value  # the schema says what it should have been
+    return table
+
+
+def from_values(values: dict, index: int, text: str, where: str) -> FaultRule:
+    """A rule from a table the schema has validated; the per-kind checks."""
+    kind = values["kind"] if "kind" in values else None
+    if kind is None:
+        raise ScenarioError(f"{where}: a fault needs kind, one of {', '.join(KINDS)}")
+    allowed = (set(COMMON_KEYS) | set(KIND_KEYS[kind])) - set(NOT_FOR.get(kind, ()))
+    extra = sorted(set(values) - allowed)
+    if extra:
+        raise ScenarioError(f"{where}: {', '.join(extra)} not allowed for a {kind} fault; "
+                            f"it takes {', '.join(sorted(allowed))}")
+    missing = [k for k in REQUIRED.get(kind, ()) if k not in values]
+    if missing:
+        raise ScenarioError(f"{where}: a {kind} fault needs {', '.join(missing)}")
+    ge = [k for k in GILBERT_ELLIOTT if k in values]
+    if ge and len(ge) != len(GILBERT_ELLIOTT):
+        raise ScenarioError(f"{where}: a Gilbert-Elliott drop needs all of "
+                            f"{', '.join(GILBERT_ELLIOTT)}")
+    if ge and "burst" in values:
+        raise ScenarioError(f"{where}: give burst or the Gilbert-Elliott keys, not both")
+    if "valid_crc" in values and "bits" in values:
+        raise ScenarioError(f"{where}: give bits (the CRC fails) or valid_crc = true, not both")
+    start, end = values.get("start_s"), values.get("end_s")
+    if start is not None and end is not None and end <= start:
+        raise ScenarioError(f"{where}: end_s ({end}) must be after start_s ({start})")
+    restart = values.get("restart_s")
+    if restart is not None and restart <= values["start_s"]:
+        raise ScenarioError(f"{where}: restart_s ({restart}) must be after start_s")
+    known = {f.name for f in fields(FaultRule)}
+    return FaultRule(index=index, text=text, **{k: v for k, v in values.items() if k in known})
+
+
+@dataclass(frozen=True)
+class Target:
+    """A rule where it acts: one board, one direction, the frame IDs it looks at."""
+
+    rule: FaultRule
+    board: str  # command-line name
+    direction: str
+    frame_ids: frozenset[int]
+
+
+def resolve(rules, db, boards: dict[str, str]) -> list[Target]:
+    """Check each rule against the DBC and place it; ``boards``: CLI name -> DBC node.
+
+    Raises ScenarioError naming the rule when a message or board does not fit."""
+    by_node = {node: name for name, node in boards.items()}
+    out = []
+    for rule in rules:
+        if rule.kind == "kill":
+            continue  # the runner's business, not the bus's
+        where = f"fault {rule.index} ({rule.text})"
+        direction = "tx" if rule.kind == "silence" else rule.direction
+        if rule.message is None:
+            msgs = [m for m in db.messages if not can_dbc.is_io(m)]
+        else:
+            msgs = [_message(db, rule.message, where)]
+        node = boards[rule.board] if rule.board else None
+        placed: dict[str, set[int]] = {}
+        for m in msgs:
+            nodes = m.senders if direction == "tx" else m.receivers
+            for n in nodes:
+                if node is None or n == node:
+                    placed.setdefault(by_node[n], set()).add(m.frame_id)
+        if not placed:
+            what = rule.message or "any vehicle message"
+            role = "send" if direction == "tx" else "receive"
+            raise ScenarioError(f"{where}: {rule.board or 'no board'} does not {role} {what} "
+                                f"(see escooter-sil dbc)")
+        for board, ids in placed.items():
+            out.append(Target(rule, board, direction, frozenset(ids)))
+    return out
+
+
+def _message(db, text: str, where: str):
+    try:
+        if text.lower().startswith("0x"):
+            return db.get_message_by_frame_id(int(text, 16))
+        return db.get_message_by_name(text)
+    except (KeyError, ValueError):
+        names = ", ".join(m.name for m in db.messages)
+        raise ScenarioError(f"{where}: message {text!r} is not in the DBC; messages: {names}") from None
