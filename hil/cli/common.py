@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import signal
+import threading
 from pathlib import Path
 
 import can_dbc
@@ -37,3 +39,30 @@ def load_dbc(path: Path | None, for_boards: bool = True):
         if missing:
             raise DbcError(f"{where}: lacks the messages the boards exchange: {', '.join(missing)}")
     return db
+
+
+class StopSignals:
+    """SIGINT and SIGTERM set a flag instead of raising, so that no write is cut in half.
+
+    The handler only assigns an attribute: a handler that takes a lock (``Event.set``) can
+    deadlock when a second signal arrives while the first is still being handled."""
+
+    def __init__(self):
+        self.stopped = False
+        self._previous: dict[int, object] = {}
+
+    def _handler(self, signum, frame) -> None:
+        self.stopped = True
+
+    def __enter__(self) -> StopSignals:
+        return self.install()
+
+    def install(self) -> StopSignals:
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._previous[sig] = signal.signal(sig, self._handler)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)

@@ -19,16 +19,14 @@ from __future__ import annotations
 
 import argparse
 import os
-import signal
 import sys
-import threading
 import time
 from pathlib import Path
 
 import can
 
 from hil.candump import format_frame, format_log_frame, iface_label
-from hil.cli.common import add_dbc_argument, load_dbc
+from hil.cli.common import StopSignals, add_dbc_argument, load_dbc
 from hil.errors import BusError, EscooterError
 from hil.transport.filters import bus_filters, parse_filters, passes
 from hil.transport.spec import add_bus_arguments, open_bus, spec_from_args
@@ -109,27 +107,6 @@ def open_record(path: Path) -> can.Listener:
         raise EscooterError(f"--record {path}: cannot write ({exc.strerror or exc})") from None
     except ImportError as exc:  # .mf4 without asammdf
         raise EscooterError(f"--record {path}: {exc}") from None
-
-
-class StopSignals:
-    """SIGINT and SIGTERM set a flag instead of raising, so that no write is cut in half."""
-
-    def __init__(self):
-        self.stopped = False
-        self._previous: dict[int, object] = {}
-
-    def _handler(self, signum, frame) -> None:
-        self.stopped = True
-
-    def __enter__(self) -> StopSignals:
-        if threading.current_thread() is threading.main_thread():
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                self._previous[sig] = signal.signal(sig, self._handler)
-        return self
-
-    def __exit__(self, *exc) -> None:
-        for sig, handler in self._previous.items():
-            signal.signal(sig, handler)
 
 
 def main(args: argparse.Namespace) -> int:

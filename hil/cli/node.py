@@ -28,7 +28,7 @@ from pathlib import Path
 
 from firmware.hal.display import LogDisplay, TerminalDisplay
 from hil.boards import BOARD_NAMES, build_board
-from hil.cli.common import add_dbc_argument, load_dbc
+from hil.cli.common import StopSignals, add_dbc_argument, load_dbc
 from hil.candump import iface_label
 from hil.cli.run import add_scenario_arguments, load_scenario
 from hil.errors import EscooterError
@@ -124,13 +124,7 @@ def main(args: argparse.Namespace) -> int:
         print(f"{args.board}: {why_not}; running under {policy}, host stalls are more likely",
               file=sys.stderr)
 
-    stop_requested = threading.Event()
-
-    def on_signal(signum, frame):
-        stop_requested.set()
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    stop_requested = StopSignals().install()  # for the rest of the process
 
     link = None
     if args.supervised:
@@ -161,7 +155,7 @@ def main(args: argparse.Namespace) -> int:
     release_told = [False]
 
     def on_period() -> None:
-        if stop_requested.is_set():
+        if stop_requested.stopped:
             runner.stop.set()
         if args.board == "plant" and args.supervised and not release_told[0] \
                 and board.release_time is not None:
@@ -240,7 +234,7 @@ class SupervisorLink:
     """The orchestrator's lines on stdin: ``start EPOCH`` once, ``release T`` (the plant's
     release, board time) when it happens, which fault windows count from."""
 
-    def __init__(self, stop_requested: threading.Event):
+    def __init__(self, stop_requested: StopSignals):
         self.stop_requested = stop_requested
         self.epoch: float | None = None
         self._runner: NodeRunner | None = None
@@ -263,7 +257,7 @@ class SupervisorLink:
     def wait_for_start(self) -> float | None:
         """Block until 'start EPOCH'; None on EOF or a signal."""
         while not self._started.wait(0.1):
-            if self.stop_requested.is_set():
+            if self.stop_requested.stopped:
                 return None
         return self.epoch
 
