@@ -106,7 +106,7 @@ def run(scenario: str | Path = "default", faults=(), *, seed: int | None = None,
     if sc.sweep:
         raise scenario_mod.ScenarioError(f"{scenario}: a scenario with a [sweep] runs several "
                                          "variants; run each with its overrides instead")
-    db = load_dbc(Path(dbc) if dbc else None) if dbc else can_dbc.default_database()
+    db = load_dbc(Path(dbc)) if dbc else can_dbc.default_database()
     out = Path(out) if out is not None else Path(tempfile.mkdtemp(prefix=f"escooter-{sc.name}-"))
     return Result(out, run_lockstep(sc, out, db), db)
 
