@@ -7,15 +7,17 @@ the code that runs is the same in both modes.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import TextIO
+from typing import TYPE_CHECKING, TextIO
 
 from firmware.boards.base import Board
 from firmware.boards.hmi import HmiBoard
 from firmware.boards.master import MasterBoard
 from firmware.boards.motor import MotorBoard
 from firmware.hal.display import Display
-from hil.scenario import Scenario
 from plant.board import PlantBoard
+
+if TYPE_CHECKING:  # the scenario schema names the boards from here
+    from hil.scenario import Scenario
 
 # Command-line name -> DBC node. Order = tick order within a period in lockstep.
 BOARD_NAMES = {"plant": "PLANT", "master": "MASTER", "motor-left": "MOTOR_L",

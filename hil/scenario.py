@@ -23,6 +23,7 @@ from firmware.app.kalman import FIRMWARE_TUNING, PAPER_TUNING, KalmanTuning
 from firmware.app.yaw_pd import YawTuning
 from firmware.config import CONTROL_RATE_RANGE_HZ, MasterConfig
 from firmware.app.motor_control import MotorControlConfig
+from hil.boards import BOARD_NAMES
 from hil.errors import ScenarioError
 from hil.faults import rules as fault_rules
 from plant.drivetrain import HubMotorParams
@@ -31,7 +32,7 @@ from plant.profiles import Profile
 from plant.sensors import ACCEL_MODELS, SensorConfig
 
 SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
-BOARD_CHOICES = ("plant", "master", "motor-left", "motor-right", "hmi")
+BOARD_CHOICES = tuple(BOARD_NAMES)
 
 
 @dataclass(frozen=True)
