@@ -209,10 +209,6 @@ def _finish(scenario: Scenario, out_dir: Path, bench: _Bench, fault_record: Faul
     completed = plant is not None and plant.finished
     fell = bool(plant is not None and plant.plant.fall.fell)
     released = plant is not None and plant.release_time is not None
-    counts = fault_record.counts()
-    for kill in state.kills:  # a kill rule acts once, on the runner
-        rule = next(r for r in scenario.kills if r.board == kill["kill"])
-        counts[rule.index] = {"matched": 1, "injected": 1}
     summary = summarise(
         recorder.rows,
         verdict=decide(completed, fell, []),
@@ -231,7 +227,7 @@ def _finish(scenario: Scenario, out_dir: Path, bench: _Bench, fault_record: Faul
         rejected_frames={n: b.port.stats.rejected for n, b in boards.items()},
         lost_frames={n: b.port.stats.lost for n, b in boards.items()},
         receive_errors={n: receive_errors(b.port.stats) for n, b in boards.items()},
-        faults=summary_of(scenario.faults, counts),
+        faults=summary_of(scenario.faults, fault_record.counts(), state.kills),
         injected_faults=state.kills,
         frames_by_message=recorder.frame_counts,
         mode="lockstep",

@@ -366,9 +366,6 @@ class Orchestrator:
             for name, n in (r.get("sent") or {}).items():
                 sent[name] = sent.get(name, 0) + n
             add_counts(fault_counts, r.get("faults"))
-        for record in self.injected:  # a kill rule acts once, on this process
-            rule = next(k for k in self.sc.kills if k.board == record["kill"])
-            fault_counts[rule.index] = {"matched": 1, "injected": 1}
         if self.sc.faults:
             merge_logs(sorted(logs_dir(self.out).glob("faults-*.log")), self.out / FAULTS_LOG)
         recorded = recorder.frame_counts if recorder else {}
@@ -404,7 +401,7 @@ class Orchestrator:
             receive_errors=receive,
             tx_errors={n: r.get("tx_errors") for n, r in reports.items()},
             exit_status={n: c.proc.returncode for n, c in self.children.items()},
-            faults=summary_of(self.sc.faults, fault_counts),
+            faults=summary_of(self.sc.faults, fault_counts, self.injected),
             injected_faults=self.injected,
             push_recovery_s=push_recovery(rows, self.sc.pushes),
             frames_by_message=recorded,

@@ -44,8 +44,14 @@ class FaultRecord:
                 for i in sorted(set(self.matched) | set(self.injected))}
 
 
-def summary_of(rules, counts: dict[int, dict[str, int]]) -> list[dict]:
-    """summary.json's ``faults``: each rule as written, with what it did."""
+def summary_of(rules, counts: dict[int, dict[str, int]], kills=()) -> list[dict]:
+    """summary.json's ``faults``: each rule as written, with what it did. ``kills``: what the
+    runner's kill faults did (``{"kill": board, ...}``); a kill rule acts once, on the runner."""
+    killed = {k["kill"] for k in kills}
+    counts = dict(counts)
+    for rule in rules:
+        if rule.kind == "kill" and rule.board in killed:
+            counts[rule.index] = {"matched": 1, "injected": 1}
     return [{"rule": r.index, "fault": r.text, "matched": counts.get(r.index, {}).get("matched", 0),
              "injected": counts.get(r.index, {}).get("injected", 0)} for r in rules]
 
