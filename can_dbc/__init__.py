@@ -47,6 +47,16 @@ def message_attribute(msg, name: str):
     return None if definition is None else definition.default_value
 
 
+def frame_names(db) -> dict[int, str]:
+    """Frame ID -> message name, for labelling counts."""
+    return {m.frame_id: m.name for m in db.messages}
+
+
+def frame_label(names: dict[int, str], frame_id: int) -> str:
+    """A frame's message name, or its ID in hex when the DBC does not know it."""
+    return names.get(frame_id) or f"0x{frame_id:03X}"
+
+
 def bitrate(db) -> int:
     """The bus bitrate the DBC declares (``Baudrate``)."""
     attr = db.dbc.attributes.get("Baudrate") if db.dbc is not None else None

@@ -23,7 +23,7 @@ WINDOW_S = 1.0
 
 class BusMonitor(can.Listener):
     def __init__(self, db, bitrate: int | None = None, clock=time.monotonic):
-        self._names = {m.frame_id: m.name for m in db.messages}
+        self._names = can_dbc.frame_names(db)
         self._hmi = db.get_message_by_name("MASTER_HMI")
         self._plant_hb = db.get_message_by_name("PLANT_HEARTBEAT")
         self.bitrate = bitrate or can_dbc.bitrate(db)
@@ -55,7 +55,7 @@ class BusMonitor(can.Listener):
         now = self.clock()
         with self._lock:
             recent = [r for r in self._recent if r[0] >= now - WINDOW_S]
-        per = collections.Counter(self._names.get(i, f"0x{i:03X}") for _, i, _ in recent)
+        per = collections.Counter(can_dbc.frame_label(self._names, i) for _, i, _ in recent)
         bits = sum(b for _, _, b in recent)
         return len(recent) / WINDOW_S, bits / WINDOW_S / self.bitrate, {
             k: v / WINDOW_S for k, v in sorted(per.items())}

@@ -24,6 +24,7 @@ from pathlib import Path
 import can
 import numpy as np
 
+import can_dbc
 from hil import metrics
 from plant.board import STATE_COLUMNS
 
@@ -87,7 +88,7 @@ class BusRecorder(can.Listener):
     """
 
     def __init__(self, out_dir: Path, db, record: Path | None = None):
-        self._names = {m.frame_id: m.name for m in db.messages}
+        self._names = can_dbc.frame_names(db)
         self._counts: Counter[int] = Counter()
         self._writers: list[can.Listener] = [can.Logger(Path(out_dir) / BUS_LOG)]
         if record is not None:
@@ -102,7 +103,7 @@ class BusRecorder(can.Listener):
     @property
     def frame_counts(self) -> dict[str, int]:
         """Frames seen per DBC message name (unknown IDs as hex)."""
-        return {self._names.get(i, f"0x{i:03X}"): n for i, n in sorted(self._counts.items())}
+        return {can_dbc.frame_label(self._names, i): n for i, n in sorted(self._counts.items())}
 
     def stop(self) -> None:
         if not self._stopped:

@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 import can
 import numpy as np
 
+import can_dbc
 from firmware.boards.base import Board
 from hil.faults.bus import FaultBus
 from hil.faults.record import FaultRecord
@@ -230,8 +231,8 @@ class NodeRunner:
         self._send(board.shutdown(now))
 
     def sent_by_message(self) -> dict[str, int]:
-        names = {m.frame_id: m.name for m in self.board.port.db.messages}
-        return {names.get(i, f"0x{i:03X}"): n for i, n in sorted(self.sent.items())}
+        names = can_dbc.frame_names(self.board.port.db)
+        return {can_dbc.frame_label(names, i): n for i, n in sorted(self.sent.items())}
 
     def close(self) -> None:
         self.bus.shutdown()
