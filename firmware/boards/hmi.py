@@ -11,7 +11,7 @@ import cantools
 from firmware.boards.base import Board
 from firmware.boards.master import FaultCode, MasterState, MasterWarning
 from firmware.hal.display import Display, NullDisplay
-from firmware.hal.timer import Every
+from firmware.hal.timer import Every, Timeout
 
 REFRESH_S = 0.1
 NODES = ("MASTER", "MOTOR_L", "MOTOR_R", "PLANT")
@@ -30,9 +30,9 @@ class HmiBoard(Board):
         self.fault = FaultCode.NONE
         self.warnings = MasterWarning.NONE
         self.emergency = False
-        self.last_seen: dict[str, float] = {}
         # Heartbeats are not control-loop frames: their timeout does not depend on the rate.
-        self.alive_timeout_s = {n: self.port.rx_timeout_s(f"{n}_HEARTBEAT", period_s) for n in NODES}
+        self._heartbeats = {n: Timeout(self.port.rx_timeout_s(f"{n}_HEARTBEAT", period_s))
+                            for n in NODES}
         self._was_alive = dict.fromkeys(NODES, False)
         self._refresh = Every(REFRESH_S)
         self._shown: tuple | None = None
@@ -47,12 +47,11 @@ class HmiBoard(Board):
         elif name == "EMERGENCY":
             self.fault = FaultCode(signals["FaultCode"])
             self.emergency = True
-        elif name.endswith("_HEARTBEAT"):
-            self.last_seen[name[: -len("_HEARTBEAT")]] = now
+        elif name.endswith("_HEARTBEAT") and name[: -len("_HEARTBEAT")] in self._heartbeats:
+            self._heartbeats[name[: -len("_HEARTBEAT")]].kick(now)
 
     def alive(self, now: float) -> dict[str, bool]:
-        seen = self.last_seen
-        return {n: n in seen and now - seen[n] <= self.alive_timeout_s[n] for n in NODES}
+        return {n: w.started and not w.expired(now) for n, w in self._heartbeats.items()}
 
     def screen(self, now: float) -> list[str]:
         alive = " ".join(f"{n}{'+' if ok else '-'}" for n, ok in self.alive(now).items())
@@ -68,9 +67,8 @@ class HmiBoard(Board):
             alive = self.alive(now)
             for n, ok in alive.items():
                 if ok != self._was_alive[n]:
-                    self.log(now, f"{n} alive" if ok else f"{n} lost: no {n}_HEARTBEAT for "
-                             f"{(now - self.last_seen[n]) * 1e3:.0f} ms, limit "
-                             f"{self.alive_timeout_s[n] * 1e3:.0f} ms")
+                    self.log(now, f"{n} alive" if ok else
+                             f"{n} lost: {self._heartbeats[n].missing(now, f'{n}_HEARTBEAT')}")
                     self._was_alive[n] = ok
             key = (self.state, self.fault, self.warnings, self.emergency, tuple(alive.values()))
             self.display.show(now, self.screen(now), key != self._shown)

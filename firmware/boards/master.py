@@ -193,7 +193,7 @@ class MasterBoard(Board):
         for side, watchdog in self._motor_watchdogs.items():
             if watchdog.expired(now):
                 self._enter_fault(now, FaultCode.MOTOR_TIMEOUT,
-                                  self._missing(now, STATUS_MESSAGES[side], watchdog))
+                                  watchdog.missing(now, STATUS_MESSAGES[side]))
                 return
         rejecting = False
         for name, limit in self._score_limits.items():
@@ -220,11 +220,11 @@ class MasterBoard(Board):
         silent = now - watchdog.last
         if silent > self.prediction_limit_s + 1e-9:
             self._enter_fault(now, FaultCode.SENSOR_TIMEOUT,
-                              f"{self._missing(now, SENSOR_MESSAGE, watchdog)}; balanced on "
+                              f"{watchdog.missing(now, SENSOR_MESSAGE)}; balanced on "
                               f"prediction up to {self.prediction_limit_s * 1e3:.0f} ms")
             return True
         self._warn(now, MasterWarning.SENSOR_LOSS, True,
-                   f"{self._missing(now, SENSOR_MESSAGE, watchdog)}: balancing on prediction for "
+                   f"{watchdog.missing(now, SENSOR_MESSAGE)}: balancing on prediction for "
                    f"up to {self.prediction_limit_s * 1e3:.0f} ms")
         return False
 
@@ -245,11 +245,6 @@ class MasterBoard(Board):
         if abs(sample.gyro_rate) > PLAUSIBLE_GYRO_RAD_S:
             return f"gyro at {math.degrees(sample.gyro_rate):+.0f} deg/s, its rail"
         return None
-
-    @staticmethod
-    def _missing(now: float, name: str, watchdog: Timeout) -> str:
-        return (f"no {name} for {(now - watchdog.last) * 1e3:.0f} ms, "
-                f"limit {watchdog.limit_s * 1e3:.0f} ms")
 
     def _calibrate(self, now: float, sample) -> None:
         if abs(sample.gyro_rate) > CALIBRATION_MAX_RATE:

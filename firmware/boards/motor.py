@@ -112,8 +112,7 @@ class MotorBoard(Board):
             return "EMERGENCY from the master"
         parts = []
         if self.flags & FAULT_COMMAND_TIMEOUT:
-            parts.append(f"no {self._cmd_name} for {(now - self._watchdog.last) * 1e3:.0f} ms, "
-                         f"limit {self._watchdog.limit_s * 1e3:.0f} ms; setpoint ramps down")
+            parts.append(f"{self._watchdog.missing(now, self._cmd_name)}; setpoint ramps down")
         if self.flags & FAULT_OVERTEMP:
             parts.append(f"winding at {self.temperature_c:.0f} degC, limit "
                          f"{self.control.config.overtemp_c:g} degC; gates off")

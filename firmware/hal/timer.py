@@ -42,3 +42,7 @@ class Timeout:
     @property
     def started(self) -> bool:
         return self.last is not None
+
+    def missing(self, now: float, name: str) -> str:
+        """The evidence a board logs: ``no NAME for 22 ms, limit 20 ms``."""
+        return f"no {name} for {(now - self.last) * 1e3:.0f} ms, limit {self.limit_s * 1e3:.0f} ms"
