@@ -6,9 +6,9 @@ so boards started with one epoch keep the lockstep's time-triggered order (plant
 Between releases the runner sleeps; at the release it drains what the transport received
 meanwhile, hands it to ``board.tick`` and sends the returned frames, stamped with wall-clock time
 as a CAN controller would. Received frames carry the transport's receive time (the kernel's, on
-the wall clock); the runner moves it onto the board's clock (seconds since the epoch), as a CAN
-controller's timestamp counter runs on its board's clock: the plant applies each setpoint from
-that instant, as in lockstep.
+the wall clock); the edge bus moves it onto the board's clock (seconds since the epoch), as a
+CAN controller's timestamp counter runs on its board's clock: the plant applies each setpoint
+from that instant, as in lockstep.
 
 It measures the host, not the firmware: the lateness of every release, deadline misses (a tick
 that ends after the next release, or releases skipped because the process was not scheduled),
@@ -204,8 +204,6 @@ class NodeRunner:
             stats.lateness.append(late)
             now = self.now = release - epoch
             if fault_bus is not None:
-                if self.release_time is None and getattr(board, "release_time", None) is not None:
-                    self.release_time = board.release_time  # the plant knows it first-hand
                 fault_bus.poll(now)
             while (msg := bus.recv(0)) is not None:
                 inbox.append(msg)

@@ -157,9 +157,10 @@ def main(args: argparse.Namespace) -> int:
     def on_period() -> None:
         if stop_requested.stopped:
             runner.stop.set()
-        if args.board == "plant" and args.supervised and not release_told[0] \
-                and board.release_time is not None:
-            _emit("released", {"t": board.release_time})  # fault windows count from here
+        if args.board == "plant" and not release_told[0] and board.release_time is not None:
+            runner.release_time = board.release_time  # the plant knows it first-hand
+            if args.supervised:
+                _emit("released", {"t": board.release_time})  # the other nodes' fault windows
             release_told[0] = True
         if args.board == "plant" and board.finished:
             if args.supervised:
