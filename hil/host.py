@@ -21,16 +21,14 @@ import os
 import resource
 
 RT_PRIORITY = 10  # SCHED_FIFO priority of the control-rate boards (1..99; kernel threads use 50+)
+POLICY_NORMAL = "SCHED_OTHER"
+GEN0_THRESHOLD = gc.get_threshold()[0]  # CPython's own trigger (700 container allocations)
+SCHEDULING_CHOICES = ("fifo", "normal")
 
 
 def rate_monotonic_priority(period_s: float, control_period_s: float) -> int:
     """Shorter period, higher priority (the textbook order for fixed-priority scheduling)."""
     return RT_PRIORITY if period_s <= control_period_s * (1 + 1e-9) else RT_PRIORITY - 1
-POLICY_NORMAL = "SCHED_OTHER"
-GEN0_THRESHOLD = gc.get_threshold()[0]  # CPython's own trigger (700 container allocations)
-
-
-SCHEDULING_CHOICES = ("fifo", "normal")
 
 
 def add_scheduling_argument(parser: argparse.ArgumentParser) -> None:
