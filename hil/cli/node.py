@@ -138,11 +138,13 @@ def main(args: argparse.Namespace) -> int:
     collector = Collector(GC_BUDGET_PERIODS * board.period_s)
     fault_log = None
     faults = None
+    fault_record = FaultRecord(None)  # stays empty when no rule acts at this board
     targets = resolve(sc.faults, db, BOARD_NAMES)
     if any(t.board == args.board for t in targets):
         if args.out is not None:  # merged into faults.log by `run`
             fault_log = open(logs_dir(args.out) / f"faults-{args.board}.log", "w", encoding="utf-8")
-        faults = (args.board, targets, sc.seed, FaultRecord(fault_log, iface_label(spec)))
+        fault_record = FaultRecord(fault_log, iface_label(spec))
+        faults = (args.board, targets, sc.seed, fault_record)
     runner = NodeRunner(board, bus, epoch if epoch is not None else time.monotonic(), limit,
                         stall=stall, collector=collector, faults=faults)
     if epoch is None:  # stopped (or orphaned) before the start
@@ -172,7 +174,7 @@ def main(args: argparse.Namespace) -> int:
         if args.supervised and time.monotonic() >= next_status[0]:
             next_status[0] += STATUS_INTERVAL_S
             _emit("status", {"board": args.board, **runner.stats.counters(),
-                             "faults_injected": sum(faults[3].injected.values()) if faults else 0})
+                             "faults_injected": sum(fault_record.injected.values())})
 
     # Everything built so far lives for the whole run: keep the cyclic GC from walking it
     # (a full collection over numpy/scipy's objects is a multi-millisecond pause).
@@ -209,7 +211,7 @@ def main(args: argparse.Namespace) -> int:
                   "lost_frames": board.port.stats.lost,
                   "receive_errors": receive_errors(board.port.stats, edge.errors),
                   "sent": runner.sent_by_message(),
-                  "faults": faults[3].counts() if faults else {},
+                  "faults": fault_record.counts(),
                   "gc_collections": collector.collections,
                   "dropped_own_frames": edge.dropped_own,
                   "cpu_s": round(time.process_time(), 3),
