@@ -99,6 +99,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
                        help="rx: at the receiving board; tx: at the sender"),
         "start_s": F("float", None, 0, 600, "s", "window start after release (default: run start)"),
         "end_s": F("float", None, 0, 600, "s", "window end after release (default: run end)"),
+        "duration_s": F("float", None, 0.001, 600, "s", "window length from start_s (instead of end_s)"),
         "p": F("float", 1.0, 0, 1, "", "probability per matching frame"),
         "burst": F("int", None, 1, 1_000_000, "frames", "drop: N consecutive frames from start_s"),
         "p_good_bad": F("float", None, 0, 1, "", "drop, Gilbert-Elliott: good -> bad per frame"),
@@ -319,7 +320,7 @@ class Scenario:
         return replace(self, values=values)
 
 
-def _spell(value) -> str:
+def spell(value) -> str:
     """A value as it would be written after key= (the --fault spelling of a [[fault]])."""
     if isinstance(value, bool):
         return "true" if value else "false"
@@ -411,7 +412,7 @@ def parse(data: dict, where: str = "<scenario>", path: Path | None = None) -> Sc
                 entry = _check_table(item, key, f"{where} ([[{key}]] #{i + 1})")
                 g = {k: v for (_, k), v in entry.items()}
                 if key == "fault":
-                    text = " ".join([str(g.get("kind"))] + [f"{k}={_spell(v)}" for k, v in g.items()
+                    text = " ".join([str(g.get("kind"))] + [f"{k}={spell(v)}" for k, v in g.items()
                                                              if k != "kind"])
                     faults.append(fault_rules.from_values(g, len(faults) + 1, text,
                                                           f"{where} ([[fault]] #{i + 1})"))

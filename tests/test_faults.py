@@ -174,6 +174,14 @@ def test_cli_and_toml_spell_the_same_rule(tmp_path):
     assert cli_table("corrupt valid_crc=true bits=3") == {"kind": "corrupt", "valid_crc": True, "bits": 3}
 
 
+def test_duration_s_gives_the_window_by_its_length():
+    from hil import scenario as sm
+
+    by_length, by_end = sm.default().with_faults(["drop message=PLANT_SENSORS start_s=4.5 duration_s=0.05",
+                                                  "drop message=PLANT_SENSORS start_s=4.5 end_s=4.55"]).faults
+    assert (by_length.start_s, by_length.end_s) == (by_end.start_s, by_end.end_s) == (4.5, 4.55)
+
+
 @pytest.mark.parametrize("text,expect", [
     ("teleport message=PLANT_SENSORS", "[fault] kind = 'teleport' is not allowed"),
     ("drop message=PLANT_SENSORS p=2", "p = 2 is out of range"),
@@ -184,6 +192,8 @@ def test_cli_and_toml_spell_the_same_rule(tmp_path):
     ("drop message=PLANT_SENSORS board=hmi", "hmi does not receive PLANT_SENSORS"),
     ("drop start_s=2 end_s=1", "end_s (1) must be after start_s (2)"),
     ("kill board=master", "a kill fault needs start_s"),
+    ("drop duration_s=0.1", "duration_s needs start_s and replaces end_s"),
+    ("drop start_s=1 end_s=2 duration_s=0.1", "duration_s needs start_s and replaces end_s"),
     ("drop message", "'message' is not key=value"),
 ])
 def test_a_bad_rule_is_one_line_and_exit_2(tmp_path, text, expect):

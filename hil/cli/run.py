@@ -42,7 +42,7 @@ def add_scenario_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--fault", action="append", default=[], metavar='"KIND key=value ..."',
                    help="a fault rule, after the scenario's [[fault]] tables; repeatable. KIND: "
                         "drop, delay, corrupt, duplicate, stale, silence, kill; keys: message, "
-                        "board, direction (rx|tx), start_s, end_s, p, burst, p_good_bad, "
+                        "board, direction (rx|tx), start_s, end_s, duration_s, p, burst, p_good_bad, "
                         "p_bad_good, loss_bad, delay_ms, jitter_ms, bits, valid_crc, restart_s "
                         "(e.g. \"drop message=PLANT_SENSORS p=0.1\"; default: none)")
 

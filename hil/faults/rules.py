@@ -22,7 +22,7 @@ import can_dbc
 from hil.errors import ScenarioError
 
 KINDS = ("drop", "delay", "corrupt", "duplicate", "stale", "silence", "kill")
-COMMON_KEYS = ("kind", "message", "board", "direction", "start_s", "end_s", "p")
+COMMON_KEYS = ("kind", "message", "board", "direction", "start_s", "end_s", "duration_s", "p")
 KIND_KEYS = {
     "drop": ("burst", "p_good_bad", "p_bad_good", "loss_bad"),
     "delay": ("delay_ms", "jitter_ms"),
@@ -32,7 +32,7 @@ KIND_KEYS = {
     "silence": (),
     "kill": ("restart_s",),
 }
-NOT_FOR = {"silence": ("direction",), "kill": ("message", "direction", "p", "end_s")}
+NOT_FOR = {"silence": ("direction",), "kill": ("message", "direction", "p", "end_s", "duration_s")}
 REQUIRED = {"delay": ("delay_ms",), "silence": ("board",), "kill": ("board", "start_s")}
 GILBERT_ELLIOTT = ("p_good_bad", "p_bad_good", "loss_bad")
 # Keys whose value is a name, taken as written (message=0x080 stays the text "0x080").
@@ -116,6 +116,11 @@ def from_values(values: dict, index: int, text: str, where: str) -> FaultRule:
         raise ScenarioError(f"{where}: give burst or the Gilbert-Elliott keys, not both")
     if "valid_crc" in values and "bits" in values:
         raise ScenarioError(f"{where}: give bits (the CRC fails) or valid_crc = true, not both")
+    if "duration_s" in values:  # the window by its length: what a gap sweep varies
+        if "end_s" in values or "start_s" not in values:
+            raise ScenarioError(f"{where}: duration_s needs start_s and replaces end_s; give "
+                                "start_s with end_s or with duration_s")
+        values = {**values, "end_s": values["start_s"] + values["duration_s"]}
     start, end = values.get("start_s"), values.get("end_s")
     if start is not None and end is not None and end <= start:
         raise ScenarioError(f"{where}: end_s ({end}) must be after start_s ({start})")
