@@ -55,3 +55,27 @@ def test_angle_and_bias_converge_with_constant_gyro_bias(tuning, bias_tol, angle
     assert np.max(np.abs(np.array(angles[last]) - angle)) < angle_tol
     assert abs(np.mean(biases[last]) - bias) < bias_tol
     assert abs(biases[0] - bias) > abs(np.mean(biases[last]) - bias)
+
+
+@pytest.mark.parametrize("missed", [0, 1, 3])
+def test_acceleration_compensation_spans_the_periods_without_a_sample(missed):
+    """Level, accelerating at a constant 2 m/s^2: the compensated tilt stays at zero, also right
+    after periods without a sample (a derivative over k periods taken over one was k times too
+    steep: with 3 missed, a 3.2 deg tilt error from nothing, which made 20 % sensor loss a fall)."""
+    import math
+
+    from firmware.app.pitch_estimator import PitchEstimator
+
+    dt, accel, radius, g = 0.002, 2.0, 0.2, 9.80665
+    est = PitchEstimator(dt, FIRMWARE_TUNING, accel_compensation=True, imu_height_m=0.3,
+                         wheel_radius_m=radius)
+    k = 0
+    for _ in range(200):  # the derivative filters settle (time constant 20 ms)
+        est.step(dt, accel, g, 0.0, accel * k * dt / radius)
+        k += 1
+    for _ in range(missed):
+        est.predict(dt)
+        k += 1
+    est.step(dt, accel, g, 0.0, accel * k * dt / radius)
+    # 0.0012 deg measured with none missed (the filter settling); the bug gave 1.06 and 3.19 deg
+    assert abs(math.degrees(est.accel_angle)) < 0.01

@@ -71,16 +71,20 @@ class PitchEstimator:
         self.theta_dot = 0.0
         self.accel_angle = angle0
         self._last_rate = 0.0
+        self._unsampled_s = 0.0  # time predicted since the last sample (periods without one)
 
     def step(self, dt: float, f_fwd: float, f_up: float, gyro_rate: float,
              wheel_speed_mean: float | None = None) -> tuple[float, float]:
         """One filter step; returns (theta_hat, theta_dot_hat)."""
         rate = gyro_rate - self.gyro_offset
+        # The derivatives span the time since the previous sample: after periods without one,
+        # a change over k periods taken over one would be k times too steep (and feed back).
+        since_sample, self._unsampled_s = self._unsampled_s + dt, 0.0
         if self.accel_compensation and wheel_speed_mean is not None:
             # Axle speed = R * (rotor-to-stator speed + body rate): the hub stator turns with the body.
             v = self.wheel_radius_m * (wheel_speed_mean + rate)
-            a_x = self._axle_accel.step(dt, v)
-            th_dd = self._pitch_accel.step(dt, rate)
+            a_x = self._axle_accel.step(since_sample, v)
+            th_dd = self._pitch_accel.step(since_sample, rate)
             s, c, h = math.sin(self.theta), math.cos(self.theta), self.imu_height_m
             f_fwd = f_fwd - a_x * c - h * th_dd
             f_up = f_up - a_x * s + h * rate * rate
@@ -93,6 +97,7 @@ class PitchEstimator:
     def predict(self, dt: float) -> tuple[float, float]:
         """A period without a sample: the filter's time update on the last gyro rate, held."""
         rate = self._last_rate
+        self._unsampled_s += dt
         self.theta = self.kalman.predict(dt, rate)
         self.theta_dot = rate - self.kalman.bias
         return self.theta, self.theta_dot
