@@ -93,19 +93,21 @@ class _Bench:
 
 def run_lockstep(scenario: Scenario, out_dir: Path, db, record: Path | None = None,
                  progress: Progress | None = None, display: Display | None = None,
-                 edge: Callable[[str, can.BusABC], can.BusABC] | None = None) -> dict:
+                 edge: Callable[[str, can.BusABC], can.BusABC] | None = None,
+                 listeners=()) -> dict:
     """Run one scenario variant; writes bus.log, states.csv, summary.json, logs/ and, with
     fault rules, faults.log into out_dir.
 
     ``edge(board, bus)`` may wrap each board's bus (under the fault layer); the wrapper must
-    offer the in-process bus's ``drain()``. Returns the summary, whose ``verdict`` says how it
+    offer the in-process bus's ``drain()``; ``listeners`` (python-can Listeners) see every
+    frame bus.log gets, in its order. Returns the summary, whose ``verdict`` says how it
     ended; interrupted, it writes a partial summary and re-raises.
     """
     targets = resolve(scenario.faults, db, BOARD_NAMES)  # a rule that does not fit: refused now
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     logs = logs_dir(out_dir)
-    recorder = RunRecorder(out_dir, db, record)
+    recorder = RunRecorder(out_dir, db, record, listeners)
     state = _Progress()
     with ExitStack() as stack:
         streams = {n: stack.enter_context(open(logs / f"{n}.log", "w", encoding="utf-8"))

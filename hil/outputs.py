@@ -87,12 +87,13 @@ class BusRecorder(can.Listener):
     A python-can Listener: lockstep calls it directly, real-time runs hang it on a Notifier.
     """
 
-    def __init__(self, out_dir: Path, db, record: Path | None = None):
+    def __init__(self, out_dir: Path, db, record: Path | None = None, listeners=()):
         self._names = can_dbc.frame_names(db)
         self._counts: Counter[int] = Counter()
         self._writers: list[can.Listener] = [can.Logger(Path(out_dir) / BUS_LOG)]
         if record is not None:
             self._writers.append(can.Logger(record))
+        self._writers.extend(listeners)  # e.g. a campaign's watch on the firmware's reactions
         self._stopped = False
 
     def on_message_received(self, msg: can.Message) -> None:
@@ -115,10 +116,10 @@ class BusRecorder(can.Listener):
 class RunRecorder:
     """Lockstep: the bus recorder plus states.csv, with the rows kept for the summary."""
 
-    def __init__(self, out_dir: Path, db, record: Path | None = None):
+    def __init__(self, out_dir: Path, db, record: Path | None = None, listeners=()):
         self.out_dir = Path(out_dir)
         self.out_dir.mkdir(parents=True, exist_ok=True)
-        self.bus = BusRecorder(self.out_dir, db, record)
+        self.bus = BusRecorder(self.out_dir, db, record, listeners)
         self.on_frame = self.bus.on_message_received
         self.rows: list[tuple] = []
         self._states = StatesWriter(self.out_dir / STATES_CSV)

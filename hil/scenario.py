@@ -312,12 +312,20 @@ class Scenario:
 
     def with_overrides(self, **overrides: Any) -> Scenario:
         """Top-level keys replaced (CLI --seed, --duration, --rate), validated like the file."""
-        values = dict(self.values)
-        for key, value in overrides.items():
-            if value is None:
-                continue
-            values[("", key)] = _check_value(SCHEMA[""][key], "", key, value, "command line")
-        return replace(self, values=values)
+        return self.with_values({("", k): v for k, v in overrides.items() if v is not None},
+                                "command line")
+
+    def with_values(self, values: dict[tuple[str, str], Any], where: str) -> Scenario:
+        """Keys ``(section, key)`` replaced (a campaign's axes), each validated like the file,
+        and the result checked across fields; errors name ``where``."""
+        merged = dict(self.values)
+        for (section, key), value in values.items():
+            if section not in SCHEMA or section in SECTIONS_AS_ARRAY or key not in SCHEMA[section]:
+                raise ScenarioError(f"{where}: {_dotted(section, key)!r} is not a scenario key")
+            merged[(section, key)] = _check_value(SCHEMA[section][key], section, key, value, where)
+        out = replace(self, values=merged)
+        _check_fields(out, where)
+        return out
 
 
 def spell(value) -> str:
@@ -325,6 +333,10 @@ def spell(value) -> str:
     if isinstance(value, bool):
         return "true" if value else "false"
     return f"{value:g}" if isinstance(value, float) else str(value)
+
+
+def _dotted(section: str, key: str) -> str:
+    return f"{section}.{key}" if section else key
 
 
 def _or(value, default):
@@ -437,14 +449,19 @@ def parse(data: dict, where: str = "<scenario>", path: Path | None = None) -> Sc
     if ("initial", "theta_deg") in values and ("initial", "theta_rad") in values:
         raise ScenarioError(f"{where}: give [initial] theta_deg or theta_rad, not both")
     scenario = Scenario(path, values, tuple(pushes), tuple(faults), tuple(sweep))
-    for variant in scenario.variants():  # cross-field checks the dataclasses make
-        try:
-            variant.scooter_params(), variant.master_config(), variant.hub_motor_params()
-            variant.motor_control_config()
-            variant.sensor_config()
-        except ValueError as exc:
-            raise ScenarioError(f"{where}: {exc}") from None
+    for variant in scenario.variants():
+        _check_fields(variant, where)
     return scenario
+
+
+def _check_fields(scenario: Scenario, where: str) -> None:
+    """The cross-field checks the dataclasses make (a rider that does not fit, ...)."""
+    try:
+        scenario.scooter_params(), scenario.master_config(), scenario.hub_motor_params()
+        scenario.motor_control_config()
+        scenario.sensor_config()
+    except ValueError as exc:
+        raise ScenarioError(f"{where}: {exc}") from None
 
 
 def load(path: str | Path) -> Scenario:

@@ -288,7 +288,7 @@ def test_killed_motor_board_is_detected_by_the_master_and_rejoins_after_restart(
     # A fresh board: it leaves INIT again (to READY, or to FAULT if EMERGENCY comes first).
     assert "MOTOR_L INIT -> " in (out / "logs" / "motor-left.log").read_text().split("RUNNING")[-1]
     assert s["faults"] == [{"rule": 1, "fault": "kill board=motor-left start_s=1.0 restart_s=1.4",
-                            "matched": 1, "injected": 1}]
+                            "matched": 1, "injected": 1, "first_at_s": kill["at_s"]}]
     assert wait_gone(reaper, 10) == []
 
 

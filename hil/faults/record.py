@@ -6,7 +6,8 @@ One line per injected event::
 
 board time of the event, the rule, the board and direction, the action, and the frame as it
 was before the fault in candump -L form. Counts per rule: ``matched`` (frames inside the window
-that the rule looked at) and ``injected`` (frames it acted on).
+that the rule looked at), ``injected`` (frames it acted on) and ``first_at_s`` (board time of
+its first injected event, as in faults.log).
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ class FaultRecord:
         self.iface = iface
         self.matched: Counter[int] = Counter()
         self.injected: Counter[int] = Counter()
+        self.first_at: dict[int, float] = {}
 
     def match(self, rule_index: int) -> None:
         self.matched[rule_index] += 1
@@ -35,32 +37,37 @@ class FaultRecord:
     def inject(self, now: float, rule, board: str, direction: str, action: str,
                msg: can.Message) -> None:
         self.injected[rule.index] += 1
+        self.first_at.setdefault(rule.index, now)
         if self.stream is not None:
             self.stream.write(f"{now:.6f} rule {rule.index} {board} {direction} {action} "
                               f"{format_log_frame(msg, self.iface)}\n")
 
-    def counts(self) -> dict[int, dict[str, int]]:
-        return {i: {"matched": self.matched[i], "injected": self.injected[i]}
+    def counts(self) -> dict[int, dict]:
+        return {i: {"matched": self.matched[i], "injected": self.injected[i],
+                    "first_at_s": self.first_at.get(i)}
                 for i in sorted(set(self.matched) | set(self.injected))}
 
 
 def summary_of(rules, counts: dict[int, dict[str, int]], kills=()) -> list[dict]:
     """summary.json's ``faults``: each rule as written, with what it did. ``kills``: what the
     runner's kill faults did (``{"kill": board, ...}``); a kill rule acts once, on the runner."""
-    killed = {k["kill"] for k in kills}
+    killed = {k["kill"]: k["at_s"] for k in kills}
     counts = dict(counts)
     for rule in rules:
         if rule.kind == "kill" and rule.board in killed:
-            counts[rule.index] = {"matched": 1, "injected": 1}
+            counts[rule.index] = {"matched": 1, "injected": 1, "first_at_s": killed[rule.board]}
     return [{"rule": r.index, "fault": r.text, "matched": counts.get(r.index, {}).get("matched", 0),
-             "injected": counts.get(r.index, {}).get("injected", 0)} for r in rules]
+             "injected": counts.get(r.index, {}).get("injected", 0),
+             "first_at_s": counts.get(r.index, {}).get("first_at_s")} for r in rules]
 
 
 def add_counts(total: dict[int, dict[str, int]], more: dict) -> None:
     for key, c in (more or {}).items():
-        t = total.setdefault(int(key), {"matched": 0, "injected": 0})
+        t = total.setdefault(int(key), {"matched": 0, "injected": 0, "first_at_s": None})
         t["matched"] += c["matched"]
         t["injected"] += c["injected"]
+        firsts = [f for f in (t["first_at_s"], c.get("first_at_s")) if f is not None]
+        t["first_at_s"] = min(firsts) if firsts else None
 
 
 def merge_logs(parts, out: Path) -> None:
