@@ -31,3 +31,11 @@ class RunError(EscooterError, RuntimeError):
 class Terminated(KeyboardInterrupt):
     """SIGTERM, raised where the main thread is, so a run stops as on Ctrl-C: nodes reaped,
     what was recorded kept, summary.json written (``hil.cli.main`` installs the handler)."""
+
+
+class ClusterError(EscooterError, ConnectionError):
+    """A Dask cluster that cannot be reached, or that has no workers."""
+
+
+class CampaignError(EscooterError, ValueError):
+    """A campaign output folder that belongs to another campaign, or is no folder at all."""

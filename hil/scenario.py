@@ -299,15 +299,16 @@ class Scenario:
             out.append(replace(self, values=values, sweep=(), label=label))
         return out
 
-    def with_faults(self, texts) -> Scenario:
+    def with_faults(self, texts, where: str | None = None) -> Scenario:
         """Fault rules given on the command line (``--fault "KIND key=value ..."``), after the
-        scenario's own, validated with the same schema."""
+        scenario's own, validated with the same schema; errors name ``where`` (default: the
+        option as given)."""
         faults = list(self.faults)
         for text in texts or ():
-            where = f"--fault {text!r}"
+            at = where or f"--fault {text!r}"
             table = fault_rules.cli_table(text)
-            values = {k: v for (_, k), v in _check_table(table, "fault", where).items()}
-            faults.append(fault_rules.from_values(values, len(faults) + 1, text, where))
+            values = {k: v for (_, k), v in _check_table(table, "fault", at).items()}
+            faults.append(fault_rules.from_values(values, len(faults) + 1, text, at))
         return replace(self, faults=tuple(faults))
 
     def with_overrides(self, **overrides: Any) -> Scenario:

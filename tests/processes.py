@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import selectors
 import signal
@@ -74,3 +75,35 @@ def without_network(cmd: list) -> list:
         pytest.skip("unshare -n is not permitted here: refusing to risk opening a group that "
                     "can leave the host")
     return ["unshare", "-n", *map(str, cmd)]
+
+
+@contextlib.contextmanager
+def reap(proc: subprocess.Popen, timeout: float = 20.0):
+    """Ends ``proc`` and its process group (start it with ``start_new_session=True``) when the
+    block leaves, however it leaves: SIGTERM, then SIGKILL after ``timeout``."""
+    try:
+        yield proc
+    finally:
+        for sig, wait in ((signal.SIGTERM, timeout), (signal.SIGKILL, 5.0)):
+            try:
+                os.killpg(proc.pid, sig)
+            except (ProcessLookupError, PermissionError):
+                break
+            try:
+                proc.wait(wait)
+            except subprocess.TimeoutExpired:
+                continue
+            # the leader is gone; its group may linger a moment (workers shutting down)
+            deadline = time.monotonic() + wait
+            while _group_alive(proc.pid) and time.monotonic() < deadline:
+                time.sleep(0.05)
+            if not _group_alive(proc.pid):
+                break
+
+
+def _group_alive(pgid: int) -> bool:
+    try:
+        os.killpg(pgid, 0)
+        return True
+    except (ProcessLookupError, PermissionError):
+        return False

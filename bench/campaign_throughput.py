@@ -1,0 +1,82 @@
+"""Campaign throughput: scenario-seconds simulated per wall second, N Dask workers against one
+process running the same runs in a row, in one run of this benchmark.
+
+    python -m bench.campaign_throughput [--runs 12] [--duration 5] [--workers N]
+
+The runs are one cell of drop_sweep's kind (rest_10s, 10 % PLANT_SENSORS loss) over --runs
+seeds, each --duration s after release (+0.5 s calibration hold). Each run writes its folder
+as a campaign run does. Both sides are warm: the serial process and each worker first do one
+short run (imports, filterpy's scipy), which is not counted. Parallel efficiency = speedup / N.
+The cluster's start-up is timed apart and also shown folded in (what a short campaign pays).
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+from hil import scenario as scenario_mod
+from hil.campaign import engine, job
+from hil.campaign.matrix import Run
+
+CALIBRATION_S = 0.5  # the rest_10s hold before release, simulated too
+
+
+def _runs(n: int, duration: float, first_index: int = 0) -> list[Run]:
+    base = scenario_mod.load("rest_10s").with_overrides(duration_s=duration)
+    base = base.with_faults(["drop message=PLANT_SENSORS p=0.1"])
+    return [Run(first_index + i, f"bench,duration_s={duration:g}", (), seed, base.with_overrides(seed=seed))
+            for i, seed in enumerate(range(n))]
+
+
+def _warm_up(root: str) -> None:
+    job.execute(_runs(1, 0.2, first_index=10_000)[0], root)
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs", type=int, default=12)
+    ap.add_argument("--duration", type=float, default=5.0, help="simulated s after release per run")
+    ap.add_argument("--workers", type=int, default=engine.default_workers())
+    args = ap.parse_args(argv)
+    runs = _runs(args.runs, args.duration)
+    sim_s = args.runs * (args.duration + CALIBRATION_S)
+
+    with tempfile.TemporaryDirectory(prefix="bench-campaign-") as tmp:
+        serial_root = str(Path(tmp) / "serial")
+        _warm_up(serial_root)
+        t0 = time.perf_counter()
+        serial_walls = [job.execute(r, serial_root)["wall_s"] for r in runs]
+        serial_s = time.perf_counter() - t0
+
+        parallel_root = str(Path(tmp) / "parallel")
+        t0 = time.perf_counter()
+        with engine.cluster(args.workers) as client:
+            start_s = time.perf_counter() - t0
+            client.run(_warm_up, parallel_root)  # on every worker
+            t1 = time.perf_counter()
+            rows = [row for _, row, error in engine.completed(client, functools.partial(job.execute, root=parallel_root), runs)
+                    if error is None and not row["error"]]
+            parallel_s = time.perf_counter() - t1
+    assert len(rows) == len(runs), "a parallel run failed"
+
+    speedup = serial_s / parallel_s
+    cold = serial_s / (parallel_s + start_s)
+    print(f"{args.runs} runs x {args.duration + CALIBRATION_S:g} s simulated, rest_10s with 10 % "
+          f"PLANT_SENSORS loss; {args.workers} workers on {engine.default_workers()} cores")
+    print(f"  one process, in a row : {serial_s:7.2f} s wall  {sim_s / serial_s:6.2f} scenario-s per s "
+          f"(median run {statistics.median(serial_walls):.2f} s)")
+    print(f"  {args.workers} Dask workers        : {parallel_s:7.2f} s wall  {sim_s / parallel_s:6.2f} "
+          f"scenario-s per s (median run {statistics.median(r['wall_s'] for r in rows):.2f} s)")
+    print(f"  speedup {speedup:.2f}x, parallel efficiency {speedup / args.workers:.0%} "
+          f"(goal >= 80 %)")
+    print(f"  cluster start {start_s:.2f} s; with it folded in: speedup {cold:.2f}x, efficiency "
+          f"{cold / args.workers:.0%}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,60 @@
+"""map.png: the fall rate over the matrix's two map axes, each cell marked falls/runs.
+
+Cells of the other axes (if any) are pooled into the map's cells, and the title says so.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from hil.campaign.matrix import Matrix
+from hil.campaign.results import Cell, cell_text
+from hil.errors import EscooterError
+
+MAP_PNG = "map.png"
+
+
+def draw(path: Path, matrix: Matrix, summary: list[Cell]) -> Path:
+    try:
+        import matplotlib
+    except ImportError:
+        raise EscooterError("map.png needs matplotlib: pip install 'escooter-sil[plot]'") from None
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    axes = dict(matrix.axes)
+    x = matrix.map_axes[0] if matrix.map_axes else None
+    y = matrix.map_axes[1] if len(matrix.map_axes) > 1 else None
+    xs = [cell_text(v) for v in axes[x]] if x else [""]
+    ys = [cell_text(v) for v in axes[y]] if y else [""]
+    falls = np.zeros((len(ys), len(xs)))
+    runs = np.zeros((len(ys), len(xs)))
+    for c in summary:
+        values = dict(c.values)
+        i = ys.index(values[y]) if y else 0
+        j = xs.index(values[x]) if x else 0
+        falls[i, j] += c.falls
+        runs[i, j] += c.runs
+    rate = np.divide(falls, runs, out=np.full_like(falls, np.nan), where=runs > 0)
+
+    fig, ax = plt.subplots(figsize=(1.2 + 1.1 * len(xs), 1.6 + 0.6 * len(ys)), layout="constrained")
+    image = ax.imshow(rate, cmap="Reds", vmin=0.0, vmax=1.0, aspect="auto")
+    for i in range(len(ys)):
+        for j in range(len(xs)):
+            text = f"{int(falls[i, j])}/{int(runs[i, j])}" if runs[i, j] else "-"
+            ax.text(j, i, text, ha="center", va="center",
+                    color="white" if rate[i, j] > 0.6 else "black", fontsize=9)
+    ax.set_xticks(range(len(xs)), xs)
+    ax.set_yticks(range(len(ys)), ys)
+    ax.set_xlabel(x or "")
+    ax.set_ylabel(y or "")
+    pooled = [a for a in matrix.axis_names if a not in matrix.map_axes]
+    title = f"{matrix.name}: fall rate (falls/runs, {len(matrix.seeds)} seeds per cell)"
+    if pooled:
+        title += f"\npooled over {', '.join(pooled)}"
+    ax.set_title(title, fontsize=10)
+    fig.colorbar(image, ax=ax, label="fall rate")
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -1,0 +1,234 @@
+"""A campaign matrix (TOML): a base scenario, axes and seeds; each cell x seed is one run.
+
+    description = "Drop rate x control-critical message, from rest"
+    scenario = "rest_10s"         # a shipped scenario's name, or a path (relative to this file)
+    seeds = 5                     # runs per cell: seeds 0 .. 4; or a list, seeds = [3, 7, 11]
+
+    [fault]                       # the fault rule under study, completed by the axes
+    kind = "drop"
+
+    [axes]                        # every combination is a cell
+    "fault.p" = [0.0, 0.1, 0.2]   # fault.KEY: a key of the rule (the keys of [[fault]])
+    "fault.message" = ["PLANT_SENSORS", "MOTOR_L_STATUS"]
+    "rider.mass_kg" = [60, 120]   # section.key, or a top-level key: a scenario key
+
+    [map]                         # the heat map's two axes (default: the first two)
+    x = "fault.p"
+    y = "fault.message"
+
+Every cell is built and checked when the matrix loads (the scenario schema, the fault grammar,
+the DBC), so a bad value is refused before any run starts. A run's id, ``cell/seedN``, names
+its folder and is the key that lets an interrupted campaign resume.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import can_dbc
+from hil import scenario as scenario_mod
+from hil.boards import BOARD_NAMES
+from hil.errors import ScenarioError
+from hil.faults.rules import resolve
+
+CAMPAIGN_DIR = scenario_mod.SCENARIO_DIR / "campaigns"
+TOP_KEYS = ("name", "description", "scenario", "seeds", "fault", "axes", "map")
+MAX_RUNS = 100_000
+
+
+@dataclass(frozen=True)
+class Run:
+    """One lockstep run of the campaign: a cell (the axes' values) and a seed."""
+
+    index: int  # in matrix order: cells in axis order, seeds innermost
+    cell: str  # "fault.p=0.1,fault.message=PLANT_SENSORS"
+    values: tuple[tuple[str, Any], ...]  # (axis, value) in axis order
+    seed: int
+    scenario: scenario_mod.Scenario  # validated, seed set, fault rule added
+
+    @property
+    def id(self) -> str:
+        return f"{self.cell}/seed{self.seed}"
+
+    @property
+    def folder(self) -> str:
+        """Relative folder of the run: one per cell, one sub-folder per seed."""
+        return f"runs/{_folder_name(self.cell)}/seed{self.seed}"
+
+
+@dataclass(frozen=True)
+class Matrix:
+    path: Path
+    name: str
+    description: str
+    base: scenario_mod.Scenario
+    fault: dict[str, Any] | None  # the [fault] table as written (without the axes)
+    axes: tuple[tuple[str, tuple[Any, ...]], ...]
+    seeds: tuple[int, ...]
+    map_axes: tuple[str, ...]  # up to two axis names: x, then y
+    fingerprint: str  # of the matrix and its base scenario: a resumed campaign must match
+
+    @property
+    def axis_names(self) -> tuple[str, ...]:
+        return tuple(name for name, _ in self.axes)
+
+    def runs(self) -> list[Run]:
+        return _build_runs(self)
+
+
+def load(path: str | Path) -> Matrix:
+    """Read and check a matrix; a bare name is looked up in ``scenarios/campaigns/``."""
+    p = Path(path)
+    if not p.exists() and not p.suffix and (CAMPAIGN_DIR / f"{p.name}.toml").exists():
+        p = CAMPAIGN_DIR / f"{p.name}.toml"
+    try:
+        raw = p.read_bytes()
+        text = raw.decode("utf-8")
+    except OSError as exc:
+        raise ScenarioError(f"{path}: cannot read the campaign matrix ({exc.strerror or exc})") from None
+    except UnicodeDecodeError:
+        raise ScenarioError(f"{p}: not a text file (UTF-8 TOML expected)") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{p}: not valid TOML ({exc})") from None
+    return parse(data, p, raw)
+
+
+def parse(data: dict, path: Path, raw: bytes = b"") -> Matrix:
+    where = str(path)
+    unknown = [k for k in data if k not in TOP_KEYS]
+    if unknown:
+        raise ScenarioError(f"{where}: unknown key {unknown[0]!r}; a campaign matrix has "
+                            + ", ".join(TOP_KEYS))
+    for key in ("name", "description", "scenario"):
+        if key in data and not isinstance(data[key], str):
+            raise ScenarioError(f"{where}: {key} must be a string")
+    if "scenario" not in data:
+        raise ScenarioError(f"{where}: scenario is missing: the base scenario's name or file")
+    base_path = _scenario_path(data["scenario"], path)
+    base = scenario_mod.load(base_path)
+    if base.sweep:
+        raise ScenarioError(f"{where}: scenario {data['scenario']!r} has a [sweep]; put its "
+                            "values in [axes] instead")
+    seeds = _seeds(data.get("seeds", 1), where)
+    fault = data.get("fault")
+    if fault is not None and (not isinstance(fault, dict) or "kind" not in fault):
+        raise ScenarioError(f"{where}: [fault] must be a table with at least kind "
+                            "(the keys of a scenario's [[fault]])")
+    axes = _axes(data.get("axes", {}), fault, where)
+    map_axes = _map_axes(data.get("map"), [a for a, _ in axes], where)
+    n_runs = len(seeds) * math.prod(len(v) for _, v in axes)
+    if n_runs > MAX_RUNS:
+        raise ScenarioError(f"{where}: {n_runs} runs; at most {MAX_RUNS} in one campaign")
+    digest = hashlib.sha256(raw + b"\0" + base_path.read_bytes()).hexdigest()[:16]
+    matrix = Matrix(path, data.get("name", path.stem), data.get("description", ""), base, fault,
+                    tuple(axes), seeds, map_axes, digest)
+    matrix.runs()  # every cell built and checked now, before any run starts
+    return matrix
+
+
+def _scenario_path(name: str, matrix_path: Path) -> Path:
+    beside = (matrix_path.parent / name)
+    if beside.suffix and beside.exists():
+        return beside
+    return scenario_mod.resolve(name)
+
+
+def _seeds(value, where: str) -> tuple[int, ...]:
+    if isinstance(value, int) and not isinstance(value, bool):
+        if not 1 <= value <= MAX_RUNS:
+            raise ScenarioError(f"{where}: seeds = {value} is out of range; allowed 1 .. {MAX_RUNS}")
+        return tuple(range(value))
+    if isinstance(value, list) and value and all(isinstance(s, int) and not isinstance(s, bool)
+                                                 and 0 <= s < 2**32 for s in value):
+        if len(set(value)) != len(value):
+            raise ScenarioError(f"{where}: seeds lists a seed twice")
+        return tuple(value)
+    raise ScenarioError(f"{where}: seeds must be a count (5) or a list of seeds ([3, 7, 11]) "
+                        "in 0 .. 2**32-1")
+
+
+def _axes(table, fault, where: str) -> list[tuple[str, tuple]]:
+    if not isinstance(table, dict):
+        raise ScenarioError(f"{where}: [axes] must be a table of 'key' = [values]")
+    out = []
+    for name, values in table.items():
+        if not isinstance(values, list) or not values:
+            raise ScenarioError(f"{where}: [axes] {name} must be a non-empty list of values")
+        if len({repr(v) for v in values}) != len(values):
+            raise ScenarioError(f"{where}: [axes] {name} lists a value twice")
+        section, _, key = name.rpartition(".")
+        if section == "fault":
+            if fault is None:
+                raise ScenarioError(f"{where}: [axes] {name}: there is no [fault] rule to vary")
+            if key in fault:
+                raise ScenarioError(f"{where}: [axes] {name}: {key} is also set in [fault]")
+            if key not in scenario_mod.SCHEMA["fault"]:
+                raise ScenarioError(f"{where}: [axes] {name}: {key!r} is not a fault key; keys: "
+                                    + ", ".join(scenario_mod.SCHEMA["fault"]))
+        elif section in scenario_mod.SECTIONS_AS_ARRAY or section not in scenario_mod.SCHEMA \
+                or key not in scenario_mod.SCHEMA[section]:
+            raise ScenarioError(f"{where}: [axes] {name!r} is neither fault.KEY nor a scenario key "
+                                "(section.key, e.g. rider.mass_kg, or a top-level key such as "
+                                "duration_s)")
+        elif (section, key) == ("", "seed"):
+            raise ScenarioError(f"{where}: [axes] seed: give the seeds with seeds = ...")
+        out.append((name, tuple(values)))
+    return out
+
+
+def _map_axes(table, axes: list[str], where: str) -> tuple[str, ...]:
+    if table is None:
+        return tuple(axes[:2])
+    if not isinstance(table, dict) or set(table) - {"x", "y"}:
+        raise ScenarioError(f"{where}: [map] takes x and y, each the name of an axis")
+    chosen = tuple(table[k] for k in ("x", "y") if k in table)
+    for name in chosen:
+        if name not in axes:
+            raise ScenarioError(f"{where}: [map] {name!r} is not one of the axes: {', '.join(axes)}")
+    if len(set(chosen)) != len(chosen):
+        raise ScenarioError(f"{where}: [map] x and y must be two different axes")
+    return chosen
+
+
+def _build_runs(matrix: Matrix) -> list[Run]:
+    runs = []
+    names = matrix.axis_names
+    for combo in itertools.product(*(values for _, values in matrix.axes)):
+        cell = ",".join(f"{n}={scenario_mod.spell(v)}" for n, v in zip(names, combo)) or "all"
+        where = f"{matrix.path} (cell {cell})"
+        scenario_keys = {}
+        fault = dict(matrix.fault) if matrix.fault is not None else None
+        for name, value in zip(names, combo):
+            section, _, key = name.rpartition(".")
+            if section == "fault":
+                fault[key] = value
+            else:
+                scenario_keys[(section, key)] = value
+        sc = matrix.base.with_values(scenario_keys, where)
+        if fault is not None:
+            sc = sc.with_faults([rule_text(fault)], where)
+        try:
+            resolve(sc.faults, can_dbc.default_database(), BOARD_NAMES)
+        except ScenarioError as exc:
+            raise ScenarioError(f"{where}: {exc}") from None
+        for seed in matrix.seeds:
+            runs.append(Run(len(runs), cell, tuple(zip(names, combo)),
+                            seed, sc.with_overrides(seed=seed)))
+    return runs
+
+
+def rule_text(table: dict) -> str:
+    """A [fault] table in the --fault spelling: ``drop message=PLANT_SENSORS p=0.1``."""
+    return " ".join([str(table["kind"])] + [f"{k}={scenario_mod.spell(v)}" for k, v in table.items() if k != "kind"])
+
+
+def _folder_name(cell: str) -> str:
+    return "".join(c if c.isalnum() or c in "._=-," else "_" for c in cell)

@@ -1,0 +1,186 @@
+"""results.csv (one row per run), summary.csv (one per cell), the printed table.
+
+results.csv is appended to as runs finish, one flushed row at a time, so an interrupted
+campaign keeps every finished run; at the end it is rewritten in matrix order (run index), so
+two runs of one campaign give the same file but for the wall-time columns. Values are written
+as text once (``cell_text``) and every figure is computed from that text, whether the row came
+from a worker just now or from the file of an earlier, interrupted invocation.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+import statistics
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+
+from hil.campaign.job import COLUMNS, WALL_COLUMNS
+from hil.campaign.matrix import Matrix
+
+RESULTS_CSV = "results.csv"
+SUMMARY_CSV = "summary.csv"
+Z_95 = 1.959963984540054  # two-sided 95 % normal quantile
+SUMMARY_COLUMNS = ("runs", "falls", "fall_rate", "fall_rate_low", "fall_rate_high",
+                   "median_max_abs_pitch_deg", "worst_max_abs_pitch_deg",
+                   "median_time_to_detect_s", "errors")
+
+
+def columns(matrix: Matrix) -> list[str]:
+    """run, cell, the axes, then the figures; the wall-time columns last."""
+    return [*COLUMNS[:2], *matrix.axis_names, *COLUMNS[2:], *WALL_COLUMNS]
+
+
+def cell_text(value) -> str:
+    if value is None:
+        return ""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return repr(round(value, 6))
+    return str(value)
+
+
+class ResultsFile:
+    """results.csv, opened for appending rows as they come."""
+
+    def __init__(self, path: Path, matrix: Matrix):
+        self.path = Path(path)
+        self.columns = columns(matrix)
+
+    def read(self) -> list[dict[str, str]]:
+        if not self.path.exists():
+            return []
+        with open(self.path, newline="", encoding="utf-8") as f:
+            reader = csv.DictReader(f)
+            if reader.fieldnames != self.columns:
+                return []  # not ours (the fingerprint check refuses that earlier)
+            return [row for row in reader if row.get("run", "").isdigit()]
+
+    def rewrite(self, rows: Iterable[dict[str, str]]) -> None:
+        """All rows, in run order, replacing the file atomically."""
+        tmp = self.path.with_suffix(".csv.tmp")
+        with open(tmp, "w", newline="", encoding="utf-8") as f:
+            writer = csv.DictWriter(f, self.columns)
+            writer.writeheader()
+            writer.writerows(sorted(rows, key=lambda r: int(r["run"])))
+        os.replace(tmp, self.path)
+
+    def append(self, row: dict[str, str]) -> None:
+        with open(self.path, "a", newline="", encoding="utf-8") as f:
+            csv.DictWriter(f, self.columns).writerow(row)
+
+
+def as_text(row: dict, matrix: Matrix) -> dict[str, str]:
+    return {c: cell_text(row.get(c)) for c in columns(matrix)}
+
+
+def wilson(falls: int, runs: int, z: float = Z_95) -> tuple[float, float]:
+    """Wilson score interval of a binomial proportion: sound at 0 and n falls, unlike the
+    normal approximation, which is what a handful of seeds per cell needs."""
+    if runs == 0:
+        return (float("nan"), float("nan"))
+    p = falls / runs
+    denom = 1 + z * z / runs
+    centre = (p + z * z / (2 * runs)) / denom
+    half = z * math.sqrt(p * (1 - p) / runs + z * z / (4 * runs * runs)) / denom
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+@dataclass(frozen=True)
+class Cell:
+    values: tuple[tuple[str, str], ...]  # (axis, value as text)
+    runs: int
+    falls: int
+    errors: int
+    pitches: tuple[float, ...]
+    detects: tuple[float, ...]
+
+    @property
+    def fall_rate(self) -> float:
+        return self.falls / self.runs if self.runs else float("nan")
+
+    def row(self) -> dict[str, str]:
+        low, high = wilson(self.falls, self.runs)
+        figures = {
+            "runs": self.runs, "falls": self.falls, "fall_rate": self.fall_rate,
+            "fall_rate_low": low, "fall_rate_high": high,
+            "median_max_abs_pitch_deg": statistics.median(self.pitches) if self.pitches else None,
+            "worst_max_abs_pitch_deg": max(self.pitches) if self.pitches else None,
+            "median_time_to_detect_s": statistics.median(self.detects) if self.detects else None,
+            "errors": self.errors,
+        }
+        return {**dict(self.values), **{k: cell_text(v) for k, v in figures.items()}}
+
+
+def cells(matrix: Matrix, rows: list[dict[str, str]]) -> list[Cell]:
+    """Per cell of the matrix, in matrix order, what its finished runs say."""
+    by_cell: dict[str, list[dict[str, str]]] = {}
+    for row in rows:
+        by_cell.setdefault(row["cell"], []).append(row)
+    out, seen = [], set()
+    for run in matrix.runs():
+        if run.cell in seen:
+            continue
+        seen.add(run.cell)
+        done = by_cell.get(run.cell, [])
+        ok = [r for r in done if not r["error"]]
+        out.append(Cell(tuple((k, cell_text(v)) for k, v in run.values), len(ok),
+                        sum(r["fell"] == "true" for r in ok), len(done) - len(ok),
+                        tuple(float(r["max_abs_pitch_deg"]) for r in ok if r["max_abs_pitch_deg"]),
+                        tuple(float(r["time_to_detect_s"]) for r in ok if r["time_to_detect_s"])))
+    return out
+
+
+def write_summary(path: Path, matrix: Matrix, summary: list[Cell]) -> None:
+    with open(path, "w", newline="", encoding="utf-8") as f:
+        writer = csv.DictWriter(f, [*matrix.axis_names, *SUMMARY_COLUMNS])
+        writer.writeheader()
+        writer.writerows(c.row() for c in summary)
+
+
+def format_table(matrix: Matrix, summary: list[Cell]) -> str:
+    """The per-cell table for the terminal."""
+    head = [*matrix.axis_names, "runs", "falls", "fall rate [95 % CI]", "max|theta| med/worst deg",
+            "detect med s", "errors"]
+    body = []
+    for c in summary:
+        low, high = wilson(c.falls, c.runs)
+        rate = (f"{c.fall_rate:4.0%} [{low:.0%}-{high:.0%}]" if c.runs else "-")
+        pitch = (f"{statistics.median(c.pitches):.2f} / {max(c.pitches):.2f}" if c.pitches else "-")
+        detect = f"{statistics.median(c.detects):.3f}" if c.detects else "-"
+        body.append([v for _, v in c.values] + [str(c.runs), str(c.falls), rate, pitch, detect,
+                                                str(c.errors)])
+    widths = [max(len(r[i]) for r in [head, *body]) for i in range(len(head))]
+    lines = ["  ".join(v.ljust(w) for v, w in zip(r, widths)).rstrip() for r in [head, *body]]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    return "\n".join(lines)
+
+
+def onsets(matrix: Matrix, summary: list[Cell]) -> list[str]:
+    """Per combination of the other axes, the lowest value of the map's x axis at which the
+    scooter falls (``MASTER_TORQUE_CMD_L: falls from fault.p = 0.3 (2 of 5 runs)``), or that it
+    never does up to the largest value tried. Empty without an x axis."""
+    if not matrix.map_axes:
+        return []
+    x = matrix.map_axes[0]
+    xs = [cell_text(v) for v in dict(matrix.axes)[x]]
+    groups: dict[tuple, dict[str, Cell]] = {}
+    for c in summary:
+        values = dict(c.values)
+        others = tuple((k, v) for k, v in c.values if k != x)
+        groups.setdefault(others, {})[values[x]] = c
+    lines = []
+    for others, by_x in groups.items():
+        label = ", ".join(f"{k} = {v}" for k, v in others) or "all cells"
+        falling = [v for v in xs if v in by_x and by_x[v].falls]
+        if falling:
+            c = by_x[falling[0]]
+            lines.append(f"{label}: falls from {x} = {falling[0]} ({c.falls} of {c.runs} runs)")
+        else:
+            tried = [v for v in xs if v in by_x and by_x[v].runs]
+            lines.append(f"{label}: never falls up to {x} = {tried[-1]}" if tried
+                         else f"{label}: no finished run")
+    return lines

@@ -1,0 +1,302 @@
+"""Fault campaigns: the matrix, the statistics, and whole campaigns on Dask (local, resumed
+after an interrupt, and on a loopback cluster started with `dask scheduler` / `dask worker`)."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import signal
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import can
+import pytest
+
+from hil.campaign import driver, engine, job, matrix as matrix_mod, results
+from hil.errors import ScenarioError
+from tests.processes import reap
+
+TINY = """
+description = "two loss rates x two messages, 1 s from rest"
+scenario = "rest_10s"
+seeds = {seeds}
+
+[fault]
+kind = "drop"
+
+[axes]
+duration_s = [1.0]
+"fault.p" = [0.0, 0.5]
+"fault.message" = ["PLANT_SENSORS", "MASTER_TORQUE_CMD_L"]
+
+[map]
+x = "fault.p"
+y = "fault.message"
+"""
+
+
+def cli(*args, timeout=600, **kwargs):
+    return subprocess.run([sys.executable, "-m", "hil.cli.main", "campaign", *map(str, args)],
+                          capture_output=True, text=True, timeout=timeout, **kwargs)
+
+
+def read_rows(path: Path) -> list[dict[str, str]]:
+    with open(path, newline="", encoding="utf-8") as f:
+        return list(csv.DictReader(f))
+
+
+def without_wall(rows):
+    return [{k: v for k, v in r.items() if k not in job.WALL_COLUMNS} for r in rows]
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    """A 16-run matrix and its campaign, run once on a local cluster of two workers."""
+    base = tmp_path_factory.mktemp("tiny")
+    path = base / "tiny.toml"
+    path.write_text(TINY.format(seeds=4), encoding="utf-8")
+    res = cli(path, "--out", base / "local", "--workers", 2)
+    assert res.returncode == 0, res.stderr
+    return path, base / "local", res
+
+
+# -- the matrix -----------------------------------------------------------------------------
+
+def test_every_cell_and_seed_is_one_run_with_the_axes_applied(tmp_path):
+    path = tmp_path / "m.toml"
+    path.write_text(TINY.format(seeds=3).replace('duration_s = [1.0]', '"rider.mass_kg" = [60, 120]'))
+    m = matrix_mod.load(path)
+    runs = m.runs()
+    assert len(runs) == 2 * 2 * 2 * 3 and [r.index for r in runs] == list(range(24))
+    assert len({r.id for r in runs}) == 24 and len({r.folder for r in runs}) == 24
+    r = runs[-1]  # the last combination, the last seed
+    assert r.cell == "rider.mass_kg=120,fault.p=0.5,fault.message=MASTER_TORQUE_CMD_L" and r.seed == 2
+    assert r.scenario.seed == 2 and r.scenario.get("rider", "mass_kg") == 120
+    rule = r.scenario.faults[-1]
+    assert (rule.kind, rule.p, rule.message) == ("drop", 0.5, "MASTER_TORQUE_CMD_L")
+    assert runs[0].scenario.get("rider", "mass_kg") == 60 and runs[0].scenario.faults[-1].p == 0.0
+
+
+def test_the_shipped_matrices_load():
+    drop = matrix_mod.load("drop_sweep")
+    assert len(drop.runs()) == 6 * 3 * 5 and drop.map_axes == ("fault.p", "fault.message")
+    gap = matrix_mod.load("gap_sweep")
+    windows = {(r.scenario.faults[-1].start_s, r.scenario.faults[-1].end_s) for r in gap.runs()}
+    assert (4.5, 4.5 + 0.2) in windows and len(windows) == 7 * 3
+
+
+@pytest.mark.parametrize("text,expect", [
+    ('scenario = "rest_10s"\nseedz = 3', "unknown key 'seedz'"),
+    ('seeds = 3', "scenario is missing"),
+    ('scenario = "rest_10s"\nseeds = 0', "seeds = 0 is out of range"),
+    ('scenario = "rest_10s"\n[axes]\n"fault.p" = [0.1]', "there is no [fault] rule to vary"),
+    ('scenario = "rest_10s"\n[fault]\nkind = "drop"\n[axes]\n"fault.q" = [0.1]', "'q' is not a fault key"),
+    ('scenario = "rest_10s"\n[fault]\nkind = "drop"\n[axes]\n"fault.p" = [0.1, 2.0]', "(cell fault.p=2): [fault] p = 2 is out of range"),
+    ('scenario = "rest_10s"\n[axes]\n"rider.mass_kg" = [60, 900]', "mass_kg = 900 is out of range"),
+    ('scenario = "rest_10s"\n[axes]\n"rider.weight" = [60]', "neither fault.KEY nor a scenario key"),
+    ('scenario = "rest_10s"\n[fault]\nkind = "drop"\n[axes]\n"fault.message" = ["NOPE"]',
+     "message 'NOPE' is not in the DBC"),
+    ('scenario = "rest_10s"\n[fault]\nkind = "drop"\nboard = "hmi"\n[axes]\n"fault.message" = ["PLANT_SENSORS"]',
+     "hmi does not receive PLANT_SENSORS"),
+    ('scenario = "rest_10s"\n[axes]\nduration_s = [1.0]\n[map]\nx = "fault.p"', "[map] 'fault.p' is not one of the axes"),
+    ('scenario = "no_such_scenario"', "cannot read scenario"),
+])
+def test_a_bad_matrix_is_refused_in_one_line_before_anything_runs(tmp_path, text, expect):
+    path = tmp_path / "m.toml"
+    path.write_text(text)
+    with pytest.raises(ScenarioError, match=None) as info:
+        matrix_mod.load(path)
+    assert expect in str(info.value) and "\n" not in str(info.value)
+    res = cli(path, "--out", tmp_path / "out", "--workers", 1, timeout=120)
+    assert res.returncode == 2 and res.stderr.count("\n") == 1 and expect in res.stderr, res.stderr
+    assert not (tmp_path / "out").exists()
+
+
+# -- the statistics -------------------------------------------------------------------------
+
+def test_wilson_interval_against_its_closed_forms_and_a_textbook_value():
+    z2 = results.Z_95 ** 2
+    assert results.wilson(0, 5) == (0.0, pytest.approx(z2 / (5 + z2)))  # 0 of n: [0, z²/(n+z²)]
+    assert results.wilson(5, 5) == (pytest.approx(5 / (5 + z2)), 1.0)
+    # 1 of 10: 1.79 % .. 40.4 % (Newcombe 1998, Table I, method 3, rounded there to 4 places)
+    low, high = results.wilson(1, 10)
+    assert low == pytest.approx(0.0179, abs=5e-5) and high == pytest.approx(0.4042, abs=5e-5)
+    assert all(math.isnan(v) for v in results.wilson(0, 0))
+
+
+def test_time_in_fault_counts_each_emergency_episode_to_one_cycle_past_its_last_frame():
+    import can_dbc
+
+    db = can_dbc.default_database()
+    watch = job.ReactionWatch(db, 500.0)
+    emergency = db.get_message_by_name("EMERGENCY")
+    data = emergency.encode({"FaultCode": 1, "MasterState": 3})
+    for t in (1.0, 1.1, 1.2, 3.0, 3.1):  # two episodes, 100 ms cycle
+        watch.on_message_received(can.Message(arbitration_id=emergency.frame_id, data=data,
+                                              timestamp=t, is_extended_id=False))
+    assert watch.time_in_fault_s(end=3.15) == pytest.approx((1.3 - 1.0) + (3.15 - 3.0))
+    assert watch.first_after(2.0) == (3.0, "EMERGENCY SENSOR_TIMEOUT")
+    assert watch.first_after(1.05) == (3.0, "EMERGENCY SENSOR_TIMEOUT")  # same reaction: no repeat
+
+
+# -- whole campaigns ------------------------------------------------------------------------
+
+def test_a_local_campaign_writes_rows_cells_onsets_and_the_map(tiny):
+    path, out, res = tiny
+    rows = read_rows(out / results.RESULTS_CSV)
+    assert [int(r["run"]) for r in rows] == list(range(16)) and not any(r["error"] for r in rows)
+    for r in rows:  # each row is its run folder's summary, read back
+        summary = json.loads((out / r["folder"] / "summary.json").read_text())
+        assert r["verdict"] == summary["verdict"] and r["fell"] == str(summary["fell"]).lower()
+        assert int(r["frames_injected"]) == sum(f["injected"] for f in summary["faults"])
+        assert float(r["max_abs_pitch_deg"]) == pytest.approx(math.degrees(summary["max_abs_pitch_rad"]), abs=1e-6)
+        if r["fault.p"] == "0.0":
+            assert r["frames_injected"] == "0" and r["time_to_detect_s"] == "" and r["fell"] == "false"
+        else:  # half of a 500 Hz message over 1.5 s (calibration included): binomial 99 % bound
+            n = summary["faults"][0]["matched"]
+            assert abs(int(r["frames_injected"]) - n / 2) < 2.58 * math.sqrt(n / 4)
+    # summary.csv: the cells, with falls and the Wilson interval of their rows
+    cells = read_rows(out / results.SUMMARY_CSV)
+    assert len(cells) == 4
+    for c in cells:
+        mine = [r for r in rows if (r["fault.p"], r["fault.message"]) == (c["fault.p"], c["fault.message"])]
+        falls = sum(r["fell"] == "true" for r in mine)
+        assert (int(c["runs"]), int(c["falls"])) == (4, falls)
+        assert float(c["fall_rate_high"]) == pytest.approx(results.wilson(falls, 4)[1], abs=1e-6)
+    # the onset lines say, per message, where it starts to fall, as the rows do
+    for message in ("PLANT_SENSORS", "MASTER_TORQUE_CMD_L"):
+        falling = [p for p in ("0.0", "0.5") if any(r["fell"] == "true" for r in rows
+                                                    if (r["fault.p"], r["fault.message"]) == (p, message))]
+        line = next(l for l in res.stdout.splitlines() if f"fault.message = {message}:" in l)
+        assert (f"falls from fault.p = {falling[0]}" in line) if falling else ("never falls up to fault.p = 0.5" in line)
+    assert (out / "map.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert res.stdout.splitlines()[-1].startswith("campaign: 16 runs (16 now, 0 kept)")
+
+
+def test_an_interrupted_campaign_resumes_without_redoing_finished_runs(tiny, tmp_path):
+    path, reference, _ = tiny
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-m", "hil.cli.main", "campaign", str(path), "--out",
+                             str(out), "--workers", "1"], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    with reap(proc):
+        deadline = time.monotonic() + 300
+        while time.monotonic() < deadline and proc.poll() is None:
+            csv_path = out / results.RESULTS_CSV
+            if csv_path.exists() and len(csv_path.read_text().splitlines()) >= 1 + 3:
+                break
+            time.sleep(0.05)
+        os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C: the whole group, workers too
+        _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    first = read_rows(out / results.RESULTS_CSV)
+    assert 3 <= len(first) < 16 and "the same command finishes the campaign" in err
+    res = cli(path, "--out", out, "--workers", 2)
+    assert res.returncode == 0, res.stderr
+    assert f"resuming: {len(first)} of 16 runs finished before, kept" in res.stderr
+    assert f"({16 - len(first)} now, {len(first)} kept)" in res.stdout.splitlines()[-1]
+    final = read_rows(out / results.RESULTS_CSV)
+    by_run = {r["run"]: r for r in final}
+    for r in first:  # kept as they were: the same worker and wall time, so not run again
+        assert by_run[r["run"]] == r
+    assert without_wall(final) == without_wall(read_rows(reference / results.RESULTS_CSV))
+
+
+def test_a_crashing_run_is_a_row_with_its_error_and_is_tried_again_next_time(tiny, tmp_path, monkeypatch):
+    path, reference, _ = tiny
+    m = matrix_mod.load(path)
+    real = job.run_lockstep
+
+    def crash_on_seed_2(scenario, *args, **kwargs):
+        if scenario.seed == 2:
+            raise RuntimeError("boom in the run")
+        return real(scenario, *args, **kwargs)
+
+    monkeypatch.setattr(job, "run_lockstep", crash_on_seed_2)
+    with engine.cluster(2, processes=False) as client:  # threads: the patch reaches the workers
+        outcome = driver.run(m, tmp_path / "out", client)
+    failed = [r for r in outcome.rows if r["error"]]
+    assert len(outcome.rows) == 16 and {r["seed"] for r in failed} == {"2"} and len(failed) == 4
+    assert all(r["error"] == "RuntimeError: boom in the run" for r in failed)
+    assert sum(c.errors for c in outcome.cells) == 4 and all(c.runs == 3 for c in outcome.cells)
+    monkeypatch.setattr(job, "run_lockstep", real)
+    with engine.cluster(2, processes=False) as client:
+        again = driver.run(m, tmp_path / "out", client)
+    assert (again.ran, again.kept) == (4, 12) and not again.errors
+    assert without_wall(again.rows) == without_wall(read_rows(reference / results.RESULTS_CSV))
+
+
+def test_the_same_campaign_on_a_loopback_dask_cluster_gives_the_same_results(tiny, tmp_path):
+    path, reference, _ = tiny
+    sched_file = tmp_path / "scheduler.json"
+    dask = Path(sys.executable).with_name("dask")
+    scheduler = subprocess.Popen([str(dask), "scheduler", "--host", "127.0.0.1", "--port", "0",
+                                  "--no-dashboard", "--scheduler-file", str(sched_file)],
+                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                                 start_new_session=True)
+    with reap(scheduler):
+        deadline = time.monotonic() + 60
+        while not sched_file.exists() and time.monotonic() < deadline:
+            time.sleep(0.1)
+        address = json.loads(sched_file.read_text())["address"]
+        assert address.startswith("tcp://127.0.0.1:")
+        worker = subprocess.Popen([str(dask), "worker", address, "--host", "127.0.0.1",
+                                   "--nworkers", "2", "--nthreads", "1", "--no-dashboard"],
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                                  start_new_session=True)
+        with reap(worker):
+            res = cli(path, "--out", tmp_path / "remote", "--scheduler", address)
+            assert res.returncode == 0, res.stderr
+    assert f"on {address}" in res.stderr
+    remote = read_rows(tmp_path / "remote" / results.RESULTS_CSV)
+    assert without_wall(remote) == without_wall(read_rows(reference / results.RESULTS_CSV))
+    assert {r["worker"].rsplit(":", 1)[1] for r in remote} != {str(os.getpid())}
+
+
+def test_refusals_are_one_line_and_exit_2(tiny, tmp_path):
+    path, reference, _ = tiny
+    other = tmp_path / "other.toml"
+    other.write_text(TINY.format(seeds=1))
+    res = cli(other, "--out", reference, timeout=120)
+    assert res.returncode == 2 and "holds a campaign of another matrix" in res.stderr
+    res = cli(path, "--workers", 2, "--scheduler", "tcp://127.0.0.1:1", "--out", tmp_path / "a", timeout=120)
+    assert res.returncode == 2 and "give one of them" in res.stderr and not (tmp_path / "a").exists()
+    res = cli(path, "--scheduler", "tcp://127.0.0.1:1", "--out", tmp_path / "b", timeout=120)
+    assert res.returncode == 2 and res.stderr.strip().splitlines()[-1].startswith(
+        "escooter-sil campaign: error: cannot reach the Dask scheduler at tcp://127.0.0.1:1"), res.stderr
+    (tmp_path / "c").write_text("x")
+    res = cli(path, "--out", tmp_path / "c", timeout=120)
+    assert res.returncode == 2 and "is a file, not a folder" in res.stderr
+
+
+def test_drop_sweep_completes_and_says_per_message_where_the_scooter_starts_to_fall(tmp_path):
+    """The shipped campaign, whole: 90 runs of 10.5 s. Up to 50 % loss of any one of the three
+    control-critical messages the scooter stands (before the fix of the acceleration
+    compensation over missed samples, 20 % sensor loss fell in 5 of 5 seeds), and the pitch
+    excursion grows with the sensor loss: the loss reaches the controller."""
+    out = tmp_path / "drop"
+    res = cli("drop_sweep", "--out", out, "--workers", 2, timeout=1800)
+    assert res.returncode == 0, res.stderr
+    rows = read_rows(out / results.RESULTS_CSV)
+    assert len(rows) == 90 and not any(r["error"] for r in rows)
+    onsets = [l for l in res.stdout.splitlines() if l.startswith("fault.message = ")]
+    assert len(onsets) == 3
+    for message in ("PLANT_SENSORS", "MASTER_TORQUE_CMD_L", "MOTOR_L_STATUS"):
+        mine = [r for r in rows if r["fault.message"] == message]
+        falling = sorted({float(r["fault.p"]) for r in mine if r["fell"] == "true"})
+        line = next(l for l in onsets if f"= {message}:" in l)
+        assert line.endswith("never falls up to fault.p = 0.5") if not falling else \
+            f"falls from fault.p = {falling[0]}" in line
+        assert not falling, f"{message}: fell at p = {falling}"
+
+    def median_pitch(p):
+        return statistics.median(float(r["max_abs_pitch_deg"]) for r in rows
+                                 if r["fault.message"] == "PLANT_SENSORS" and r["fault.p"] == p)
+    # measured 0.23 deg without loss and 0.54 deg at 50 %: more than 1.5x apart
+    assert median_pitch("0.5") > 1.5 * median_pitch("0.0")
+    assert (out / "map.png").exists() and (out / results.SUMMARY_CSV).exists()
