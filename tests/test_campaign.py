@@ -134,14 +134,52 @@ def test_time_in_fault_counts_each_emergency_episode_to_one_cycle_past_its_last_
 
     db = can_dbc.default_database()
     watch = job.ReactionWatch(db, 500.0)
-    emergency = db.get_message_by_name("EMERGENCY")
-    data = emergency.encode({"FaultCode": 1, "MasterState": 3})
+    emergency, status = db.get_message_by_name("EMERGENCY"), db.get_message_by_name("MOTOR_L_STATUS")
+
+    def frame(msg, t, **signals):
+        full = {s.name: 0 for s in msg.signals} | signals
+        return can.Message(arbitration_id=msg.frame_id, data=msg.encode(full, strict=False),
+                           timestamp=t, is_extended_id=False)
+
     for t in (1.0, 1.1, 1.2, 3.0, 3.1):  # two episodes, 100 ms cycle
-        watch.on_message_received(can.Message(arbitration_id=emergency.frame_id, data=data,
-                                              timestamp=t, is_extended_id=False))
+        watch.on_message_received(frame(emergency, t, FaultCode=1, MasterState=3))
     assert watch.time_in_fault_s(end=3.15) == pytest.approx((1.3 - 1.0) + (3.15 - 3.0))
-    assert watch.first_after(2.0) == (3.0, "EMERGENCY SENSOR_TIMEOUT")
-    assert watch.first_after(1.05) == (3.0, "EMERGENCY SENSOR_TIMEOUT")  # same reaction: no repeat
+    for t, faults in ((2.0, 0), (2.002, 8), (2.004, 8), (2.006, 0), (2.008, 4)):
+        watch.on_message_received(frame(status, t, Faults=faults))
+    assert watch.reactions == [(2.002, "MOTOR_L_STATUS Faults=0x8"), (2.008, "MOTOR_L_STATUS Faults=0x4")]
+
+
+def test_the_reactions_on_the_debug_ports_are_read_with_their_time(tmp_path):
+    (tmp_path / "master.log").write_text(
+        "[    0.5025] MASTER CALIBRATE -> BALANCE: gyro offset +0.02 rad/s; torque enabled\n"
+        "[    4.5205] MASTER warning SENSOR_LOSS: no PLANT_SENSORS for 22 ms, limit 20 ms\n"
+        "[    4.5405] MASTER warning SENSOR_LOSS cleared\n"
+        "[    4.6205] MASTER BALANCE -> FAULT: SENSOR_TIMEOUT: no PLANT_SENSORS for 102 ms\n")
+    (tmp_path / "hmi.log").write_text("[    1.2000] HMI MOTOR_L lost: no MOTOR_L_HEARTBEAT for 310 ms\n"
+                                      "[    1.9000] HMI MOTOR_L alive\n")
+    assert job.logged_reactions(tmp_path) == [
+        (1.2, "HMI MOTOR_L lost"), (4.5205, "MASTER warning SENSOR_LOSS"),
+        (4.6205, "MASTER BALANCE -> FAULT: SENSOR_TIMEOUT")]
+
+
+def test_a_sensor_gap_is_detected_after_the_dbc_timeout_and_faults_after_the_prediction_limit(tmp_path):
+    """Time to detect, end to end: a gap of 50 ms is warned of one PLANT_SENSORS timeout after
+    its first lost frame; one of 300 ms also faults (FAULT from 5 timeouts, master.py)."""
+    import can_dbc
+
+    timeout = can_dbc.timeout_s(can_dbc.default_database().get_message_by_name("PLANT_SENSORS"), 500.0)
+    base = matrix_mod.scenario_mod.load("rest_10s").with_overrides(duration_s=1.0)
+    rows = {}
+    for gap in (0.05, 0.3):
+        sc = base.with_faults([f"drop message=PLANT_SENSORS start_s=0.2 duration_s={gap}"])
+        rows[gap] = job.execute(matrix_mod.Run(0, f"gap={gap}", (), 0, sc), str(tmp_path))
+    short, long = rows[0.05], rows[0.3]
+    # the last frame before the gap came one period earlier; the master ticks a quarter period late
+    assert timeout <= short["time_to_detect_s"] <= timeout + 2 * 0.002
+    assert short["first_reaction"] == "MASTER warning SENSOR_LOSS" and short["time_in_fault_s"] == 0
+    assert long["master_fault"] == "SENSOR_TIMEOUT"
+    # in FAULT from 5 timeouts into the gap to the end of the 1 s run, within the same 2 periods
+    assert abs(long["time_in_fault_s"] - (1.0 - 0.2 - 5 * timeout)) <= 2 * 0.002
 
 
 # -- whole campaigns ------------------------------------------------------------------------

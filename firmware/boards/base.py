@@ -16,6 +16,7 @@ bad value and dropped.
 
 from __future__ import annotations
 
+import re
 from abc import ABC, abstractmethod
 from collections.abc import Iterable
 from typing import TextIO
@@ -27,6 +28,8 @@ from firmware.hal.can_port import CanPort
 from firmware.hal.timer import Every
 
 HEARTBEAT_INTERVAL_S = 0.1
+#: a line of a board's debug port: time, node, text (``Board.log`` writes them)
+DEBUG_LINE = re.compile(r"^\[\s*(-?[\d.]+)\] (\S+) (.*)$")
 
 
 class Board(ABC):
@@ -71,7 +74,8 @@ class Board(ABC):
         return out
 
     def log(self, now: float, text: str) -> None:
-        """One line on the board's debug port: its time, its name, what happened."""
+        """One line on the board's debug port: its time, its name, what happened (read back
+        with ``DEBUG_LINE``)."""
         if self.debug_port is not None:
             self.debug_port.write(f"[{now:10.4f}] {self.node} {text}\n")
             self.debug_port.flush()

@@ -4,16 +4,18 @@ The worker writes the run's folder (bus.log, states.csv, summary.json, faults.lo
 returns only the row of results.csv: the driver never moves a log. Whatever goes wrong inside
 the run becomes the row's ``error``, so one bad run never stops the others.
 
-How the firmware reacted is read where a tester on the vehicle bus would see it
-(``ReactionWatch``): an EMERGENCY frame (the master entered FAULT), a MOTOR_x_STATUS with fault
-bits set, a MASTER_HMI with warnings. The HMI frame comes every 100 ms, so a warning is seen up
-to one HMI cycle after the master raised it.
+When the firmware noticed the fault comes from two places. The boards' debug ports
+(logs/<board>.log) say, to the period, when a board raised a warning, entered FAULT, took an
+EMERGENCY, rejected an implausible value or lost a heartbeat. On the bus (``ReactionWatch``)
+come what no debug line states: a motor slave's status fault bits (set for each period with
+rejected command frames), and EMERGENCY, whose episodes measure the master's time in FAULT.
 """
 
 from __future__ import annotations
 
 import math
 import os
+import re
 import shutil
 import socket
 import time
@@ -22,9 +24,10 @@ from pathlib import Path
 import can
 
 import can_dbc
-from firmware.boards.master import MasterWarning
+from firmware.boards.base import DEBUG_LINE
 from hil.campaign.matrix import Run
 from hil.lockstep import run_lockstep
+from hil.outputs import LOGS_DIR
 
 COLUMNS = ("run", "cell", "seed", "verdict", "fell", "max_abs_pitch_deg", "fall_time_s",
            "time_to_detect_s", "first_reaction", "time_in_fault_s", "master_fault",
@@ -32,51 +35,59 @@ COLUMNS = ("run", "cell", "seed", "verdict", "fell", "max_abs_pitch_deg", "fall_
 WALL_COLUMNS = ("wall_s", "worker")  # differ between two runs of one campaign; all else must not
 
 
+# Debug-port lines that are a reaction to something wrong (Board.log's text after the node).
+REACTION_TEXT = re.compile(r"^(warning \w+:|\w+ -> FAULT|EMERGENCY|rejected |dropped |\w+ lost:)")
+
+
 class ReactionWatch(can.Listener):
-    """The firmware's visible reactions on the vehicle bus, in time order (board time)."""
+    """The firmware's reactions that show on the bus only, in board time."""
 
     def __init__(self, db, control_rate_hz: float):
-        self._by_id = {}
-        for name in ("EMERGENCY", "MASTER_HMI", "MOTOR_L_STATUS", "MOTOR_R_STATUS"):
-            msg = db.get_message_by_name(name)
-            self._by_id[msg.frame_id] = msg
-        self._emergency_id = db.get_message_by_name("EMERGENCY").frame_id
-        self._emergency_cycle = can_dbc.cycle_s(self._by_id[self._emergency_id], control_rate_hz)
-        self.reactions: list[tuple[float, str]] = []  # (t, what) on each change
+        self._status = {db.get_message_by_name(n).frame_id: db.get_message_by_name(n)
+                        for n in ("MOTOR_L_STATUS", "MOTOR_R_STATUS")}
+        emergency = db.get_message_by_name("EMERGENCY")
+        self._emergency_id = emergency.frame_id
+        self._emergency_cycle = can_dbc.cycle_s(emergency, control_rate_hz)
+        self.reactions: list[tuple[float, str]] = []  # (t, what) at each change
         self.fault_episodes: list[list[float]] = []  # [first, last] EMERGENCY of each
-        self._last: dict[int, str] = {}
+        self._faults: dict[int, int] = {}
 
     def on_message_received(self, msg: can.Message) -> None:
-        dbc_msg = self._by_id.get(msg.arbitration_id)
-        if dbc_msg is None or len(msg.data) != dbc_msg.length:
-            return
-        signals = dbc_msg.decode(msg.data, decode_choices=True)
         t = msg.timestamp
         if msg.arbitration_id == self._emergency_id:
             # EMERGENCY goes out on entry into FAULT and every cycle while in it.
             episodes = self.fault_episodes
             if not episodes or t - episodes[-1][1] > 1.5 * self._emergency_cycle:
                 episodes.append([t, t])
-                self.reactions.append((t, f"EMERGENCY {signals['FaultCode']}"))
             episodes[-1][1] = t
             return
-        if dbc_msg.name == "MASTER_HMI":
-            flags = MasterWarning(int(signals["Warnings"]))
-            what = f"MASTER_HMI warning {flags.name}" if flags else ""
-        else:
-            what = f"{dbc_msg.name} Faults=0x{int(signals['Faults']):X}" if signals["Faults"] else ""
-        if what and what != self._last.get(msg.arbitration_id):
-            self.reactions.append((t, what))
-        self._last[msg.arbitration_id] = what
-
-    def first_after(self, t: float) -> tuple[float, str] | None:
-        return next(((at, what) for at, what in self.reactions if at >= t - 1e-9), None)
+        status = self._status.get(msg.arbitration_id)
+        if status is None or len(msg.data) != status.length:
+            return
+        faults = int(status.decode(msg.data)["Faults"])
+        if faults and faults != self._faults.get(msg.arbitration_id):
+            self.reactions.append((t, f"{status.name} Faults=0x{faults:X}"))
+        self._faults[msg.arbitration_id] = faults
 
     def time_in_fault_s(self, end: float) -> float:
         """The master's time in FAULT: each episode lasts to one cycle past its last
         EMERGENCY, or to the end of the run."""
         return sum(min(last + self._emergency_cycle, end) - first
                    for first, last in self.fault_episodes)
+
+
+def logged_reactions(logs: Path) -> list[tuple[float, str]]:
+    """(t, "NODE text") of every reaction line on the boards' debug ports."""
+    out = []
+    for path in sorted(logs.glob("*.log")):
+        for line in path.read_text(encoding="utf-8").splitlines():
+            m = DEBUG_LINE.match(line)
+            if m and REACTION_TEXT.match(m.group(3)):
+                # the text up to its evidence: "MASTER BALANCE -> FAULT: SENSOR_TIMEOUT"
+                parts = m.group(3).split(":")
+                what = ":".join(parts[:2] if "-> FAULT" in parts[0] else parts[:1])
+                out.append((float(m.group(1)), f"{m.group(2)} {what}"))
+    return out
 
 
 def execute(run: Run, root: str) -> dict:
@@ -90,7 +101,7 @@ def execute(run: Run, root: str) -> dict:
         db = can_dbc.default_database()
         watch = ReactionWatch(db, run.scenario.control_rate_hz)
         summary = run_lockstep(run.scenario, folder, db, listeners=[watch])
-        row.update(outcome(summary, watch))
+        row.update(outcome(summary, watch, logged_reactions(folder / LOGS_DIR)))
     except Exception as exc:  # a crashing run is a row with its error, never the campaign's end
         row["error"] = f"{type(exc).__name__}: {' '.join(str(exc).split())}"[:300]
     row["wall_s"] = round(time.perf_counter() - wall0, 3)
@@ -98,12 +109,15 @@ def execute(run: Run, root: str) -> dict:
     return row
 
 
-def outcome(summary: dict, watch: ReactionWatch) -> dict:
+def outcome(summary: dict, watch: ReactionWatch, logged: list[tuple[float, str]]) -> dict:
     """The figures of one finished run: verdict, pitch, detection and time in FAULT."""
     firsts = [f["first_at_s"] for f in summary.get("faults", []) if f.get("first_at_s") is not None]
     injected = sum(f["injected"] for f in summary.get("faults", []))
     first_fault = min(firsts) if firsts else None
-    reaction = watch.first_after(first_fault) if first_fault is not None else None
+    reaction = None
+    if first_fault is not None:
+        after = [r for r in watch.reactions + logged if r[0] >= first_fault - 1e-9]
+        reaction = min(after, default=None)
     fall = summary.get("fall_time_s")
     pitch = summary.get("max_abs_pitch_rad")
     return {
