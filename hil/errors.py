@@ -20,6 +20,10 @@ class BusError(EscooterError, OSError):
     """A bus that cannot be opened (unknown spec, missing or down interface, permissions)."""
 
 
+class OutputError(EscooterError, OSError):
+    """An output folder or file that cannot be written, or would overwrite a run."""
+
+
 class LogReadError(EscooterError, OSError):
     """A recorded log that cannot be read."""
 

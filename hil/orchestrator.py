@@ -234,9 +234,23 @@ class Orchestrator:
 
     def _died(self, child: Child) -> RunError:
         rc = child.proc.poll()
-        tail = "\n".join(f"    {line}" for line in child.tail())
-        return RunError(f"board {child.name} died (exit status {rc}); last lines of "
-                        f"{child.log_path}:\n{tail}")
+        deadline = time.monotonic() + 0.5  # its last lines (the exit report) may still be queued
+        while not child.report and time.monotonic() < deadline:
+            try:
+                self._handle(*self.events.get(timeout=0.05))
+            except queue.Empty:
+                pass
+        stopped_by = (child.report or {}).get("stopped_by")
+        if stopped_by:  # it shut down cleanly on a signal that did not come from this run
+            how = f"was stopped by {stopped_by} from outside this run (exit status {rc})"
+        elif rc is not None and rc < 0:
+            how = f"was killed by {signal.Signals(-rc).name}"
+        else:
+            how = f"died (exit status {rc})"
+        lines = child.tail()
+        tail = ("; last lines of " + str(child.log_path) + ":\n" + "\n".join(f"    {l}" for l in lines)
+                if lines else f"; {child.log_path} is empty")
+        return RunError(f"board {child.name} {how}{tail}")
 
     def _wait_ready(self) -> None:
         deadline = time.monotonic() + self.ready_timeout_s
@@ -373,6 +387,7 @@ class Orchestrator:
         # frames: never silently. A node killed on purpose reports nothing: not counted.
         not_recorded = {name: n - recorded.get(name, 0) for name, n in sent.items()
                         if n > recorded.get(name, 0)}
+        foreign = self._foreign_frames(recorded, sent, reports)
         summary = summarise(
             rows,
             verdict=decide(completed, fell, overruns),
@@ -407,6 +422,7 @@ class Orchestrator:
             frames_by_message=recorded,
             frames_sent_by_message=sent,
             frames_not_recorded=not_recorded,
+            frames_from_elsewhere=foreign,
             frame_window_s=round(window, 3) if window else None,
             recording_started_unix=wall_start,
             mode="realtime",
@@ -414,6 +430,24 @@ class Orchestrator:
             **scenario_fields(self.sc),
         )
         return summary
+
+
+    def _foreign_frames(self, recorded: dict[str, int], sent: dict[str, int],
+                        reports: dict[str, dict]) -> dict[str, int]:
+        """Frames on the bus beyond what this run's boards sent: another sender (a second run
+        on the same bus, a replay). Messages of a board that did not report (killed on
+        purpose) are not judged."""
+        node_board = {node: board for board, node in BOARD_NAMES.items()}
+        reported = {n for n, r in reports.items() if r}
+        out = {}
+        for msg in self.db.messages:
+            if not all(node_board.get(s) in reported for s in msg.senders):
+                continue
+            extra = recorded.get(msg.name, 0) - sent.get(msg.name, 0)
+            if extra > 0:
+                out[msg.name] = extra
+        unknown = {k: n for k, n in recorded.items() if k.startswith("0x")}  # IDs not in the DBC
+        return {**out, **unknown}
 
 
 def host_overruns(reports: dict[str, dict], release_time_s: float | None,

@@ -18,14 +18,17 @@ from __future__ import annotations
 import datetime as _dt
 import json
 import math
+import shutil
 from collections import Counter
 from pathlib import Path
 
 import can
 import numpy as np
+from can.io import MESSAGE_WRITERS
 
 import can_dbc
 from hil import metrics
+from hil.errors import OutputError
 from plant.board import STATE_COLUMNS
 
 BUS_LOG = "bus.log"
@@ -47,6 +50,48 @@ def receive_errors(stats, transport: dict | None = None) -> dict[str, int]:
     transport = transport or {}
     return {"undecodable": transport.get("undecodable", 0), "unknown_id": transport.get("unknown_id", 0),
             "wrong_dlc": stats.wrong_dlc, "bad_value": stats.bad_values}
+
+
+def claim_out_dir(path: Path, overwrite: bool = False, option: str = "--out") -> Path:
+    """The folder a run writes, checked before anything runs: not a file, writable, and empty
+    unless ``overwrite`` (then its contents are cleared, so no file of an older run is left
+    beside the new ones). Problems are one-line ``OutputError``s."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise OutputError(f"{option} {path}: is a file, not a folder")
+    if path.is_dir() and any(path.iterdir()):
+        if not overwrite:
+            raise OutputError(f"{option} {path}: holds a run already; give a new folder, or "
+                              "--overwrite to replace it")
+        for child in path.iterdir():
+            if child.is_dir() and not child.is_symlink():
+                shutil.rmtree(child)
+            else:
+                child.unlink()
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        probe = path / ".escooter-write-test"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        raise OutputError(f"{option} {path}: cannot write there ({exc.strerror or exc})") from None
+    return path
+
+
+def check_record(path: Path | None) -> None:
+    """--record FILE: a suffix python-can writes, in a folder that exists."""
+    if path is None:
+        return
+    suffixes = [s.lower() for s in Path(path).suffixes]
+    suffix = suffixes[-2] if suffixes[-1:] == [".gz"] and len(suffixes) > 1 else (suffixes or [""])[-1]
+    if suffix not in MESSAGE_WRITERS:
+        raise OutputError(f"--record {path}: python-can writes no {suffix or 'suffix-less'} log; "
+                          f"use one of {', '.join(sorted(MESSAGE_WRITERS))} (optionally .gz)")
+    folder = Path(path).parent
+    if not folder.is_dir():
+        raise OutputError(f"--record {path}: no folder {folder}")
+    if Path(path).is_dir():
+        raise OutputError(f"--record {path}: is a folder")
 
 
 def new_run_dir(base: str | Path = "runs", name: str = "run") -> Path:
@@ -203,7 +248,7 @@ def format_table(summary: dict) -> str:
             if key == "frames_by_message":
                 total = sum(value.values())
                 rows.append((key, f"{total} frames in {len(value)} messages"))
-            elif key in ("frames_sent_by_message", "frames_not_recorded"):
+            elif key in ("frames_sent_by_message", "frames_not_recorded", "frames_from_elsewhere"):
                 rows.append((key, f"{sum(value.values())} frames"))
             else:
                 rows.append((key, ", ".join(f"{k}={show(v)}" for k, v in value.items())))

@@ -109,6 +109,10 @@ def problem_counts(summary: dict) -> list[str]:
     for board, n in (summary.get("tx_errors") or {}).items():
         if n:
             out.append(f"{n} {_plural('frame{s}', n)} {board} could not send")
+    foreign = sum((summary.get("frames_from_elsewhere") or {}).values())
+    if foreign:
+        out.append(f"{foreign} {_plural('frame{s}', foreign)} on the bus that no board of this run "
+                   f"sent (another sender on {summary.get('bus', 'the bus')}?)")
     missed = sum((summary.get("frames_not_recorded") or {}).values())
     if missed:
         out.append(f"{missed} {_plural('frame{s}', missed)} sent but not recorded in bus.log")

@@ -7,6 +7,7 @@ line), also when it fails.
 
 from __future__ import annotations
 
+import ipaddress
 import json
 import math
 import os
@@ -163,18 +164,25 @@ def balancing_run(out: Path, duration_s: str) -> Proc:
     return run
 
 
-def test_killed_board_is_reported_by_name(tmp_path, reaper):
+@pytest.mark.parametrize("sig,how", [
+    (signal.SIGKILL, "was killed by SIGKILL; last lines"),
+    # a node shuts down cleanly on SIGTERM (exit status 0): still not this run's doing
+    (signal.SIGTERM, "was stopped by SIGTERM from outside this run (exit status 0); last lines"),
+], ids=["SIGKILL", "SIGTERM"])
+def test_killed_board_is_reported_by_name(tmp_path, reaper, sig, how):
     out = tmp_path / "run"
     run = balancing_run(out, "30")
     try:
         victims = [p for p in pids_with("node motor-right") if p in pids_with(reaper)]
         assert len(victims) == 1
-        os.kill(victims[0], signal.SIGKILL)
+        os.kill(victims[0], sig)
         rc = run.proc.wait(60)
         assert rc == 4  # verdict "stopped": the run could not complete
-        assert "board motor-right died (exit status -9)" in run.stderr
+        assert f"board motor-right {how}" in run.stderr
         last = run.proc.stdout.read().strip().splitlines()[-1]
-        assert last.startswith("verdict: stopped: board motor-right died (exit status -9); last lines")
+        assert last.startswith(f"verdict: stopped: board motor-right {how}"), last
+        if sig == signal.SIGTERM:
+            assert "motor-right: stopped by SIGTERM" in (out / "logs" / "motor-right.log").read_text()
         summary = json.loads((out / "summary.json").read_text())
         assert not summary["completed"] and "motor-right" in summary["stopped_because"]
         assert (out / "bus.log").stat().st_size > 0  # what was recorded is kept
@@ -352,6 +360,9 @@ def test_malformed_frames_and_junk_datagrams_are_counted_not_fatal(tmp_path, rea
     last = stdout.strip().splitlines()[-1]
     assert "2 undecodable datagrams at master" in last and "1 frame with a wrong DLC at master" in last
     assert "receive error, dropped (undecodable" in (out / "logs" / "master.log").read_text()
+    # the replay's decodable frames came from no board of the run: another sender, named
+    assert s["frames_from_elsewhere"] == {"PLANT_SENSORS": 1, "0x7FF": 1}
+    assert "2 frames on the bus that no board of this run sent (another sender on udp_multicast" in last
     assert wait_gone(reaper, 10) == []
 
 
@@ -381,12 +392,43 @@ def test_a_stalled_master_is_a_host_overrun_not_a_firmware_fault(tmp_path, reape
     (["run", "--bus", "canbus:0"], "unknown bus spec 'canbus:0'"),
     (["run", "--bus", "udp_multicast:[ff02::1]:43000"], "only interface-local IPv6 groups"),
     (["node", "master", "--bus", "udp_multicast:[239.1.2.3]:43000"], "only interface-local"),
+    # python-can's own spelling goes through the same checks
+    (["run", "-i", "udp_multicast", "-c", "ff02::1"], "only interface-local"),
+    (["dump", "-i", "udp_multicast", "-c", "239.1.1.1"], "only interface-local"),
+    (["replay", "x.log", "-i", "udp_multicast", "-c", "ff15::1"], "only interface-local"),
+    # in-process buses cannot join processes
+    (["run", "--bus", "virtual:bench"], "an in-process bus, which a real-time run cannot use"),
+    (["run", "-i", "virtual", "-c", "bench"], "an in-process bus, which a real-time run cannot use"),
+    (["node", "master", "--bus", "virtual:bench"], "an in-process bus, which a node cannot use"),
+    (["dump", "--bus", "virtual:"], "virtual needs a channel name"),
+    (["run", "--lockstep", "--bus", "udp_multicast:[ff02::1]:43000"], "--lockstep runs every board"),
 ])
 def test_bad_bus_spec_is_one_line_exit_2(args, expect):
     cmd = without_network(cli(*args)) if "interface-local" in expect else cli(*args)
     res = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert res.returncode == 2 and expect in res.stderr and "Traceback" not in res.stderr
     assert len(res.stderr.strip().splitlines()) == 1
+
+
+def test_python_can_spelling_without_a_group_gets_an_interface_local_one():
+    import argparse
+
+    from hil.transport.spec import spec_from_args
+
+    for fresh in (True, False):
+        args = argparse.Namespace(bus=None, interface="udp_multicast", channel=None, bus_kwargs={})
+        spec = spec_from_args(args, fresh=fresh)
+        assert ipaddress.ip_address(spec.channel) in ipaddress.ip_network("ff01::/16")
+        assert 1024 <= dict(spec.kwargs)["port"] <= 65535
+
+
+@pytest.mark.skipif(socketcan_state("vcan0") != "missing", reason="vcan0 exists here")
+def test_a_missing_interface_is_refused_before_any_node_starts(tmp_path):
+    out = tmp_path / "run"
+    res = subprocess.run(cli("run", "--bus", "socketcan:vcan0", "--out", str(out)), cwd=ROOT,
+                         capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2 and len(res.stderr.strip().splitlines()) == 1, res.stderr
+    assert "socketcan:vcan0: no such interface" in res.stderr and not out.exists()
 
 
 @pytest.mark.skipif(socketcan_state("vcan0") == "up", reason="vcan0 exists here")

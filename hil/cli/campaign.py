@@ -22,6 +22,7 @@ import sys
 from pathlib import Path
 
 from hil.errors import EscooterError, Terminated
+from hil.outputs import claim_out_dir
 
 NAME = "campaign"
 HELP = "run a fault campaign over a matrix of scenarios, faults and seeds (Dask)"
@@ -34,6 +35,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", metavar="DIR", type=Path, default=None,
                    help="output folder; the same folder again resumes (default: "
                         "campaigns/<matrix name>)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="clear --out first and start the campaign afresh (default: resume a "
+                        "campaign of the same matrix there, refuse anything else)")
     p.add_argument("--workers", metavar="N", type=int, default=None,
                    help="worker processes of the local Dask cluster (default: one per core)")
     p.add_argument("--scheduler", metavar="ADDRESS", default=None,
@@ -51,6 +55,8 @@ def main(args: argparse.Namespace) -> int:
         raise EscooterError(f"--workers {args.workers}: give 1 .. 512")
     matrix = matrix_mod.load(args.matrix)
     out = args.out if args.out is not None else Path("campaigns") / matrix.name
+    if args.overwrite:
+        claim_out_dir(out, overwrite=True)
     driver.open_folder(matrix, out)  # refused now, before a cluster starts
     n_runs = len(matrix.runs())
     where = args.scheduler or f"a local Dask cluster of {args.workers or engine.default_workers()} workers"

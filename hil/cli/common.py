@@ -28,17 +28,38 @@ def load_dbc(path: Path | None, for_boards: bool = True):
     where = str(path or can_dbc.DBC_PATH)
     if path is not None and not Path(path).is_file():
         raise DbcError(f"{where}: no such DBC file")
+    if path is not None:
+        try:
+            head = Path(path).read_bytes()[:65536]
+        except OSError as exc:
+            raise DbcError(f"{where}: cannot read it ({exc.strerror or exc})") from None
+        if b"\0" in head:
+            raise DbcError(f"{where}: a binary file, not a DBC (text)")
     try:
         db = can_dbc.default_database() if path is None else can_dbc.load(path, strict=True)
     except Exception as exc:  # cantools raises several types (ParseError, UnsupportedDatabaseFormatError...)
         detail = " ".join(str(exc).split())
+        detail = detail if len(detail) <= 160 else detail[:157] + "..."
         raise DbcError(f"{where}: not a valid DBC ({detail})") from None
-    if for_boards:
-        names = {m.name for m in db.messages}
-        missing = [n for n in REQUIRED_MESSAGES if n not in names]
-        if missing:
-            raise DbcError(f"{where}: lacks the messages the boards exchange: {', '.join(missing)}")
+    if for_boards and path is not None:
+        _check_board_signals(db, where)
     return db
+
+
+def _check_board_signals(db, where: str) -> None:
+    """The messages and signals the boards encode and decode, by name (those of the shipped
+    DBC): a renamed one would otherwise fail in the middle of a run."""
+    names = {m.name: m for m in db.messages}
+    missing = [n for n in REQUIRED_MESSAGES if n not in names]
+    if missing:
+        raise DbcError(f"{where}: lacks the messages the boards exchange: {', '.join(missing)}")
+    shipped = can_dbc.default_database()
+    for name in REQUIRED_MESSAGES:
+        theirs = {sig.name for sig in names[name].signals}
+        lacking = [sig.name for sig in shipped.get_message_by_name(name).signals if sig.name not in theirs]
+        if lacking:
+            raise DbcError(f"{where}: {name} lacks the signal{'s' if len(lacking) > 1 else ''} "
+                           f"{', '.join(lacking)} the boards use")
 
 
 class StopSignals:
@@ -49,10 +70,12 @@ class StopSignals:
 
     def __init__(self):
         self.stopped = False
+        self.signal_name: str | None = None  # which one stopped us: SIGINT or SIGTERM
         self._previous: dict[int, object] = {}
 
     def _handler(self, signum, frame) -> None:
         self.stopped = True
+        self.signal_name = signal.Signals(signum).name
 
     def __enter__(self) -> StopSignals:
         return self.install()

@@ -36,6 +36,8 @@ def main(args: argparse.Namespace) -> int:
         check_control_rate(args.rate)
     except ValueError as exc:
         raise EscooterError(f"--rate: {exc}") from None
+    if args.bitrate is not None and not 1_000 <= args.bitrate <= 20_000_000:
+        raise EscooterError(f"--bitrate {args.bitrate}: give a bus bitrate in 1000 .. 20000000 bit/s")
     db = load_dbc(args.dbc, for_boards=False)
     bitrate = args.bitrate or can_dbc.bitrate(db)
     rows, vehicle_load, total_load = bus_load(db, args.rate, bitrate)

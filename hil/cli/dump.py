@@ -47,6 +47,8 @@ class Decoder:
         m = self._messages.get((msg.arbitration_id, msg.is_extended_id))
         if m is None or msg.is_remote_frame or msg.is_error_frame:
             return ""
+        if len(msg.data) != m.length:  # cantools would decode a longer frame without a word
+            return f"{m.name} (wrong length: {len(msg.data)} bytes, the DBC says {m.length})"
         try:
             values = m.decode(bytes(msg.data), decode_choices=True)
         except Exception as exc:  # cantools: DecodeError on a wrong length, among others

@@ -39,7 +39,7 @@ from hil.host import (Collector, add_scheduling_argument, rate_monotonic_priorit
 from hil.orchestrator import PROTOCOL_PREFIX
 from hil.outputs import STATES_CSV, StatesWriter, logs_dir, receive_errors
 from hil.realtime import NodeRunner
-from hil.transport.spec import add_bus_arguments, open_bus, spec_from_args
+from hil.transport.spec import add_bus_arguments, check_for_processes, open_bus, spec_from_args
 from hil.verdict import tightest_timeouts
 
 NAME = "node"
@@ -102,6 +102,7 @@ def main(args: argparse.Namespace) -> int:
     sc = variants[args.variant]
     db = load_dbc(args.dbc)
     spec = spec_from_args(args)
+    check_for_processes(spec, "a node")
     parent = os.getppid() if args.supervised else None
     if args.supervised:
         _die_with_parent()
@@ -202,7 +203,10 @@ def main(args: argparse.Namespace) -> int:
         if fault_log is not None:
             fault_log.close()
         edge = runner.edge
+        if stop_requested.signal_name:  # on the node's log, which `run` quotes if it matters
+            print(f"{args.board}: stopped by {stop_requested.signal_name}", file=sys.stderr, flush=True)
         report = {"board": args.board, **runner.stats.as_dict(),
+                  "stopped_by": stop_requested.signal_name,
                   "scheduling": policy,
                   "timeout_limit": ({"message": limit.message, "timeout_ms": round(limit.timeout_s * 1e3, 3),
                                      "overrun_gap_ms": round(runner.overrun_gap_s * 1e3, 3)}

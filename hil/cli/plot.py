@@ -33,7 +33,13 @@ def _runs(folder: Path) -> list[tuple[str, dict[str, np.ndarray]]]:
         raise EscooterError(f"{folder}: no {STATES_CSV} here or in its sub-folders")
     out = []
     for d in dirs:
-        rows = np.array(read_states(d / STATES_CSV))
+        try:
+            rows = np.array(read_states(d / STATES_CSV), dtype=float)
+        except (ValueError, UnicodeDecodeError):  # a truncated line, text that is no number
+            raise EscooterError(f"{d / STATES_CSV}: not a states.csv this tool wrote (a line "
+                                "that is cut short or not numbers)") from None
+        if rows.size and rows.ndim != 2 or rows.ndim == 2 and rows.shape[1] != len(STATE_COLUMNS):
+            raise EscooterError(f"{d / STATES_CSV}: rows of {len(STATE_COLUMNS)} columns expected")
         if rows.size == 0:
             raise EscooterError(f"{d / STATES_CSV}: no rows (the scooter was never released)")
         label = d.name if d != folder else ""
@@ -46,7 +52,10 @@ def _runs(folder: Path) -> list[tuple[str, dict[str, np.ndarray]]]:
 
 
 def figure(runs):
-    import matplotlib
+    try:
+        import matplotlib
+    except ImportError:
+        raise EscooterError("plotting needs matplotlib: pip install 'escooter-sil[plot]'") from None
 
     matplotlib.use("Agg")  # files only: no display needed
     import matplotlib.pyplot as plt
@@ -82,6 +91,11 @@ def main(args: argparse.Namespace) -> int:
     runs = _runs(args.run)
     out = args.output or args.run / "states.png"
     fig = figure(runs)
-    fig.savefig(out, dpi=110)
+    try:
+        fig.savefig(out, dpi=110)
+    except ValueError as exc:  # matplotlib: "Format 'xyz' is not supported"
+        raise EscooterError(f"--output {out}: {' '.join(str(exc).split())}") from None
+    except OSError as exc:
+        raise EscooterError(f"--output {out}: cannot write it ({exc.strerror or exc})") from None
     print(f"wrote {out}")
     return 0

@@ -20,8 +20,8 @@ from pathlib import Path
 
 from hil import scenario as scenario_mod
 from hil.cli.common import add_dbc_argument, load_dbc
-from hil.errors import Terminated
-from hil.outputs import SUMMARY_JSON, format_table, new_run_dir
+from hil.errors import BusError, EscooterError, Terminated
+from hil.outputs import SUMMARY_JSON, check_record, claim_out_dir, format_table, new_run_dir
 from hil.progress import Progress
 from hil.verdict import EXIT_SIGINT, EXIT_SIGTERM, EXIT_STATUS, STOPPED, describe, worst
 
@@ -53,7 +53,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="run all boards in one process on a simulated clock (default: off: one "
                         "real-time process per board on a CAN bus)")
     p.add_argument("--out", metavar="DIR", type=Path, default=None,
-                   help="output folder (default: a new folder under runs/)")
+                   help="output folder, new or empty (default: a new folder under runs/)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="clear an existing --out folder first (default: refuse to touch a run)")
     p.add_argument("--plot", action="store_true",
                    help="also draw states.png in the output folder (default: off; see `plot`)")
     p.add_argument("--record", metavar="FILE", type=Path, default=None,
@@ -96,12 +98,25 @@ def main(args: argparse.Namespace) -> int:
 
     for v in sc.variants():
         resolve(v.faults, db, BOARD_NAMES)  # every rule fits this DBC
-    spec = None
-    if not args.lockstep:
-        from hil.transport.spec import spec_from_args
+    from hil.transport import spec as bus_spec
 
-        spec = spec_from_args(args, fresh=True)
-    out = args.out or new_run_dir("runs", sc.name)
+    spec = None
+    if args.lockstep:
+        if args.bus or getattr(args, "interface", None) or getattr(args, "channel", None):
+            raise BusError("--lockstep runs every board on one in-process bus: it takes no "
+                           "--bus, -i or -c")
+    else:
+        spec = bus_spec.spec_from_args(args, fresh=True)
+        bus_spec.check_for_processes(spec, "a real-time run")
+        bus_spec.probe(spec)  # a missing interface is found now, before five nodes start
+    check_record(args.record)
+    if args.plot:
+        import importlib.util
+
+        if importlib.util.find_spec("matplotlib") is None:
+            raise EscooterError("--plot needs matplotlib: pip install 'escooter-sil[plot]' "
+                                "(or run without --plot)")
+    out = claim_out_dir(args.out or new_run_dir("runs", sc.name), args.overwrite)
     variants = sc.variants()
     summaries = []
     interrupted = None

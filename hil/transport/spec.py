@@ -2,7 +2,7 @@
 
     --bus socketcan:vcan0
     --bus udp_multicast:[GROUP]:PORT   (also udp_multicast:[GROUP], udp_multicast:PORT, udp_multicast)
-    --bus virtual:NAME                 (python-can's in-process virtual bus)
+    --bus virtual:NAME                 (python-can's in-process virtual bus: one process only)
     -i/--interface, -c/--channel, --bus-kwargs ...  (any python-can interface, via can.cli)
 
 Without any of these, the embedded default: SocketCAN ``vcan0`` when it exists and is up,
@@ -81,7 +81,9 @@ def parse_spec(text: str) -> BusSpec:
             raise BusError(f"bus spec {text!r}: socketcan needs an interface name, e.g. socketcan:vcan0")
         return BusSpec("socketcan", rest)
     if kind == "virtual":
-        return BusSpec("virtual", rest or "escooter")
+        if not rest:
+            raise BusError(f"bus spec {text!r}: virtual needs a channel name, e.g. virtual:bench")
+        return BusSpec("virtual", rest)
     if kind == "udp_multicast":
         group, port = None, DEFAULT_UDP_PORT
         m = re.fullmatch(r"(?:\[([^\]]*)\])?(?::?(\d+))?", rest)
@@ -150,16 +152,45 @@ def spec_from_args(args: argparse.Namespace, fresh: bool = False) -> BusSpec:
     if interface:
         kwargs = dict(getattr(args, "bus_kwargs", {}) or {})
         for key in ("bitrate", "fd", "data_bitrate", "timing"):
-            if hasattr(args, key):
+            if getattr(args, key, None) is not None:
                 kwargs[key] = getattr(args, key)
-        return BusSpec(interface, getattr(args, "channel", None), tuple(sorted(kwargs.items())))
+        channel = getattr(args, "channel", None)
+        if interface == "udp_multicast":  # the same groups as --bus: never python-can's default
+            if channel:
+                channel = check_group(channel)
+            else:
+                rng = random.SystemRandom()
+                channel = fresh_group(rng) if fresh else SHARED_UDP_GROUP
+                kwargs.setdefault("port", rng.randrange(43000, 48999) if fresh else DEFAULT_UDP_PORT)
+        return BusSpec(interface, channel, tuple(sorted(kwargs.items())))
     if getattr(args, "channel", None):
         raise BusError("-c/--channel needs -i/--interface (or use --bus)")
     return default_spec(fresh)
 
 
+def check_for_processes(spec: BusSpec, what: str) -> None:
+    """Boards in separate processes need a bus between processes: python-can's virtual bus
+    (and ours) only reach within one process."""
+    if is_process_local(spec):
+        raise BusError(f"{spec}: an in-process bus, which {what} cannot use: its boards are "
+                       "separate processes that would never hear each other; use --lockstep, "
+                       "or a bus between processes (socketcan:vcan0, udp_multicast)")
+
+
+def probe(spec: BusSpec) -> None:
+    """Open the bus once and close it: a missing interface or a refused group is found before
+    anything starts, not by the first board that tries."""
+    open_bus(spec).shutdown()
+
+
 def open_bus(spec: BusSpec, can_filters=None) -> can.BusABC:
-    """Open the bus or raise BusError with one line naming the interface and the fix."""
+    """Open the bus or raise BusError with one line naming the interface and the fix. Every
+    bus the CLI opens comes through here, so the multicast scope is checked on every path."""
+    if spec.interface == "udp_multicast":
+        if not spec.channel:
+            raise BusError("udp_multicast needs an ff01::/16 group (-c GROUP or --bus "
+                           "udp_multicast:[GROUP]:PORT); python-can's default group leaves the host")
+        check_group(spec.channel)
     if spec.interface == "socketcan":
         state = socketcan_state(spec.channel)
         if state == "missing":

@@ -1,0 +1,211 @@
+"""What a user gets wrong is refused with one line on stderr, exit status 2, no traceback, and
+nothing recorded lost: no partial output left behind, no run overwritten. The bus cases
+(multicast scope, in-process buses, a missing interface) are in test_realtime.py."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+import can_dbc
+from hil import scenario as scenario_mod
+from hil.cli.dump import Decoder
+from hil.errors import EscooterError
+from hil.replay import read_log
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def escooter(*args, env=None, timeout=180):
+    return subprocess.run([sys.executable, "-m", "hil.cli.main", *map(str, args)], cwd=ROOT,
+                          capture_output=True, text=True, timeout=timeout, env=env)
+
+
+def refused(res, expect: str) -> None:
+    assert res.returncode == 2, (res.returncode, res.stderr[-2000:])
+    assert "Traceback" not in res.stderr and len(res.stderr.strip().splitlines()) == 1, res.stderr
+    assert expect in res.stderr, res.stderr
+
+
+def lockstep(out, *extra):
+    return escooter("run", "--lockstep", "--scenario", "rest_10s", "--duration", "0.2", "--out", out, *extra)
+
+
+# -- inputs that are not what they claim ----------------------------------------------------
+
+def test_a_scenario_that_is_not_utf8(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_bytes(b"duration_s = 1.0\n# \xff\xfe latin-1 noise\n")
+    refused(escooter("run", "--lockstep", "--scenario", bad, "--out", tmp_path / "out"), "not UTF-8 text")
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_dbc_whose_signal_was_renamed_is_refused_before_the_run(tmp_path):
+    dbc = tmp_path / "renamed.dbc"
+    dbc.write_text(can_dbc.DBC_PATH.read_text(encoding="cp1252").replace(" TorqueCmd ", " TorqueCommand "),
+                   encoding="cp1252")
+    refused(lockstep(tmp_path / "out", "--dbc", dbc), "MASTER_TORQUE_CMD_L lacks the signal TorqueCmd")
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_binary_file_given_as_dbc_is_named_not_echoed(tmp_path):
+    junk = tmp_path / "junk.dbc"
+    junk.write_bytes(bytes(range(256)) * 4)
+    res = escooter("dbc", "--dbc", junk)
+    refused(res, "a binary file, not a DBC")
+    assert len(res.stderr) < 200
+
+
+@pytest.mark.parametrize("bitrate", ["0", "-500000"])
+def test_dbc_refuses_a_bitrate_that_is_no_bitrate(bitrate):
+    refused(escooter("dbc", "--bitrate", bitrate), f"--bitrate {bitrate}: give a bus bitrate")
+
+
+def test_dump_decode_names_a_frame_longer_than_its_message():
+    import can
+
+    db = can_dbc.default_database()
+    cmd = db.get_message_by_name("MASTER_TORQUE_CMD_L")
+    long = can.Message(arbitration_id=cmd.frame_id, data=bytes(cmd.length + 2), is_extended_id=False)
+    assert Decoder(db)(long) == f"MASTER_TORQUE_CMD_L (wrong length: {cmd.length + 2} bytes, the DBC says {cmd.length})"
+
+
+# -- where the outputs go -------------------------------------------------------------------
+
+def test_out_that_is_a_file_under_a_file_or_unwritable(tmp_path):
+    a_file = tmp_path / "file"
+    a_file.write_text("mine\n")
+    refused(lockstep(a_file), "is a file, not a folder")
+    refused(lockstep(a_file / "run"), "cannot write there")
+    assert a_file.read_text() == "mine\n"
+    refused(lockstep("/proc/escooter-x"), "cannot write there")
+
+
+def test_an_existing_run_is_never_overwritten_unless_asked(tmp_path):
+    out = tmp_path / "run"
+    assert lockstep(out).returncode == 0
+    (out / "node-master.json").write_text("{}")  # as if a real-time run had been here
+    before = (out / "summary.json").read_text()
+    refused(lockstep(out), "holds a run already; give a new folder, or --overwrite")
+    assert (out / "summary.json").read_text() == before
+    res = lockstep(out, "--overwrite", "--seed", "7")
+    assert res.returncode == 0, res.stderr
+    assert not (out / "node-master.json").exists()  # no file of the older run left beside
+    assert json.loads((out / "summary.json").read_text())["seed"] == 7
+
+
+@pytest.mark.parametrize("record,expect", [
+    ("bus.xyz", "python-can writes no .xyz log"),
+    ("missing/bus.asc", "no folder"),
+])
+def test_record_with_an_unknown_suffix_or_a_missing_folder(tmp_path, record, expect):
+    out = tmp_path / "out"
+    refused(lockstep(out, "--record", tmp_path / record), expect)
+    assert not out.exists()  # no empty bus.log and hmi.log left behind
+
+
+# -- plot -----------------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def a_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("plot") / "run"
+    assert lockstep(out).returncode == 0
+    return out
+
+
+@pytest.mark.parametrize("damage", ["truncated", "binary"])
+def test_plot_of_a_damaged_states_csv(a_run, tmp_path, damage):
+    run = tmp_path / "run"
+    run.mkdir()
+    text = (a_run / "states.csv").read_text()
+    if damage == "truncated":
+        (run / "states.csv").write_text(text[: len(text) // 2 + 7])  # cut in the middle of a line
+    else:
+        (run / "states.csv").write_bytes(b"\x89PNG\r\n\x1a\n" + os.urandom(256))
+    refused(escooter("plot", run), "not a states.csv this tool wrote")
+    assert not (run / "states.png").exists()
+
+
+def test_plot_with_a_bad_output(a_run, tmp_path):
+    refused(escooter("plot", a_run, "--output", tmp_path / "states.xyz"), "--output")
+    refused(escooter("plot", a_run, "--output", tmp_path / "no" / "such" / "states.png"), "cannot write it")
+
+
+def without_matplotlib(*args):
+    """escooter-sil as on a machine without matplotlib (None in sys.modules: not importable)."""
+    code = ("import sys; sys.modules['matplotlib'] = None; from hil.cli.main import main; "
+            f"sys.exit(main({[str(a) for a in args]!r}))")
+    return subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=180)
+
+
+def test_plot_and_run_plot_without_matplotlib_say_how_to_install_it(a_run, tmp_path):
+    refused(without_matplotlib("plot", a_run), "pip install 'escooter-sil[plot]'")
+    out = tmp_path / "out"
+    refused(without_matplotlib("run", "--lockstep", "--duration", "0.2", "--plot", "--out", out),
+            "--plot needs matplotlib")
+    assert not out.exists()  # refused before the run, not after it
+
+
+# -- the loaders never raise anything but the error root ------------------------------------
+
+toml_values = st.recursive(
+    st.one_of(st.booleans(), st.integers(-10**6, 10**6), st.floats(allow_nan=True),
+              st.text(max_size=12)),
+    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=10), inner, max_size=4),
+    max_leaves=12)
+scenario_keys = st.sampled_from(
+    ["duration_s", "seed", "control_rate_hz", "name", "bogus"]
+    + [f"{section}.{key}" for section, fields in scenario_mod.SCHEMA.items() if section for key in fields])
+
+
+def _scenario_tables(pairs) -> dict:
+    data: dict = {}
+    for dotted, value in pairs:
+        section, _, key = dotted.rpartition(".")
+        if section in scenario_mod.SECTIONS_AS_ARRAY:
+            data.setdefault(section, [{}])[0][key] = value
+        elif section:
+            table = data.setdefault(section, {})
+            if isinstance(table, dict):
+                table[key] = value
+        else:
+            data[key] = value
+    return data
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.lists(st.tuples(scenario_keys, toml_values), max_size=8))
+def test_random_scenarios_load_or_raise_the_error_root(pairs):
+    try:
+        sc = scenario_mod.parse(_scenario_tables(pairs), "<random>")
+    except EscooterError:
+        return
+    for variant in sc.variants():  # what loads must also build
+        variant.master_config(), variant.scooter_params(), variant.sensor_config()
+
+
+candump_lines = st.one_of(
+    st.text(max_size=60),
+    st.builds(lambda t, i, d: f"({t}) vcan0 {i}#{d}",
+              st.one_of(st.floats(allow_nan=True, allow_infinity=True).map(str), st.text(max_size=8)),
+              st.one_of(st.integers(0, 2**32).map(lambda v: f"{v:X}"), st.text(max_size=9)),
+              st.one_of(st.binary(max_size=70).map(bytes.hex), st.text(max_size=20))))
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(st.lists(candump_lines, min_size=1, max_size=5))
+def test_random_candump_lines_read_or_raise_the_error_root(tmp_path, lines):
+    path = tmp_path / "random.log"
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8", errors="surrogatepass")
+    try:
+        for _ in read_log(path):
+            pass
+    except EscooterError:
+        pass
