@@ -166,7 +166,7 @@ def test_decoding_names_the_message_and_decodes_choices():
     assert decode(frame(0x100, data)) == \
         "MASTER_TORQUE_CMD_L TorqueCmd=-1.25 N.m Enable=ON Counter=3 CRC=90"
     assert decode(frame(0x555, b"\x00")) == ""  # not in the DBC
-    assert decode(frame(0x100, b"\x00")).startswith("MASTER_TORQUE_CMD_L (cannot decode")
+    assert decode(frame(0x100, b"\x00")) == "MASTER_TORQUE_CMD_L (wrong length: 1 bytes, the DBC says 4)"
 
 
 # -- a recorded run replayed into one board -----------------------------------------------------
