@@ -15,10 +15,13 @@ from firmware.app.yaw_pd import YawTuning
 CONTROL_RATE_RANGE_HZ = (100.0, 1000.0)
 DEFAULT_CONTROL_RATE_HZ = 500.0
 
-# Nominal vehicle (paper Table 1): wheel radius, track width, and C3 = 6 / ((9 M_W + M_B) R D).
-WHEEL_RADIUS_M = 0.2
-TRACK_WIDTH_M = 0.6
-NOMINAL_C3 = 6.0 / ((9 * 7.0 + 26.0) * WHEEL_RADIUS_M * TRACK_WIDTH_M)
+# Nominal vehicle (paper Table 1, no rider): the datasheet the firmware is built with.
+WHEEL_RADIUS_M = 0.2  # R
+TRACK_WIDTH_M = 0.6  # D
+WHEEL_MASS_KG = 7.0  # M_W
+BODY_MASS_KG = 26.0  # M_B
+# Yaw gain of eq. (30), delta'' = C3 C_delta (spec section 3).
+NOMINAL_C3 = 6.0 / ((9.0 * WHEEL_MASS_KG + BODY_MASS_KG) * WHEEL_RADIUS_M * TRACK_WIDTH_M)
 
 
 def check_control_rate(rate_hz: float) -> float:
