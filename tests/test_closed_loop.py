@@ -86,7 +86,9 @@ def test_specific_force_rest_rms_below_fig18():
 def test_specific_force_starts_settle_like_fig20_21(theta0_deg):
     tr = physical(math.radians(theta0_deg), 4.0)
     st = settle_time(tr["t"], tr["theta"])
-    assert st is not None and st <= 2.0
+    # measured 0.37-0.41 s (-3 deg) and 0.20-0.41 s (2.3 deg) over noise seeds 0-3; the paper's
+    # Fig. 20-21 show about 1 s: 0.6 s leaves half again the worst seed
+    assert st is not None and st <= 0.6
 
 
 def test_paper_kalman_on_specific_force_does_not_settle():
@@ -134,7 +136,8 @@ def test_same_gains_recover_riders_0_to_120_kg(rider_kg):
     tr = physical(0.1, 4.0, params=params)
     assert not tr.fell
     st = settle_time(tr["t"], tr["theta"])
-    assert st is not None and st < 2.0
+    # measured 0.46-0.69 s (no rider) and 0.91-1.21 s (85 and 120 kg) over seeds 0-2
+    assert st is not None and st < 1.5
     ideal_tr = run_direct(DirectSetup(params=params, theta0=0.1, duration_s=2.0))
     assert not ideal_tr.fell and abs(value_at(ideal_tr["t"], ideal_tr["theta"], 0.5)) < 0.01
 
@@ -149,3 +152,33 @@ def test_control_rate_range_ends_still_balance(rate):
 def test_control_rate_outside_100_1000_hz_is_refused(rate):
     with pytest.raises(ValueError, match=r"100, 1000"):
         MasterConfig(control_rate_hz=rate)
+
+
+def settle_with(g1_hat0: float, rider_kg: float, adapt: bool):
+    """Ideal sensors from 0.1 rad; without adaptation the estimates stay where they start
+    (k4, k5 at 1e-12: the law's gains must keep their signs)."""
+    from firmware.app.backstepping import BacksteppingGains
+
+    gains = (BacksteppingGains(g1_hat0=g1_hat0) if adapt
+             else BacksteppingGains(g1_hat0=g1_hat0, k4=1e-12, k5=-1e-12))
+    return run_direct(DirectSetup(theta0=0.1, duration_s=4.0, master=MasterConfig(gains=gains),
+                                  params=ScooterParams(rider_mass=rider_kg)))
+
+
+def test_adaptation_is_what_recovers_a_poor_initial_g1_hat():
+    """A 120 kg rider and g1_hat starting at -0.5, a seventh of the true g1: the adaptive law
+    brings g1_hat to about -3.4 and settles in 0.29 s (measured); the same controller with
+    its adaptation gains at zero falls. Catches a fixed-gain controller, which the riders
+    test alone let pass."""
+    adaptive = settle_with(-0.5, 120, adapt=True)
+    fixed = settle_with(-0.5, 120, adapt=False)
+    assert not adaptive.fell and settle_time(adaptive["t"], adaptive["theta"]) < 0.4
+    assert adaptive["g1_hat"][-1] < -2.5  # moved most of the way from -0.5 (measured -3.38)
+    assert fixed.fell
+
+
+def test_adaptation_shortens_the_settling_of_a_riderless_scooter_with_a_poor_g1_hat():
+    # g1_hat0 = -0.3 without a rider: measured 0.25 s adaptive against 0.82 s fixed
+    adaptive = settle_with(-0.3, 0, adapt=True)
+    fixed = settle_with(-0.3, 0, adapt=False)
+    assert 2 * settle_time(adaptive["t"], adaptive["theta"]) < settle_time(fixed["t"], fixed["theta"])

@@ -37,7 +37,9 @@ def test_rest_10s_like_fig18(lockstep_run):
 @pytest.mark.parametrize("name", ["start_minus3deg", "start_2p3deg"])
 def test_starts_settle_like_fig20_21(lockstep_run, name):
     r = lockstep_run(name)
-    assert r.summary["settle_time_s"] is not None and r.summary["settle_time_s"] <= 2.0
+    # through CAN (ADC, quantised frames, the calibrated estimator) measured 1.36 s (-3 deg) and
+    # 0.99 s (2.3 deg) at the scenarios' seeds, at most 1.37 s over seeds 1-3: a quarter more
+    assert r.summary["settle_time_s"] is not None and r.summary["settle_time_s"] <= 1.7
 
 
 def test_push_recovery_like_fig19(lockstep_run):
@@ -45,7 +47,9 @@ def test_push_recovery_like_fig19(lockstep_run):
     s = r.summary
     assert not s["fell"]
     assert math.radians(2) < s["max_abs_pitch_rad"] < math.radians(6)  # "a few degrees"
-    assert s["push_recovery_s"] is not None and s["push_recovery_s"] <= 3.0
+    # measured 1.84 s at the scenario's seed, 1.81-2.21 s over seeds 1-3 (the paper: 0.7 s,
+    # with its idealised sensor): 2.5 s is an eighth above the worst seed
+    assert s["push_recovery_s"] is not None and s["push_recovery_s"] <= 2.5
     assert s["paper"]["settle_time_s"] == 0.7  # reported beside ours
 
 
