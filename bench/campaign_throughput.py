@@ -37,15 +37,10 @@ def _warm_up(root: str) -> None:
     job.execute(_runs(1, 0.2, first_index=10_000)[0], root)
 
 
-def main(argv=None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--runs", type=int, default=12)
-    ap.add_argument("--duration", type=float, default=5.0, help="simulated s after release per run")
-    ap.add_argument("--workers", type=int, default=engine.default_workers())
-    args = ap.parse_args(argv)
-    runs = _runs(args.runs, args.duration)
-    sim_s = args.runs * (args.duration + CALIBRATION_S)
-
+def measure(n_runs: int = 12, duration: float = 5.0, workers: int | None = None) -> dict:
+    """Serial against ``workers`` Dask workers over the same runs, both warm."""
+    workers = workers or engine.default_workers()
+    runs = _runs(n_runs, duration)
     with tempfile.TemporaryDirectory(prefix="bench-campaign-") as tmp:
         serial_root = str(Path(tmp) / "serial")
         _warm_up(serial_root)
@@ -55,27 +50,44 @@ def main(argv=None) -> None:
 
         parallel_root = str(Path(tmp) / "parallel")
         t0 = time.perf_counter()
-        with engine.cluster(args.workers) as client:
+        with engine.cluster(workers) as client:
             start_s = time.perf_counter() - t0
             client.run(_warm_up, parallel_root)  # on every worker
             t1 = time.perf_counter()
-            rows = [row for _, row, error in engine.completed(client, functools.partial(job.execute, root=parallel_root), runs)
-                    if error is None and not row["error"]]
+            rows = [row for _, row, error in engine.completed(
+                client, functools.partial(job.execute, root=parallel_root), runs)
+                if error is None and not row["error"]]
             parallel_s = time.perf_counter() - t1
-    assert len(rows) == len(runs), "a parallel run failed"
-
+    if len(rows) != len(runs):
+        raise RuntimeError("a parallel run failed")
+    sim_s = n_runs * (duration + CALIBRATION_S)
     speedup = serial_s / parallel_s
-    cold = serial_s / (parallel_s + start_s)
-    print(f"{args.runs} runs x {args.duration + CALIBRATION_S:g} s simulated, rest_10s with 10 % "
-          f"PLANT_SENSORS loss; {args.workers} workers on {engine.default_workers()} cores")
-    print(f"  one process, in a row : {serial_s:7.2f} s wall  {sim_s / serial_s:6.2f} scenario-s per s "
-          f"(median run {statistics.median(serial_walls):.2f} s)")
-    print(f"  {args.workers} Dask workers        : {parallel_s:7.2f} s wall  {sim_s / parallel_s:6.2f} "
-          f"scenario-s per s (median run {statistics.median(r['wall_s'] for r in rows):.2f} s)")
-    print(f"  speedup {speedup:.2f}x, parallel efficiency {speedup / args.workers:.0%} "
-          f"(goal >= 80 %)")
-    print(f"  cluster start {start_s:.2f} s; with it folded in: speedup {cold:.2f}x, efficiency "
-          f"{cold / args.workers:.0%}")
+    return {"runs": n_runs, "run_sim_s": duration + CALIBRATION_S, "workers": workers,
+            "cores": engine.default_workers(), "serial_s": serial_s, "parallel_s": parallel_s,
+            "serial_sim_s_per_s": sim_s / serial_s, "parallel_sim_s_per_s": sim_s / parallel_s,
+            "serial_median_run_s": statistics.median(serial_walls),
+            "parallel_median_run_s": statistics.median(r["wall_s"] for r in rows),
+            "speedup": speedup, "efficiency": speedup / workers, "cluster_start_s": start_s,
+            "efficiency_with_start": serial_s / (parallel_s + start_s) / workers}
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs", type=int, default=12)
+    ap.add_argument("--duration", type=float, default=5.0, help="simulated s after release per run")
+    ap.add_argument("--workers", type=int, default=engine.default_workers())
+    args = ap.parse_args(argv)
+    m = measure(args.runs, args.duration, args.workers)
+    print(f"{m['runs']} runs x {m['run_sim_s']:g} s simulated, rest_10s with 10 % "
+          f"PLANT_SENSORS loss; {m['workers']} workers on {m['cores']} cores")
+    print(f"  one process, in a row : {m['serial_s']:7.2f} s wall  {m['serial_sim_s_per_s']:6.2f} "
+          f"scenario-s per s (median run {m['serial_median_run_s']:.2f} s)")
+    print(f"  {m['workers']} Dask workers        : {m['parallel_s']:7.2f} s wall  "
+          f"{m['parallel_sim_s_per_s']:6.2f} scenario-s per s (median run "
+          f"{m['parallel_median_run_s']:.2f} s)")
+    print(f"  speedup {m['speedup']:.2f}x, parallel efficiency {m['efficiency']:.0%} (goal >= 80 %)")
+    print(f"  cluster start {m['cluster_start_s']:.2f} s; with it folded in: efficiency "
+          f"{m['efficiency_with_start']:.0%}")
 
 
 if __name__ == "__main__":

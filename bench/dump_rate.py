@@ -25,8 +25,8 @@ from pathlib import Path
 import can
 
 from hil.busload import frame_bits
+from hil.cli.dump import wait_listening  # the same wait the dump tests use
 from hil.transport.spec import fresh_group, open_bus, parse_spec
-from tests.processes import wait_listening  # the same wait the dump tests use
 
 REPO = Path(__file__).resolve().parent.parent
 QUIET_S = 1.0  # dump --timeout: the bus is quiet once the sender is done
@@ -99,21 +99,7 @@ def main(argv=None) -> None:
         return
 
     worst, best = (1e6 / frame_bits(8, ws) for ws in (True, False))
-    print(f"dump over udp_multicast (ff01::), 8-byte frames, {args.seconds:g} s per run, "
-          f"median of {args.repeats} runs")
-    print(f"{'target/s':>9} {'sent/s':>8} {'sent':>7} {'printed':>8} {'loss %':>7} "
-          f"{'max loss %':>10} {'drain s':>8}")
-    lossless = None
-    with tempfile.TemporaryDirectory(prefix="dump-rate-") as tmp:
-        for rate in args.rates:
-            runs = [one_run(rate, args.seconds, Path(tmp)) for _ in range(args.repeats)]
-            med = {k: statistics.median(r[k] for r in runs) for k in runs[0]}
-            max_loss = max(r["loss"] for r in runs)
-            print(f"{rate:>9.0f} {med['send_rate']:>8.0f} {med['sent']:>7.0f} "
-                  f"{med['received']:>8.0f} {med['loss']:>7.2f} {max_loss:>10.2f} "
-                  f"{med['drain']:>8.2f}", flush=True)
-            if max_loss == 0:
-                lossless = max(lossless or 0, med["send_rate"])
+    lossless = measure(args.rates, args.seconds, args.repeats, report=True)
     print()
     if lossless:
         print(f"highest rate followed without loss in every run: {lossless:.0f} frames/s")
@@ -121,6 +107,29 @@ def main(argv=None) -> None:
         print("no rate was followed without loss in every run")
     print(f"classic CAN at 1 Mbit/s carries {worst:.0f} 8-byte frames/s with worst-case bit "
           f"stuffing, {best:.0f} without (hil.busload.frame_bits)")
+
+
+def measure(rates, seconds: float, repeats: int, report: bool = False) -> float | None:
+    """The highest send rate (frames/s, median of the repeats) at which no run lost a frame;
+    ``report`` prints the table row of every rate."""
+    if report:
+        print(f"dump over udp_multicast (ff01::), 8-byte frames, {seconds:g} s per run, "
+              f"median of {repeats} runs")
+        print(f"{'target/s':>9} {'sent/s':>8} {'sent':>7} {'printed':>8} {'loss %':>7} "
+              f"{'max loss %':>10} {'drain s':>8}")
+    lossless = None
+    with tempfile.TemporaryDirectory(prefix="dump-rate-") as tmp:
+        for rate in rates:
+            runs = [one_run(rate, seconds, Path(tmp)) for _ in range(repeats)]
+            med = {k: statistics.median(r[k] for r in runs) for k in runs[0]}
+            max_loss = max(r["loss"] for r in runs)
+            if report:
+                print(f"{rate:>9.0f} {med['send_rate']:>8.0f} {med['sent']:>7.0f} "
+                      f"{med['received']:>8.0f} {med['loss']:>7.2f} {max_loss:>10.2f} "
+                      f"{med['drain']:>8.2f}", flush=True)
+            if max_loss == 0:
+                lossless = max(lossless or 0, med["send_rate"])
+    return lossless
 
 
 if __name__ == "__main__":

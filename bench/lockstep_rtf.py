@@ -92,18 +92,20 @@ def library_floor(db, stats: pstats.Stats, frames_by_message: dict[str, int], pe
     ]
 
 
-def main(argv=None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--scenario", default="paper_fig12", help="scenario (default paper_fig12)")
-    ap.add_argument("--rate", type=float, default=500.0, help="control rate Hz (default 500)")
-    ap.add_argument("--repeats", type=int, default=3, help="timed runs, median reported (default 3)")
-    args = ap.parse_args(argv)
-    sc = scenario_mod.load(args.scenario).with_overrides(control_rate_hz=args.rate)
+def reference_loop_us() -> float:
+    """sum(range(1000)), best of 5: how fast this machine runs plain Python."""
+    return min(timeit.repeat("sum(range(1000))", number=2000, repeat=5)) / 2000 * 1e6
+
+
+def measure(scenario: str = "paper_fig12", rate: float = 500.0, repeats: int = 3) -> dict:
+    """The timed runs and the profiled one; what ``main`` prints and ``escooter-sil bench``
+    reports (period_us, library_floor_us, realtime_factor...)."""
+    sc = scenario_mod.load(scenario).with_overrides(control_rate_hz=rate)
     db = can_dbc.default_database()
-    ref_us = min(timeit.repeat("sum(range(1000))", number=2000, repeat=5)) / 2000 * 1e6
+    ref_us = reference_loop_us()
     with tempfile.TemporaryDirectory() as tmp:
         rtfs = []
-        for i in range(args.repeats):
+        for i in range(repeats):
             s = run_lockstep(sc, Path(tmp) / f"r{i}", db)
             rtfs.append(s["total_sim_time_s"] / s["wall_time_s"])
         prof = cProfile.Profile()
@@ -114,27 +116,42 @@ def main(argv=None) -> None:
     by_area: dict[str, float] = {}
     for (filename, _, _), (_, _, tottime, _, _) in stats.stats.items():
         by_area[area_of(filename)] = by_area.get(area_of(filename), 0.0) + tottime
-    total = sum(by_area.values())
-    print(f"{sc.name} at {args.rate:g} Hz, lockstep, {s['total_sim_time_s']:.2f} s simulated, "
-          f"{sum(s['frames_by_message'].values())} frames")
-    print(f"real-time factor: median {statistics.median(rtfs):.2f}x of {args.repeats} runs "
-          f"({', '.join(f'{r:.2f}' for r in rtfs)}); wall per simulated period "
-          f"{1e6 / args.rate / statistics.median(rtfs):.0f} us")
-    print(f"reference loop sum(range(1000)): {ref_us:.1f} us on this machine")
-    print("\nwhere the time goes (cProfile own time, profiler overhead included):")
-    for label, sec in sorted(by_area.items(), key=lambda kv: -kv[1]):
-        print(f"  {label:<34}{100 * sec / total:6.1f} %")
-    periods = s["total_sim_time_s"] * args.rate
+    periods = s["total_sim_time_s"] * rate
     floor = library_floor(db, stats, s["frames_by_message"], periods)
-    floor_us = sum(calls * us for _, calls, us in floor)
+    rtf = statistics.median(rtfs)
+    return {"scenario": sc.name, "rate_hz": rate, "sim_s": s["total_sim_time_s"],
+            "frames": sum(s["frames_by_message"].values()), "realtime_factors": rtfs,
+            "realtime_factor": rtf, "period_us": 1e6 / rate / rtf,
+            "library_floor_us": sum(calls * us for _, calls, us in floor), "floor": floor,
+            "areas": by_area, "reference_loop_us": ref_us, "stats": stats}
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenario", default="paper_fig12", help="scenario (default paper_fig12)")
+    ap.add_argument("--rate", type=float, default=500.0, help="control rate Hz (default 500)")
+    ap.add_argument("--repeats", type=int, default=3, help="timed runs, median reported (default 3)")
+    args = ap.parse_args(argv)
+    m = measure(args.scenario, args.rate, args.repeats)
+    print(f"{m['scenario']} at {args.rate:g} Hz, lockstep, {m['sim_s']:.2f} s simulated, "
+          f"{m['frames']} frames")
+    print(f"real-time factor: median {m['realtime_factor']:.2f}x of {args.repeats} runs "
+          f"({', '.join(f'{r:.2f}' for r in m['realtime_factors'])}); wall per simulated period "
+          f"{m['period_us']:.0f} us")
+    print(f"reference loop sum(range(1000)): {m['reference_loop_us']:.1f} us on this machine")
+    print("\nwhere the time goes (cProfile own time, profiler overhead included):")
+    total = sum(m["areas"].values())
+    for label, sec in sorted(m["areas"].items(), key=lambda kv: -kv[1]):
+        print(f"  {label:<34}{100 * sec / total:6.1f} %")
+    floor_us = m["library_floor_us"]
     print("\nlibrary floor per simulated period (calls the frames and the filter cannot avoid):")
-    for what, calls, us in floor:
+    for what, calls, us in m["floor"]:
         print(f"  {what:<28}{calls:6.2f} calls x {us:5.2f} us = {calls * us:6.1f} us")
     print(f"  {'sum':<28}{floor_us:37.1f} us -> ceiling {1e6 / args.rate / floor_us:.1f}x real "
-          f"time, {100 * floor_us * statistics.median(rtfs) * args.rate / 1e6:.0f} % of "
-          f"the measured period")
+          f"time, {100 * floor_us / m['period_us']:.0f} % of the measured period "
+          f"(period / floor = {m['period_us'] / floor_us:.2f})")
     print("\ntop functions by own time:")
-    stats.sort_stats("tottime").print_stats(12)
+    m["stats"].sort_stats("tottime").print_stats(12)
 
 
 if __name__ == "__main__":

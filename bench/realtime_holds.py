@@ -117,18 +117,28 @@ def cyclictest(period_us: int, seconds: float, scheduling: str) -> dict | None:
             "max_ms": max_us / 1e3, "samples": total}
 
 
-def floor_comparison(rate: float, seconds: float, scheduling: str, tmp: Path) -> None:
+def floor_figures(rate: float, seconds: float, scheduling: str, tmp: Path) -> dict:
+    """One rest_10s run at ``rate``, then cyclictest at its period, as long: the boards'
+    figures and the host's (``host`` None without cyclictest)."""
     s = run_once(tmp / f"floor-{rate:g}", scheduling, "--scenario", "rest_10s", "--duration",
                  str(seconds), "--rate", str(rate))
     nodes = {n: r for n, r in s["nodes"].items() if n in CONTROL_BOARDS}
     periods = sum(r["periods"] for r in nodes.values())
-    late = 1e4 * sum(r["late_wakeups"] for r in nodes.values()) / periods
-    misses = 1e4 * sum(r["deadline_misses"] for r in nodes.values()) / periods
-    p99 = max(r["lateness_p99_ms"] for r in nodes.values())
-    worst = max(r["lateness_max_ms"] for r in nodes.values())
-    host = cyclictest(int(round(1e6 / rate)), seconds, scheduling)
-    print(f"{rate:>6g} Hz  boards: late wake-ups {late:7.1f}/10k, deadline misses {misses:7.1f}/10k, "
-          f"lateness p99 {p99:.3f} ms max {worst:.3f} ms; verdict {s['verdict']}")
+    return {"rate_hz": rate, "verdict": s["verdict"],
+            "late_wakeups_per_10k": 1e4 * sum(r["late_wakeups"] for r in nodes.values()) / periods,
+            "misses_per_10k": 1e4 * sum(r["deadline_misses"] for r in nodes.values()) / periods,
+            "lateness_p99_ms": max(r["lateness_p99_ms"] for r in nodes.values()),
+            "lateness_max_ms": max(r["lateness_max_ms"] for r in nodes.values()),
+            "scheduling": sorted(set(s["scheduling"].values())),
+            "host": cyclictest(int(round(1e6 / rate)), seconds, scheduling)}
+
+
+def floor_comparison(rate: float, seconds: float, scheduling: str, tmp: Path) -> None:
+    f = floor_figures(rate, seconds, scheduling, tmp)
+    late, host = f["late_wakeups_per_10k"], f["host"]
+    print(f"{rate:>6g} Hz  boards: late wake-ups {late:7.1f}/10k, deadline misses "
+          f"{f['misses_per_10k']:7.1f}/10k, lateness p99 {f['lateness_p99_ms']:.3f} ms max "
+          f"{f['lateness_max_ms']:.3f} ms; verdict {f['verdict']}")
     if host is None:
         print("           cyclictest: not installed (apt-get install rt-tests)")
         return

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import contextlib
 import os
-import selectors
 import signal
 import subprocess
 import time
@@ -40,28 +39,6 @@ def kill_all(marker: str) -> None:
             os.kill(pid, signal.SIGKILL)
         except ProcessLookupError:
             pass
-
-
-def wait_listening(proc: subprocess.Popen, timeout: float = 15.0) -> str:
-    """Read dump's stderr until it says it listens (its bus is open): a wait, never a bare sleep.
-
-    Shared with bench/dump_rate.py. Returns what stderr said so far.
-    """
-    sel = selectors.DefaultSelector()
-    sel.register(proc.stderr, selectors.EVENT_READ)
-    seen = b""
-    deadline = time.monotonic() + timeout
-    while b"listening on" not in seen:
-        left = deadline - time.monotonic()
-        if left <= 0 or proc.poll() is not None:
-            raise AssertionError(f"dump did not start listening: {seen.decode(errors='replace')!r}")
-        if sel.select(left):
-            chunk = os.read(proc.stderr.fileno(), 4096)
-            if not chunk:
-                continue
-            seen += chunk
-    sel.close()
-    return seen.decode()
 
 
 def without_network(cmd: list) -> list:

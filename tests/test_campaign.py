@@ -274,7 +274,8 @@ def test_the_same_campaign_on_a_loopback_dask_cluster_gives_the_same_results(tin
     sched_file = tmp_path / "scheduler.json"
     dask = Path(sys.executable).with_name("dask")
     scheduler = subprocess.Popen([str(dask), "scheduler", "--host", "127.0.0.1", "--port", "0",
-                                  "--no-dashboard", "--scheduler-file", str(sched_file)],
+                                  "--no-dashboard", "--dashboard-address", "127.0.0.1:0",
+                                  "--scheduler-file", str(sched_file)],
                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                                  start_new_session=True)
     with reap(scheduler):

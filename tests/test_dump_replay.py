@@ -29,7 +29,8 @@ from hil.errors import EscooterError, LogReadError
 from hil.lockstep import run_lockstep
 from hil.replay import read_log, replay_into_board
 from hil.transport.spec import BusSpec, fresh_group, open_bus, parse_spec, socketcan_state
-from tests.processes import wait_listening, without_network
+from hil.cli.dump import wait_listening
+from tests.processes import without_network
 
 REPO = Path(__file__).resolve().parent.parent
 TORQUE_IDS = (0x100, 0x101)  # MASTER_TORQUE_CMD_L/R

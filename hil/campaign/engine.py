@@ -56,7 +56,10 @@ def cluster(workers: int | None = None, scheduler: str | None = None, processes:
             client.close()
         return
     # Processes talk tcp on loopback only; threads (processes=False) use Dask's inproc comm.
-    network = {"host": "127.0.0.1"} if processes else {}
+    # Without a dashboard the scheduler still serves its health and metrics routes: on a
+    # free loopback port, never a fixed or public one.
+    network = ({"host": "127.0.0.1", "scheduler_kwargs": {"dashboard_address": "127.0.0.1:0"}}
+               if processes else {})
     with _sigint_ignored():  # inherited by the worker processes: Ctrl-C is the driver's
         local = LocalCluster(n_workers=workers or default_workers(), threads_per_worker=1,
                              processes=processes, dashboard_address=None,

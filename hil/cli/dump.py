@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import selectors
 import sys
 import time
 from pathlib import Path
@@ -167,3 +168,25 @@ def follow(bus, filters, fmt, iface, decode, record, count, timeout, stop) -> in
             record.on_message_received(msg)
         printed += 1
     return printed
+
+
+LISTENING = b"listening on"  # the line dump prints on stderr once its bus is open
+
+
+def wait_listening(proc, timeout: float = 15.0) -> str:
+    """For a tool that started dump (a test, a benchmark): read its stderr until it says it
+    listens, a wait instead of a bare sleep. Returns what stderr said so far."""
+    sel = selectors.DefaultSelector()
+    sel.register(proc.stderr, selectors.EVENT_READ)
+    seen = b""
+    deadline = time.monotonic() + timeout
+    try:
+        while LISTENING not in seen:
+            left = deadline - time.monotonic()
+            if left <= 0 or proc.poll() is not None:
+                raise RuntimeError(f"dump did not start listening: {seen.decode(errors='replace')!r}")
+            if sel.select(left):
+                seen += os.read(proc.stderr.fileno(), 4096)
+    finally:
+        sel.close()
+    return seen.decode()

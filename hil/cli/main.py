@@ -13,7 +13,7 @@ import sys
 
 from hil.errors import EscooterError, Terminated
 
-SUBCOMMANDS = ("run", "campaign", "dbc", "node", "dump", "replay", "plot")
+SUBCOMMANDS = ("run", "campaign", "dbc", "node", "dump", "replay", "plot", "bench")
 
 
 def build_parser() -> argparse.ArgumentParser:
