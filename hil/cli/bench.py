@@ -51,7 +51,7 @@ def measure(quick: bool, say) -> dict:
     with tempfile.TemporaryDirectory(prefix="escooter-bench-") as tmp:
         rt = realtime_holds.floor_figures(500.0, 4.0 if quick else 10.0, "fifo", Path(tmp))
     say("dump: frame rates without loss ...")
-    rates = [2000, 7400] if quick else [2000, 4000, 7400, 9000, 15000]
+    rates = [2000, 7400] if quick else [2000, 4000, 7400, 9000, 15000, 30000]
     lossless = dump_rate.measure(rates, 1.0 if quick else 2.0, 1 if quick else 3)
     say("campaign: one process against a LocalCluster ...")
     camp = campaign_throughput.measure(4 if quick else 12, 1.0 if quick else 5.0)
