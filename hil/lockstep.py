@@ -31,7 +31,7 @@ from hil.errors import Terminated
 from hil.faults.bus import FaultBus
 from hil.faults.record import FAULTS_LOG, FaultRecord, summary_of
 from hil.faults.rules import resolve
-from hil.outputs import (RunRecorder, logs_dir, push_recovery, receive_errors, scenario_fields,
+from hil.outputs import (RunRecorder, first_push, logs_dir, receive_errors, scenario_fields,
                          summarise, write_summary)
 from hil.progress import Progress
 from hil.scenario import Scenario
@@ -107,7 +107,7 @@ def run_lockstep(scenario: Scenario, out_dir: Path, db, record: Path | None = No
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     logs = logs_dir(out_dir)
-    recorder = RunRecorder(out_dir, db, record, listeners)
+    recorder = RunRecorder(out_dir, db, record, listeners, first_push(scenario.pushes))
     state = _Progress()
     with ExitStack() as stack:
         streams = {n: stack.enter_context(open(logs / f"{n}.log", "w", encoding="utf-8"))
@@ -212,7 +212,7 @@ def _finish(scenario: Scenario, out_dir: Path, bench: _Bench, fault_record: Faul
     fell = bool(plant is not None and plant.plant.fall.fell)
     released = plant is not None and plant.release_time is not None
     summary = summarise(
-        recorder.rows,
+        recorder.figures,
         verdict=decide(completed, fell, []),
         fell=fell,
         completed=completed,
@@ -225,7 +225,6 @@ def _finish(scenario: Scenario, out_dir: Path, bench: _Bench, fault_record: Faul
         realtime_factor=round(now / wall, 2) if wall else None,
         master_state=master.state.name if master is not None else None,
         master_fault=master.fault.name if master is not None else None,
-        push_recovery_s=push_recovery(recorder.rows, scenario.pushes),
         rejected_frames={n: b.port.stats.rejected for n, b in boards.items()},
         lost_frames={n: b.port.stats.lost for n, b in boards.items()},
         receive_errors={n: receive_errors(b.port.stats) for n, b in boards.items()},

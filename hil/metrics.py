@@ -37,3 +37,76 @@ def max_abs_after(t, values, when: float) -> float:
     t = np.asarray(t)
     sel = np.abs(np.asarray(values))[t >= when - 1e-12]
     return float(sel.max()) if sel.size else float("nan")
+
+
+class Settling:
+    """``settle_time`` one sample at a time: the first time after which |value| stays inside
+    the band, from the samples at or after ``from_t`` (None: all). The same figure as
+    ``settle_time`` over the whole trace, without holding it."""
+
+    def __init__(self, band: float = SETTLE_BAND_RAD, from_t: float | None = None):
+        self.band, self.from_t = band, from_t
+        self._first: float | None = None
+        self._left_band = False  # some sample was outside
+        self._outside_now = False  # the latest sample was outside
+        self._back_at: float | None = None  # the first sample after the latest outside one
+
+    def add(self, t: float, value: float) -> None:
+        if self.from_t is not None and t < self.from_t:
+            return
+        if self._first is None:
+            self._first = t
+        if abs(value) >= self.band:
+            self._left_band = self._outside_now = True
+            self._back_at = None
+        elif self._outside_now:
+            self._outside_now = False
+            self._back_at = t
+
+    @property
+    def time(self) -> float | None:
+        if not self._left_band:
+            return self._first
+        return None if self._outside_now else self._back_at
+
+
+class PitchFigures:
+    """The summary's figures of a states trace, row by row (t, theta, C_L, C_R): a run of
+    any length holds none of its rows."""
+
+    def __init__(self, push_start: float | None = None):
+        self.n = 0
+        self.t_last: float | None = None
+        self._sum_sq = 0.0
+        self.max_abs_pitch = 0.0
+        self.final_abs_pitch: float | None = None
+        self.peak_abs_torque = 0.0
+        self.settling = Settling()
+        self.push_start = push_start
+        self.after_push = Settling(from_t=push_start) if push_start is not None else None
+
+    def add(self, t: float, theta: float, c_left: float, c_right: float) -> None:
+        self.n += 1
+        self.t_last = t
+        self._sum_sq += theta * theta
+        a = abs(theta)
+        if a > self.max_abs_pitch:
+            self.max_abs_pitch = a
+        self.final_abs_pitch = a
+        torque = abs(c_left) + abs(c_right)
+        if torque > self.peak_abs_torque:
+            self.peak_abs_torque = torque
+        self.settling.add(t, theta)
+        if self.after_push is not None:
+            self.after_push.add(t, theta)
+
+    @property
+    def rms(self) -> float:
+        return math.sqrt(self._sum_sq / self.n) if self.n else float("nan")
+
+    @property
+    def push_recovery_s(self) -> float | None:
+        """From the first push until |theta| stays within the band (the paper's Fig. 19 sway)."""
+        if self.after_push is None or self.after_push.time is None:
+            return None
+        return self.after_push.time - self.push_start

@@ -32,7 +32,7 @@ from hil.dashboard import BusMonitor, Dashboard
 from hil.errors import RunError, Terminated
 from hil.faults.record import FAULTS_LOG, add_counts, merge_logs, summary_of
 from hil.lockstep import RELEASE_TIMEOUT_S
-from hil.outputs import (STATES_CSV, BusRecorder, logs_dir, push_recovery, read_states,
+from hil.outputs import (STATES_CSV, BusRecorder, figures_of_states, first_push, logs_dir,
                          scenario_fields, summarise, write_summary)
 from hil.scenario import Scenario
 from hil.transport.edge import EdgeBus
@@ -362,10 +362,9 @@ class Orchestrator:
 
     # -- results ------------------------------------------------------------------------------
     def _summary(self, recorder, bus, epoch, wall_start, stop_time, stopped_because) -> dict:
-        states = self.out / STATES_CSV
-        rows = read_states(states) if states.exists() else []
+        figures = figures_of_states(self.out / STATES_CSV, first_push(self.sc.pushes))
         window = (stop_time - epoch) if (epoch is not None and stop_time is not None) else None
-        sim_time = rows[-1][0] if rows else 0.0
+        sim_time = figures.t_last or 0.0
         reports = {n: c.report for n, c in self.children.items()}
         plant, master = reports.get("plant", {}), reports.get("master", {})
         fell = bool(self.finished.get("fell")) if self.finished else bool(plant.get("fell"))
@@ -389,7 +388,7 @@ class Orchestrator:
                         if n > recorded.get(name, 0)}
         foreign = self._foreign_frames(recorded, sent, reports)
         summary = summarise(
-            rows,
+            figures,
             verdict=decide(completed, fell, overruns),
             fell=fell,
             completed=completed,
@@ -418,7 +417,6 @@ class Orchestrator:
             exit_status={n: c.proc.returncode for n, c in self.children.items()},
             faults=summary_of(self.sc.faults, fault_counts, self.injected),
             injected_faults=self.injected,
-            push_recovery_s=push_recovery(rows, self.sc.pushes),
             frames_by_message=recorded,
             frames_sent_by_message=sent,
             frames_not_recorded=not_recorded,

@@ -23,7 +23,6 @@ from collections import Counter
 from pathlib import Path
 
 import can
-import numpy as np
 from can.io import MESSAGE_WRITERS
 
 import can_dbc
@@ -159,14 +158,17 @@ class BusRecorder(can.Listener):
 
 
 class RunRecorder:
-    """Lockstep: the bus recorder plus states.csv, with the rows kept for the summary."""
+    """Lockstep: the bus recorder plus states.csv; the summary's figures are kept as the rows
+    go by (``figures``), the rows themselves only on disk, so memory stays flat however long
+    the run."""
 
-    def __init__(self, out_dir: Path, db, record: Path | None = None, listeners=()):
+    def __init__(self, out_dir: Path, db, record: Path | None = None, listeners=(),
+                 push_start: float | None = None):
         self.out_dir = Path(out_dir)
         self.out_dir.mkdir(parents=True, exist_ok=True)
         self.bus = BusRecorder(self.out_dir, db, record, listeners)
         self.on_frame = self.bus.on_message_received
-        self.rows: list[tuple] = []
+        self.figures = metrics.PitchFigures(push_start)
         self._states = StatesWriter(self.out_dir / STATES_CSV)
         self._closed = False
 
@@ -175,7 +177,7 @@ class RunRecorder:
         return self.bus.frame_counts
 
     def on_state(self, row: tuple) -> None:
-        self.rows.append(row)
+        self.figures.add(row[0], row[1], row[7], row[8])  # t, theta, C_L, C_R
         self._states.write(row)
 
     def close(self) -> None:
@@ -185,22 +187,38 @@ class RunRecorder:
         self.bus.stop()
         self._states.close()
 
-def summarise(rows: list[tuple], **extra) -> dict:
+def summarise(figures: metrics.PitchFigures, **extra) -> dict:
     """Figures of merit of the released part of a run (t = 0 at release)."""
-    arr = np.array(rows, dtype=float) if rows else np.zeros((0, len(STATE_COLUMNS)))
-    col = {name: arr[:, i] for i, name in enumerate(STATE_COLUMNS)}
-    t, theta = col["t"], col["theta"]
-    have = t.size > 0
+    have = figures.n > 0
     summary = {
         "fell": bool(extra.pop("fell", False)),
-        "max_abs_pitch_rad": float(np.abs(theta).max()) if have else None,
-        "final_abs_pitch_rad": float(abs(theta[-1])) if have else None,
-        "settle_time_s": metrics.settle_time(t, theta) if have else None,
-        "pitch_rms_deg": math.degrees(metrics.rms(theta)) if have else None,
-        "peak_abs_torque_nm": float((np.abs(col["C_L"]) + np.abs(col["C_R"])).max()) if have else None,
+        "max_abs_pitch_rad": figures.max_abs_pitch if have else None,
+        "final_abs_pitch_rad": figures.final_abs_pitch if have else None,
+        "settle_time_s": figures.settling.time if have else None,
+        "pitch_rms_deg": math.degrees(figures.rms) if have else None,
+        "peak_abs_torque_nm": figures.peak_abs_torque if have else None,
+        "push_recovery_s": figures.push_recovery_s,
     }
     summary.update(extra)
     return summary
+
+
+def figures_of_states(path: Path, push_start: float | None = None) -> metrics.PitchFigures:
+    """The summary's figures of a states.csv written by another process, read line by line."""
+    figures = metrics.PitchFigures(push_start)
+    if Path(path).exists():
+        with open(path, encoding="ascii") as f:
+            next(f, None)
+            for line in f:
+                if line.strip():
+                    v = line.split(",")
+                    figures.add(float(v[0]), float(v[1]), float(v[7]), float(v[8]))
+    return figures
+
+
+def first_push(pushes) -> float | None:
+    """When the first push starts: where push recovery counts from."""
+    return min((p.t_start for p in pushes), default=None)
 
 
 def scenario_fields(scenario) -> dict:
@@ -211,17 +229,6 @@ def scenario_fields(scenario) -> dict:
     if scenario.paper:
         out["paper"] = scenario.paper
     return out
-
-
-def push_recovery(rows: list[tuple], pushes) -> float | None:
-    """Time from the first push until |theta| stays within 0.5 deg (the paper's Fig. 19 sway)."""
-    if not pushes or not rows:
-        return None
-    t0 = min(p.t_start for p in pushes)
-    arr = np.array(rows, dtype=float)
-    sel = arr[:, 0] >= t0
-    settle = metrics.settle_time(arr[sel, 0], arr[sel, 1])
-    return None if settle is None else settle - t0
 
 
 def write_summary(out_dir: Path, summary: dict) -> Path:

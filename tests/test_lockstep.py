@@ -186,3 +186,39 @@ def test_cli_bad_dbc(tmp_path):
     res = _cli("dbc", "--dbc", str(bad))
     assert res.returncode == 2 and str(bad) in res.stderr and "not a valid DBC" in res.stderr
     assert "Traceback" not in res.stderr
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_streamed_figures_equal_those_of_the_whole_trace(seed):
+    """The summary's figures are kept row by row (memory flat for any run length): the same
+    as the array functions give over the whole trace, pushes and settling included."""
+    from hil.metrics import PitchFigures
+
+    rng = np.random.default_rng(seed)
+    t = np.arange(2000) * 0.002
+    theta = np.radians(3.0) * np.exp(-t) * np.cos(9 * t) + rng.normal(0, 0.001, t.size)
+    c_l, c_r = rng.normal(0, 5, t.size), rng.normal(0, 5, t.size)
+    push = 1.0
+    figures = PitchFigures(push_start=push)
+    for row in zip(t, theta, c_l, c_r):
+        figures.add(*map(float, row))
+    assert figures.max_abs_pitch == np.abs(theta).max() and figures.final_abs_pitch == abs(theta[-1])
+    assert figures.settling.time == settle_time(t, theta)
+    after = t >= push
+    expect = settle_time(t[after], theta[after])
+    assert figures.push_recovery_s == (None if expect is None else expect - push)
+    assert figures.rms == pytest.approx(rms(theta), rel=1e-12)
+    assert figures.peak_abs_torque == (np.abs(c_l) + np.abs(c_r)).max()
+    assert figures.settling.time is not None  # the decay settles: the case is not vacuous
+
+
+@pytest.mark.parametrize("values", [[0.0, 0.001, 0.0], [0.1, 0.0, 0.1], [0.1, 0.0, 0.0], []])
+def test_streamed_settling_at_its_edges(values):
+    from hil.metrics import Settling
+
+    s = Settling()
+    t = [0.5 + 0.1 * i for i in range(len(values))]
+    for ti, v in zip(t, values):
+        s.add(ti, v)
+    expect = settle_time(np.array(t), np.array(values)) if values else None
+    assert s.time == expect
