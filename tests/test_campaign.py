@@ -339,3 +339,20 @@ def test_drop_sweep_completes_and_says_per_message_where_the_scooter_starts_to_f
     # measured 0.23 deg without loss and 0.54 deg at 50 %: more than 1.5x apart
     assert median_pitch("0.5") > 1.5 * median_pitch("0.0")
     assert (out / "map.png").exists() and (out / results.SUMMARY_CSV).exists()
+
+
+def test_a_run_that_never_released_is_counted_stopped_not_stayed_up(tmp_path):
+    """All sensor frames lost from the start: the master never leaves calibration, the run
+    stops. Neither a fall nor a scooter that stayed up: the fall rate leaves it out."""
+    path = tmp_path / "m.toml"
+    path.write_text('scenario = "rest_10s"\nseeds = 1\n[fault]\nkind = "drop"\n'
+                    'message = "PLANT_SENSORS"\n[axes]\nduration_s = [1.0]\n"fault.p" = [0.0, 1.0]\n')
+    m = matrix_mod.load(path)
+    with engine.cluster(1, processes=False) as client:
+        outcome = driver.run(m, tmp_path / "out", client)
+    fine, blind = outcome.cells
+    assert (fine.runs, fine.falls, fine.stopped) == (1, 0, 0)
+    assert (blind.runs, blind.falls, blind.stopped) == (0, 0, 1)
+    assert outcome.rows[1]["verdict"] == "stopped"
+    table = results.format_table(m, outcome.cells).splitlines()
+    assert table[-1].split()[-2:] == ["1", "0"]  # stopped 1, errors 0

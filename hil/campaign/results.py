@@ -19,13 +19,14 @@ from pathlib import Path
 
 from hil.campaign.job import COLUMNS, WALL_COLUMNS
 from hil.campaign.matrix import Matrix
+from hil.verdict import STOPPED
 
 RESULTS_CSV = "results.csv"
 SUMMARY_CSV = "summary.csv"
 Z_95 = 1.959963984540054  # two-sided 95 % normal quantile
 SUMMARY_COLUMNS = ("runs", "falls", "fall_rate", "fall_rate_low", "fall_rate_high",
                    "median_max_abs_pitch_deg", "worst_max_abs_pitch_deg",
-                   "median_time_to_detect_s", "errors")
+                   "median_time_to_detect_s", "stopped", "errors")
 
 
 def columns(matrix: Matrix) -> list[str]:
@@ -92,8 +93,9 @@ def wilson(falls: int, runs: int, z: float = Z_95) -> tuple[float, float]:
 @dataclass(frozen=True)
 class Cell:
     values: tuple[tuple[str, str], ...]  # (axis, value as text)
-    runs: int
+    runs: int  # that ran to their end or fell: what the fall rate counts
     falls: int
+    stopped: int  # did not complete (the master never balanced...): neither up nor fallen
     errors: int
     pitches: tuple[float, ...]
     detects: tuple[float, ...]
@@ -110,7 +112,7 @@ class Cell:
             "median_max_abs_pitch_deg": statistics.median(self.pitches) if self.pitches else None,
             "worst_max_abs_pitch_deg": max(self.pitches) if self.pitches else None,
             "median_time_to_detect_s": statistics.median(self.detects) if self.detects else None,
-            "errors": self.errors,
+            "stopped": self.stopped, "errors": self.errors,
         }
         return {**dict(self.values), **{k: cell_text(v) for k, v in figures.items()}}
 
@@ -126,9 +128,11 @@ def cells(matrix: Matrix, rows: list[dict[str, str]]) -> list[Cell]:
             continue
         seen.add(run.cell)
         done = by_cell.get(run.cell, [])
-        ok = [r for r in done if not r["error"]]
+        finished = [r for r in done if not r["error"]]
+        ok = [r for r in finished if r["verdict"] != STOPPED]
         out.append(Cell(tuple((k, cell_text(v)) for k, v in run.values), len(ok),
-                        sum(r["fell"] == "true" for r in ok), len(done) - len(ok),
+                        sum(r["fell"] == "true" for r in ok), len(finished) - len(ok),
+                        len(done) - len(finished),
                         tuple(float(r["max_abs_pitch_deg"]) for r in ok if r["max_abs_pitch_deg"]),
                         tuple(float(r["time_to_detect_s"]) for r in ok if r["time_to_detect_s"])))
     return out
@@ -144,7 +148,7 @@ def write_summary(path: Path, matrix: Matrix, summary: list[Cell]) -> None:
 def format_table(matrix: Matrix, summary: list[Cell]) -> str:
     """The per-cell table for the terminal."""
     head = [*matrix.axis_names, "runs", "falls", "fall rate [95 % CI]", "max|theta| med/worst deg",
-            "detect med s", "errors"]
+            "detect med s", "stopped", "errors"]
     body = []
     for c in summary:
         low, high = wilson(c.falls, c.runs)
@@ -152,7 +156,7 @@ def format_table(matrix: Matrix, summary: list[Cell]) -> str:
         pitch = (f"{statistics.median(c.pitches):.2f} / {max(c.pitches):.2f}" if c.pitches else "-")
         detect = f"{statistics.median(c.detects):.3f}" if c.detects else "-"
         body.append([v for _, v in c.values] + [str(c.runs), str(c.falls), rate, pitch, detect,
-                                                str(c.errors)])
+                                                str(c.stopped), str(c.errors)])
     widths = [max(len(r[i]) for r in [head, *body]) for i in range(len(head))]
     lines = ["  ".join(v.ljust(w) for v, w in zip(r, widths)).rstrip() for r in [head, *body]]
     lines.insert(1, "  ".join("-" * w for w in widths))

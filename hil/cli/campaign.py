@@ -83,9 +83,11 @@ def main(args: argparse.Namespace) -> int:
     except EscooterError as exc:
         map_note = f"; {exc}"
     falls = sum(c.falls for c in outcome.cells)
+    stopped = sum(c.stopped for c in outcome.cells)
     errors = outcome.errors
     text = (f"campaign: {len(outcome.rows)} runs ({outcome.ran} now, {outcome.kept} kept), "
-            f"{falls} fell, {len(errors)} failed; results in {out}{map_note}")
+            f"{falls} fell, " + (f"{stopped} stopped before their end, " if stopped else "")
+            + f"{len(errors)} failed; results in {out}{map_note}")
     if errors:
         text += f"; first failure: run {errors[0]['run']} ({errors[0]['cell']}, seed " \
                 f"{errors[0]['seed']}): {errors[0]['error']}"
