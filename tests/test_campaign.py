@@ -71,9 +71,9 @@ def test_every_cell_and_seed_is_one_run_with_the_axes_applied(tmp_path):
     path = tmp_path / "m.toml"
     path.write_text(TINY.format(seeds=3).replace('duration_s = [1.0]', '"rider.mass_kg" = [60, 120]'))
     m = matrix_mod.load(path)
-    runs = m.runs()
+    runs = m.runs
     assert len(runs) == 2 * 2 * 2 * 3 and [r.index for r in runs] == list(range(24))
-    assert len({r.id for r in runs}) == 24 and len({r.folder for r in runs}) == 24
+    assert len({r.folder for r in runs}) == 24
     r = runs[-1]  # the last combination, the last seed
     assert r.cell == "rider.mass_kg=120,fault.p=0.5,fault.message=MASTER_TORQUE_CMD_L" and r.seed == 2
     assert r.scenario.seed == 2 and r.scenario.get("rider", "mass_kg") == 120
@@ -84,9 +84,9 @@ def test_every_cell_and_seed_is_one_run_with_the_axes_applied(tmp_path):
 
 def test_the_shipped_matrices_load():
     drop = matrix_mod.load("drop_sweep")
-    assert len(drop.runs()) == 6 * 3 * 5 and drop.map_axes == ("fault.p", "fault.message")
+    assert len(drop.runs) == 6 * 3 * 5 and drop.map_axes == ("fault.p", "fault.message")
     gap = matrix_mod.load("gap_sweep")
-    windows = {(r.scenario.faults[-1].start_s, r.scenario.faults[-1].end_s) for r in gap.runs()}
+    windows = {(r.scenario.faults[-1].start_s, r.scenario.faults[-1].end_s) for r in gap.runs}
     assert (4.5, 4.5 + 0.2) in windows and len(windows) == 7 * 3
 
 

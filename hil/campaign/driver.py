@@ -58,7 +58,7 @@ def open_folder(matrix: Matrix, out: Path) -> ResultsFile:
         out.mkdir(parents=True, exist_ok=True)
         marker.write_text(json.dumps({"name": matrix.name, "matrix": str(matrix.path),
                                       "fingerprint": matrix.fingerprint,
-                                      "runs": len(matrix.runs())}, indent=2) + "\n", encoding="utf-8")
+                                      "runs": len(matrix.runs)}, indent=2) + "\n", encoding="utf-8")
         (out / MATRIX_COPY).write_bytes(Path(matrix.path).read_bytes())
     except OSError as exc:
         raise CampaignError(f"--out {out}: cannot write there ({exc.strerror or exc})") from None
@@ -70,7 +70,7 @@ def run(matrix: Matrix, out: Path, client, progress=None) -> Outcome:
     results = open_folder(matrix, out)
     done = {r["run"]: r for r in results.read() if not r["error"]}  # errored runs: tried again
     results.rewrite(done.values())
-    runs = matrix.runs()
+    runs = matrix.runs
     todo = [r for r in runs if str(r.index) not in done]
     rows = list(done.values())
     if progress is not None:
@@ -95,8 +95,7 @@ def run(matrix: Matrix, out: Path, client, progress=None) -> Outcome:
 
 def _error_row(run: Run, error: BaseException) -> dict:
     """A run whose task never returned (its worker died, say): a row with the error."""
-    return {"run": run.index, "cell": run.cell, **dict(run.values), "seed": run.seed,
-            "folder": run.folder, "error": f"{type(error).__name__}: {' '.join(str(error).split())}"[:300]}
+    return job.base_row(run, job.error_text(error))
 
 
 class CampaignProgress:

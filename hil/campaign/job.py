@@ -90,12 +90,22 @@ def logged_reactions(logs: Path) -> list[tuple[float, str]]:
     return out
 
 
+def base_row(run: Run, error: str = "") -> dict:
+    """What a row says of its run before any figure: which run it is, and its error if any."""
+    return {"run": run.index, "cell": run.cell, **dict(run.values), "seed": run.seed,
+            "folder": run.folder, "error": error}
+
+
+def error_text(exc: BaseException) -> str:
+    """An exception as one line of results.csv."""
+    return f"{type(exc).__name__}: {' '.join(str(exc).split())}"[:300]
+
+
 def execute(run: Run, root: str) -> dict:
     """Run one campaign run into ``root/run.folder``; return its row (see COLUMNS)."""
     wall0 = time.perf_counter()
     folder = Path(root) / run.folder
-    row: dict = {"run": run.index, "cell": run.cell, **dict(run.values), "seed": run.seed,
-                 "folder": run.folder, "error": ""}
+    row = base_row(run)
     try:
         shutil.rmtree(folder, ignore_errors=True)  # a run cut short last time starts afresh
         db = can_dbc.default_database()
@@ -103,7 +113,7 @@ def execute(run: Run, root: str) -> dict:
         summary = run_lockstep(run.scenario, folder, db, listeners=[watch])
         row.update(outcome(summary, watch, logged_reactions(folder / LOGS_DIR)))
     except Exception as exc:  # a crashing run is a row with its error, never the campaign's end
-        row["error"] = f"{type(exc).__name__}: {' '.join(str(exc).split())}"[:300]
+        row["error"] = error_text(exc)
     row["wall_s"] = round(time.perf_counter() - wall0, 3)
     row["worker"] = f"{socket.gethostname()}:{os.getpid()}"
     return row

@@ -17,8 +17,9 @@
     y = "fault.message"
 
 Every cell is built and checked when the matrix loads (the scenario schema, the fault grammar,
-the DBC), so a bad value is refused before any run starts. A run's id, ``cell/seedN``, names
-its folder and is the key that lets an interrupted campaign resume.
+the DBC), so a bad value is refused before any run starts. A run's index in matrix order,
+under the matrix's fingerprint, is the key that lets an interrupted campaign resume; its cell
+and seed name its folder.
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ import itertools
 import math
 import tomllib
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
@@ -53,10 +55,6 @@ class Run:
     scenario: scenario_mod.Scenario  # validated, seed set, fault rule added
 
     @property
-    def id(self) -> str:
-        return f"{self.cell}/seed{self.seed}"
-
-    @property
     def folder(self) -> str:
         """Relative folder of the run: one per cell, one sub-folder per seed."""
         return f"runs/{_folder_name(self.cell)}/seed{self.seed}"
@@ -78,8 +76,10 @@ class Matrix:
     def axis_names(self) -> tuple[str, ...]:
         return tuple(name for name, _ in self.axes)
 
-    def runs(self) -> list[Run]:
-        return _build_runs(self)
+    @cached_property
+    def runs(self) -> tuple[Run, ...]:
+        """Every cell x seed, built and checked once."""
+        return tuple(_build_runs(self))
 
 
 def load(path: str | Path) -> Matrix:
@@ -130,7 +130,7 @@ def parse(data: dict, path: Path, raw: bytes = b"") -> Matrix:
     digest = hashlib.sha256(raw + b"\0" + base_path.read_bytes()).hexdigest()[:16]
     matrix = Matrix(path, data.get("name", path.stem), data.get("description", ""), base, fault,
                     tuple(axes), seeds, map_axes, digest)
-    matrix.runs()  # every cell built and checked now, before any run starts
+    matrix.runs  # every cell built and checked now, before any run starts
     return matrix
 
 

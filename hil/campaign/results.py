@@ -104,14 +104,29 @@ class Cell:
     def fall_rate(self) -> float:
         return self.falls / self.runs if self.runs else float("nan")
 
+    @property
+    def interval(self) -> tuple[float, float]:
+        return wilson(self.falls, self.runs)
+
+    @property
+    def median_pitch(self) -> float | None:
+        return statistics.median(self.pitches) if self.pitches else None
+
+    @property
+    def worst_pitch(self) -> float | None:
+        return max(self.pitches) if self.pitches else None
+
+    @property
+    def median_detect(self) -> float | None:
+        return statistics.median(self.detects) if self.detects else None
+
     def row(self) -> dict[str, str]:
-        low, high = wilson(self.falls, self.runs)
+        low, high = self.interval
         figures = {
             "runs": self.runs, "falls": self.falls, "fall_rate": self.fall_rate,
             "fall_rate_low": low, "fall_rate_high": high,
-            "median_max_abs_pitch_deg": statistics.median(self.pitches) if self.pitches else None,
-            "worst_max_abs_pitch_deg": max(self.pitches) if self.pitches else None,
-            "median_time_to_detect_s": statistics.median(self.detects) if self.detects else None,
+            "median_max_abs_pitch_deg": self.median_pitch, "worst_max_abs_pitch_deg": self.worst_pitch,
+            "median_time_to_detect_s": self.median_detect,
             "stopped": self.stopped, "errors": self.errors,
         }
         return {**dict(self.values), **{k: cell_text(v) for k, v in figures.items()}}
@@ -123,7 +138,7 @@ def cells(matrix: Matrix, rows: list[dict[str, str]]) -> list[Cell]:
     for row in rows:
         by_cell.setdefault(row["cell"], []).append(row)
     out, seen = [], set()
-    for run in matrix.runs():
+    for run in matrix.runs:
         if run.cell in seen:
             continue
         seen.add(run.cell)
@@ -151,10 +166,10 @@ def format_table(matrix: Matrix, summary: list[Cell]) -> str:
             "detect med s", "stopped", "errors"]
     body = []
     for c in summary:
-        low, high = wilson(c.falls, c.runs)
+        low, high = c.interval
         rate = (f"{c.fall_rate:4.0%} [{low:.0%}-{high:.0%}]" if c.runs else "-")
-        pitch = (f"{statistics.median(c.pitches):.2f} / {max(c.pitches):.2f}" if c.pitches else "-")
-        detect = f"{statistics.median(c.detects):.3f}" if c.detects else "-"
+        pitch = f"{c.median_pitch:.2f} / {c.worst_pitch:.2f}" if c.pitches else "-"
+        detect = f"{c.median_detect:.3f}" if c.detects else "-"
         body.append([v for _, v in c.values] + [str(c.runs), str(c.falls), rate, pitch, detect,
                                                 str(c.stopped), str(c.errors)])
     widths = [max(len(r[i]) for r in [head, *body]) for i in range(len(head))]

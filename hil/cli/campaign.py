@@ -58,7 +58,7 @@ def main(args: argparse.Namespace) -> int:
     if args.overwrite:
         claim_out_dir(out, overwrite=True)
     driver.open_folder(matrix, out)  # refused now, before a cluster starts
-    n_runs = len(matrix.runs())
+    n_runs = len(matrix.runs)
     where = args.scheduler or f"a local Dask cluster of {args.workers or engine.default_workers()} workers"
     print(f"{matrix.name}: {n_runs} runs ({n_runs // len(matrix.seeds)} cells x "
           f"{len(matrix.seeds)} seeds) on {where}, output in {out}", file=sys.stderr)
