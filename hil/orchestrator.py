@@ -232,14 +232,18 @@ class Orchestrator:
         elif kind == "finished":
             self.finished = payload
 
+    def _handle_next(self, timeout: float) -> None:
+        """One event of a node, if one comes within ``timeout``."""
+        try:
+            self._handle(*self.events.get(timeout=timeout))
+        except queue.Empty:
+            pass
+
     def _died(self, child: Child) -> RunError:
         rc = child.proc.poll()
         deadline = time.monotonic() + 0.5  # its last lines (the exit report) may still be queued
         while not child.report and time.monotonic() < deadline:
-            try:
-                self._handle(*self.events.get(timeout=0.05))
-            except queue.Empty:
-                pass
+            self._handle_next(0.05)
         stopped_by = (child.report or {}).get("stopped_by")
         if stopped_by:  # it shut down cleanly on a signal that did not come from this run
             how = f"was stopped by {stopped_by} from outside this run (exit status {rc})"
@@ -255,10 +259,7 @@ class Orchestrator:
     def _wait_ready(self) -> None:
         deadline = time.monotonic() + self.ready_timeout_s
         while not all(c.ready for c in self.children.values()):
-            try:
-                self._handle(*self.events.get(timeout=0.1))
-            except queue.Empty:
-                pass
+            self._handle_next(0.1)
             for child in self.children.values():
                 if not child.ready and child.proc.poll() is not None:
                     raise self._died(child)
@@ -428,7 +429,6 @@ class Orchestrator:
             **scenario_fields(self.sc),
         )
         return summary
-
 
     def _foreign_frames(self, recorded: dict[str, int], sent: dict[str, int],
                         reports: dict[str, dict]) -> dict[str, int]:

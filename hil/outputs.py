@@ -18,8 +18,10 @@ from __future__ import annotations
 import datetime as _dt
 import json
 import math
+import operator
 import shutil
 from collections import Counter
+from collections.abc import Iterator
 from pathlib import Path
 
 import can
@@ -28,6 +30,7 @@ from can.io import MESSAGE_WRITERS
 import can_dbc
 from hil import metrics
 from hil.errors import OutputError
+from hil.replay import log_suffix
 from plant.board import STATE_COLUMNS
 
 BUS_LOG = "bus.log"
@@ -81,8 +84,7 @@ def check_record(path: Path | None) -> None:
     """--record FILE: a suffix python-can writes, in a folder that exists."""
     if path is None:
         return
-    suffixes = [s.lower() for s in Path(path).suffixes]
-    suffix = suffixes[-2] if suffixes[-1:] == [".gz"] and len(suffixes) > 1 else (suffixes or [""])[-1]
+    suffix = log_suffix(Path(path))
     if suffix not in MESSAGE_WRITERS:
         raise OutputError(f"--record {path}: python-can writes no {suffix or 'suffix-less'} log; "
                           f"use one of {', '.join(sorted(MESSAGE_WRITERS))} (optionally .gz)")
@@ -118,11 +120,22 @@ class StatesWriter:
         self._file.close()
 
 
-def read_states(path: Path) -> list[tuple]:
-    """Rows of a states.csv (as floats), e.g. the one a real-time plant process wrote."""
+def iter_states(path: Path) -> Iterator[tuple]:
+    """Rows of a states.csv (as floats), one at a time."""
     with open(path, encoding="ascii") as f:
         next(f, None)
-        return [tuple(float(v) for v in line.split(",")) for line in f if line.strip()]
+        for line in f:
+            if line.strip():
+                yield tuple(float(v) for v in line.split(","))
+
+
+def read_states(path: Path) -> list[tuple]:
+    """Rows of a states.csv (as floats), e.g. the one a real-time plant process wrote."""
+    return list(iter_states(path))
+
+
+# What PitchFigures.add takes of a states row.
+_figure_values = operator.itemgetter(*(STATE_COLUMNS.index(c) for c in ("t", "theta", "C_L", "C_R")))
 
 
 class BusRecorder(can.Listener):
@@ -177,7 +190,7 @@ class RunRecorder:
         return self.bus.frame_counts
 
     def on_state(self, row: tuple) -> None:
-        self.figures.add(row[0], row[1], row[7], row[8])  # t, theta, C_L, C_R
+        self.figures.add(*_figure_values(row))
         self._states.write(row)
 
     def close(self) -> None:
@@ -207,12 +220,8 @@ def figures_of_states(path: Path, push_start: float | None = None) -> metrics.Pi
     """The summary's figures of a states.csv written by another process, read line by line."""
     figures = metrics.PitchFigures(push_start)
     if Path(path).exists():
-        with open(path, encoding="ascii") as f:
-            next(f, None)
-            for line in f:
-                if line.strip():
-                    v = line.split(",")
-                    figures.add(float(v[0]), float(v[1]), float(v[7]), float(v[8]))
+        for row in iter_states(path):
+            figures.add(*_figure_values(row))
     return figures
 
 

@@ -29,6 +29,7 @@ import can
 from hil.candump import format_frame, format_log_frame, iface_label
 from hil.cli.common import StopSignals, add_dbc_argument, load_dbc
 from hil.errors import BusError, EscooterError
+from hil.outputs import check_record
 from hil.transport.filters import bus_filters, parse_filters, passes
 from hil.transport.spec import add_bus_arguments, open_bus, spec_from_args
 
@@ -100,12 +101,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def open_record(path: Path) -> can.Listener:
-    if not path.parent.is_dir():
-        raise EscooterError(f"--record {path}: no such folder {path.parent}")
+    check_record(path)  # the rule `run --record` follows: a suffix python-can writes, a folder
     try:
         return can.Logger(path)
-    except ValueError as exc:  # unknown suffix
-        raise EscooterError(f"--record {path}: {exc}; use .log, .asc, .blf, .csv or .trc") from None
     except OSError as exc:
         raise EscooterError(f"--record {path}: cannot write ({exc.strerror or exc})") from None
     except ImportError as exc:  # .mf4 without asammdf
