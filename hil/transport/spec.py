@@ -135,6 +135,11 @@ def default_spec(fresh: bool = True) -> BusSpec:
     or on the shared one (for processes started separately that must find each other)."""
     if socketcan_state(DEFAULT_SOCKETCAN) == "up":
         return BusSpec("socketcan", DEFAULT_SOCKETCAN)
+    return default_udp_spec(fresh)
+
+
+def default_udp_spec(fresh: bool) -> BusSpec:
+    """udp_multicast on a fresh ff01:: group and port, or on the shared one."""
     if not fresh:
         return BusSpec("udp_multicast", SHARED_UDP_GROUP, (("port", DEFAULT_UDP_PORT),))
     rng = random.SystemRandom()
@@ -159,9 +164,9 @@ def spec_from_args(args: argparse.Namespace, fresh: bool = False) -> BusSpec:
             if channel:
                 channel = check_group(channel)
             else:
-                rng = random.SystemRandom()
-                channel = fresh_group(rng) if fresh else SHARED_UDP_GROUP
-                kwargs.setdefault("port", rng.randrange(43000, 48999) if fresh else DEFAULT_UDP_PORT)
+                default = default_udp_spec(fresh)
+                channel = default.channel
+                kwargs = {**dict(default.kwargs), **kwargs}  # a --bus-kwargs port wins
         return BusSpec(interface, channel, tuple(sorted(kwargs.items())))
     if getattr(args, "channel", None):
         raise BusError("-c/--channel needs -i/--interface (or use --bus)")
