@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import random
 import re
 import shutil
 import statistics
@@ -31,6 +30,7 @@ import tempfile
 from pathlib import Path
 
 from hil.host import RT_PRIORITY
+from hil.transport.spec import default_udp_spec
 
 ROOT = Path(__file__).resolve().parent.parent
 BOARDS = ("plant", "master", "motor-left", "motor-right", "hmi")
@@ -38,9 +38,7 @@ CONTROL_BOARDS = ("plant", "master", "motor-left", "motor-right")  # at the cont
 
 
 def fresh_bus() -> str:
-    rng = random.Random()
-    return (f"udp_multicast:[ff01::e5c0:{rng.randrange(1, 0xFFFF):x}:{rng.randrange(1, 0xFFFF):x}]"
-            f":{rng.randrange(43000, 48999)}")
+    return str(default_udp_spec(fresh=True))
 
 
 def run_once(out: Path, scheduling: str, *extra: str) -> dict:

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import random
 import subprocess
 import sys
 import tempfile
@@ -23,6 +22,7 @@ import can
 import numpy as np
 
 import can_dbc
+from hil.transport.spec import default_udp_spec
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -53,9 +53,7 @@ def main(argv=None) -> None:
     db = can_dbc.default_database()
     print(f"{'rate':>6} {'latency p50':>12} {'p99':>8} {'max':>8}   deadline misses per 10 000 periods")
     for rate in args.rates:
-        rng = random.Random()
-        bus = (f"udp_multicast:[ff01::e5c0:{rng.randrange(1, 0xFFFF):x}:{rng.randrange(1, 0xFFFF):x}]"
-               f":{rng.randrange(43000, 48999)}")
+        bus = str(default_udp_spec(fresh=True))
         with tempfile.TemporaryDirectory() as tmp:
             out = Path(tmp) / "run"
             subprocess.run([sys.executable, "-m", "hil.cli.main", "run", "--scenario", "rest_10s",
