@@ -4,7 +4,8 @@ Registered under python-can's ``can.interface`` entry point, so ``can.Bus(interf
 "escooter_inproc", channel="run42")`` opens it. Unlike python-can's ``virtual`` interface it does
 not deep-copy each frame per receiver: a sent ``can.Message`` is shared, read-only by contract,
 by every receiving bus on the channel. Acceptance filters are applied at send time, as a CAN
-controller's hardware filters would, so a board's queue only ever holds frames it listens to.
+controller's hardware filters would, so a board's queue only ever holds frames it listens to;
+with exact-ID filters (every board's) the receivers of an ID are worked out once, not per frame.
 Frames keep the timestamp the sender gave them (the simulated clock in lockstep) and carry
 ``iface`` as their channel, the interface name a candump log shows (default: the channel).
 """
@@ -24,6 +25,16 @@ class _Channel:
     def __init__(self) -> None:
         self.buses: list[InProcessBus] = []
         self.lock = threading.Lock()
+        # 11-bit ID -> the buses whose filters pass it: the acceptance test once per ID rather
+        # than once per frame and bus. Rebuilt (emptied) whenever a bus or a filter changes.
+        self.routes: dict[int, tuple[InProcessBus, ...]] = {}
+
+    def route(self, msg: can.Message) -> tuple[InProcessBus, ...]:
+        buses = tuple(bus for bus in self.buses if bus._accepts(msg))
+        if not msg.is_extended_id and all(b._exact_ids is not None or b._accept_all
+                                          for b in self.buses):
+            self.routes[msg.arbitration_id] = buses  # exact-ID filters: the ID alone decides
+        return buses
 
 
 _CHANNELS: dict[str, _Channel] = {}
@@ -44,19 +55,23 @@ class InProcessBus(can.BusABC):
         self._accept_all = True
         with _CHANNELS_LOCK:
             self._channel = _CHANNELS.setdefault(self.channel, _Channel())
+        super().__init__(channel=channel, can_filters=can_filters, **kwargs)
         with self._channel.lock:
             self._channel.buses.append(self)
-        super().__init__(channel=channel, can_filters=can_filters, **kwargs)
+            self._channel.routes = {}
 
     def _apply_filters(self, filters: CanFilters | None) -> None:
         self._accept_all = not filters
         self._exact_ids = exact_ids(filters)  # the common case becomes a set lookup
+        channel = getattr(self, "_channel", None)
+        if channel is not None:
+            channel.routes = {}
 
     def _accepts(self, msg: can.Message) -> bool:
         if self._accept_all:
             return True
         if self._exact_ids is not None:
-            return msg.arbitration_id in self._exact_ids
+            return not msg.is_extended_id and msg.arbitration_id in self._exact_ids
         return self._matches_filters(msg)
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
@@ -64,8 +79,10 @@ class InProcessBus(can.BusABC):
             raise can.CanOperationError("the in-process bus is shut down")
         if msg.channel is None:
             msg.channel = self.iface
-        for bus in self._channel.buses:
-            if (bus is not self or self.receive_own_messages) and bus._accepts(msg):
+        channel = self._channel
+        route = channel.routes.get(msg.arbitration_id) if not msg.is_extended_id else None
+        for bus in channel.route(msg) if route is None else route:
+            if bus is not self or self.receive_own_messages:
                 bus._queue.append(msg)
                 if bus._waiting:
                     with bus._cond:
@@ -103,6 +120,7 @@ class InProcessBus(can.BusABC):
         with self._channel.lock:
             if self in self._channel.buses:
                 self._channel.buses.remove(self)
+                self._channel.routes = {}
             empty = not self._channel.buses
         if empty:
             with _CHANNELS_LOCK:
