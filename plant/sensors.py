@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 import random
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 STANDARD_GRAVITY = 9.80665  # m/s^2 per g: the unit accelerometer datasheets use
 DEG = math.pi / 180.0
@@ -107,8 +108,7 @@ class SensorConfig:
                 raise ValueError(f"{name} must be >= 0")
 
 
-@dataclass(frozen=True)
-class MotorSample:
+class MotorSample(NamedTuple):  # NamedTuple: immutable, and cheap to build each period
     """One conversion of a motor slave's three analog inputs (counts 0..4095)."""
 
     hall_speed: int
@@ -116,8 +116,7 @@ class MotorSample:
     winding_temp: int
 
 
-@dataclass(frozen=True)
-class RawSample:
+class RawSample(NamedTuple):  # NamedTuple: immutable, and cheap to build each period
     """One ADC conversion of the master's four analog channels (counts 0..4095)."""
 
     accel_fwd: int

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import NamedTuple
 
 from firmware.app.backstepping import AdaptiveBackstepping
 from firmware.app.torque_split import split_torque
@@ -10,8 +10,7 @@ from firmware.app.yaw_pd import YawPD
 from firmware.config import NOMINAL_C3, MasterConfig
 
 
-@dataclass(frozen=True)
-class TorqueCommand:
+class TorqueCommand(NamedTuple):  # NamedTuple: immutable, and cheap to build each period
     c_left: float
     c_right: float
     c_theta: float

@@ -15,6 +15,7 @@ it protects the motor and sets fault bits:
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 FAULT_OVERSPEED = 0x01  # measured back-EMF above the bus voltage: the stage cannot hold torque
 FAULT_OVERTEMP = 0x02
@@ -45,8 +46,7 @@ class MotorControlConfig:
         return min(self.current_limit_a, self.torque_limit_nm / self.torque_constant)
 
 
-@dataclass(frozen=True)
-class DriveOutput:
+class DriveOutput(NamedTuple):  # NamedTuple: immutable, and cheap to build each period
     setpoint_a: float
     gate_on: bool
     faults: int

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 ADC_VREF_V = 3.3
 ADC_BITS = 12
@@ -49,8 +50,7 @@ def accel_tilt(f_fwd: float, f_up: float) -> float:
     return math.atan2(-f_fwd, f_up)
 
 
-@dataclass(frozen=True)
-class ImuSample:
+class ImuSample(NamedTuple):  # NamedTuple: immutable, and cheap to build each period
     """One conversion of the master's analog inputs, in SI units."""
 
     f_fwd: float  # specific force along the body's forward axis, m/s^2
