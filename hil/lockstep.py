@@ -181,11 +181,11 @@ def _simulate(scenario: Scenario, bench: _Bench, tap, progress, state: _Progress
             bus = bench.buses[name]
             for msg in board.tick(now, bus.drain()):
                 bus.send(msg)
-            if name == "plant" or plant.finished:  # the tap keeps send order; drain once a period
+            if name == "plant":  # the tap keeps send order; drain once a period
                 for frame in tap.drain():
                     recorder.on_frame(frame)
-            if plant.finished:
-                break
+                if plant.finished:  # only the plant's tick can end the scenario
+                    break
             if plant.release_time is None and now > release_deadline:
                 master = boards["master"]
                 state.stopped_because = (

@@ -90,7 +90,7 @@ class MasterBoard(Board):
         self._calibration_end: float | None = None
         self._sample = None  # the last plausible sensor sample, in SI units
         self._fresh = False  # a new one arrived since the last period
-        self.warnings = MasterWarning.NONE
+        self._warning_bits = 0  # MasterWarning as a plain int: enum flag arithmetic is slow
         period = config.period_s
         self._sensor_watchdog = Timeout(self.port.rx_timeout_s(SENSOR_MESSAGE, period))
         self.prediction_limit_s = SENSOR_PREDICTION_TIMEOUTS * self._sensor_watchdog.limit_s
@@ -162,7 +162,7 @@ class MasterBoard(Board):
             out.append(port.encode("MASTER_HMI", {
                 "Speed": self.speed_m_s, "Pitch": math.degrees(self.control.theta),
                 "State": int(self.state), "FaultCode": int(self.fault),
-                "Warnings": int(self.warnings)}, now))
+                "Warnings": self._warning_bits}, now))
         if self.state == MasterState.FAULT and self._emergency.due(now):
             out.append(port.encode("EMERGENCY", {"FaultCode": int(self.fault),
                                                  "MasterState": int(self.state)}, now))
@@ -228,13 +228,16 @@ class MasterBoard(Board):
                    f"up to {self.prediction_limit_s * 1e3:.0f} ms")
         return False
 
+    @property
+    def warnings(self) -> MasterWarning:
+        return MasterWarning(self._warning_bits)
+
     def _warn(self, now: float, warning: MasterWarning, on: bool, cause: str) -> None:
-        if on and not self.warnings & warning:
-            self.warnings |= warning
-            self.log(now, f"warning {warning.name}: {cause}")
-        elif not on and self.warnings & warning:
-            self.warnings &= ~warning
-            self.log(now, f"warning {warning.name} cleared")
+        bit = warning.value
+        if on == bool(self._warning_bits & bit):
+            return  # no change (the common case, every period)
+        self._warning_bits ^= bit
+        self.log(now, f"warning {warning.name}: {cause}" if on else f"warning {warning.name} cleared")
 
     @staticmethod
     def _implausible(sample) -> str | None:
