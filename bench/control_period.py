@@ -1,6 +1,9 @@
 """Wall time per 500 Hz control period of plant step + sensors + Kalman + controller.
 
-This is the budget that decides how much faster than real time the lockstep mode can run.
+This is the budget that decides how much faster than real time the lockstep mode can run. The
+plant advances as the lockstep's plant board does: through the hub motors, with the slaves'
+setpoints arriving half-way through each period (two RK4 sub-steps), and samples the master's
+four channels and both motor slaves' three.
 Prints medians over repeats (these machines are shared and noisy: compare ratios within a run).
 
     python -m bench.control_period [--rate 500] [--periods 5000] [--repeats 7]
@@ -15,7 +18,9 @@ import time
 from firmware.app.balance import BalanceController
 from firmware.app.pitch_estimator import PitchEstimator
 from firmware.config import MasterConfig
-from plant.integrator import Plant, substeps_for
+from plant.drivetrain import SIDES, Drivetrain, HubMotorParams
+from plant.dynamics import wheel_speeds
+from plant.integrator import Plant
 from plant.params import ScooterParams
 from plant.sensors import SensorSuite
 
@@ -32,20 +37,27 @@ def main(argv=None) -> None:
     dt = cfg.period_s
     params = ScooterParams()
 
+    motor = HubMotorParams()
+
     def make():
-        return (Plant(params, (0.02, 0, 0, 0, 0, 0)), SensorSuite(seed=1),
+        return (Plant(params, (0.02, 0, 0, 0, 0, 0)), Drivetrain(motor), SensorSuite(seed=1),
                 PitchEstimator(dt, cfg.kalman), BalanceController(cfg))
 
     def one_repeat() -> dict[str, float]:
         """Run the closed loop (so the plant stays up) and time each part of every period."""
-        plant, suite, est, ctl = make()
+        plant, drivetrain, suite, est, ctl = make()
         u, clock = (0.0, 0.0), time.perf_counter
         spent = dict.fromkeys(PARTS, 0.0)
-        for _ in range(args.periods):
+        for k in range(args.periods):
             t0 = clock()
-            plant.advance(u, dt)
+            for side, torque in zip(SIDES, u):  # the slaves' setpoints, half-way through
+                drivetrain.command(side, (k + 0.5) * dt, torque / motor.torque_constant, True)
+            drivetrain.advance(plant, (k + 1) * dt)
             t1 = clock()
-            raw = suite.sample(plant.x, plant.derivative(u), 0.0)
+            raw = suite.sample(plant.x, plant.derivative(drivetrain.torques), 0.0)
+            for speed, side in zip(wheel_speeds(plant.x, params), SIDES):
+                stage = drivetrain.motors[side]
+                suite.motor_sample(speed, stage.current_a, stage.temperature_c)
             t2 = clock()
             th, th_dot = est.step(dt, raw.accel_fwd * 1e-3, 9.8, plant.x[1], 0.0)
             t3 = clock()
@@ -58,8 +70,8 @@ def main(argv=None) -> None:
         assert not plant.fall.fell
         return {k: v / args.periods for k, v in spent.items()}
 
-    print(f"control period {dt * 1e3:.3f} ms at {args.rate:g} Hz; plant RK4 with "
-          f"{substeps_for(dt)} sub-steps; median of {args.repeats} x {args.periods} periods")
+    print(f"control period {dt * 1e3:.3f} ms at {args.rate:g} Hz; plant through the hub motors, "
+          f"setpoints at half period; median of {args.repeats} x {args.periods} periods")
     print(f"{'part':<12}{'us/period':>12}{'share':>8}")
     runs = [one_repeat() for _ in range(args.repeats)]
     results = {p: statistics.median(r[p] for r in runs) for p in PARTS}
