@@ -107,6 +107,36 @@ def test_inproc_bus_shares_frames_applies_filters_and_keeps_timestamps():
             bus.shutdown()
 
 
+def test_inproc_routes_follow_buses_and_filters_that_change():
+    """The receivers of an ID are worked out once and kept: a bus that joins later, a filter
+    that changes and a bus that leaves must each be seen by the next frame, not the cached
+    route (a lockstep board restarted by a kill fault is such a late joiner)."""
+    def frame(arbitration_id=0x80, extended=False):
+        return can.Message(arbitration_id=arbitration_id, data=b"\x01", is_extended_id=extended)
+
+    a = can.Bus(interface="escooter_inproc", channel="t-routes")
+    b = can.Bus(interface="escooter_inproc", channel="t-routes", can_filters=acceptance_filters({0x80}))
+    late = None
+    try:
+        a.send(frame())  # route of 0x80 worked out and kept: b only
+        late = can.Bus(interface="escooter_inproc", channel="t-routes",
+                       can_filters=acceptance_filters({0x80}))
+        a.send(frame())
+        assert b.pending() == 2 and late.pending() == 1
+        b.set_filters(acceptance_filters({0x81}))
+        a.send(frame())
+        assert b.pending() == 2 and late.pending() == 2  # b no longer listens to 0x80
+        late.shutdown()
+        a.send(frame())  # a bus that left is no receiver (and no error)
+        assert late.pending() == 2
+        a.send(frame(0x81, extended=True))  # a 29-bit ID is not the 11-bit one of the filter
+        assert b.pending() == 2
+    finally:
+        for bus in (a, b, late):
+            if bus is not None:
+                bus.shutdown()
+
+
 def test_socketcan_missing_interface_names_the_fix(monkeypatch):
     monkeypatch.setattr("hil.transport.spec.socketcan_state", lambda iface: "missing")
     with pytest.raises(BusError, match=r"socketcan:vcan7: no such interface.*ip link add dev vcan7"):
