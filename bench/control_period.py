@@ -27,16 +27,11 @@ from plant.sensors import SensorSuite
 PARTS = ("plant", "sensors", "kalman", "controller", "all")
 
 
-def main(argv=None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--rate", type=float, default=500.0, help="control rate in Hz (default 500)")
-    ap.add_argument("--periods", type=int, default=5000, help="periods per repeat (default 5000)")
-    ap.add_argument("--repeats", type=int, default=7, help="repeats, median reported (default 7)")
-    args = ap.parse_args(argv)
-    cfg = MasterConfig(control_rate_hz=args.rate)
+def measure(rate: float = 500.0, periods: int = 5000, repeats: int = 7) -> dict[str, float]:
+    """Median wall time per control period of each part, in us (keys ``PARTS``)."""
+    cfg = MasterConfig(control_rate_hz=rate)
     dt = cfg.period_s
     params = ScooterParams()
-
     motor = HubMotorParams()
 
     def make():
@@ -48,7 +43,7 @@ def main(argv=None) -> None:
         plant, drivetrain, suite, est, ctl = make()
         u, clock = (0.0, 0.0), time.perf_counter
         spent = dict.fromkeys(PARTS, 0.0)
-        for k in range(args.periods):
+        for k in range(periods):
             t0 = clock()
             for side, torque in zip(SIDES, u):  # the slaves' setpoints, half-way through
                 drivetrain.command(side, (k + 0.5) * dt, torque / motor.torque_constant, True)
@@ -68,17 +63,28 @@ def main(argv=None) -> None:
                                ("controller", t3, t4), ("all", t0, t4)):
                 spent[part] += b - a
         assert not plant.fall.fell
-        return {k: v / args.periods for k, v in spent.items()}
+        return {k: v / periods * 1e6 for k, v in spent.items()}
 
+    runs = [one_repeat() for _ in range(repeats)]
+    return {p: statistics.median(r[p] for r in runs) for p in PARTS}
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--rate", type=float, default=500.0, help="control rate in Hz (default 500)")
+    ap.add_argument("--periods", type=int, default=5000, help="periods per repeat (default 5000)")
+    ap.add_argument("--repeats", type=int, default=7, help="repeats, median reported (default 7)")
+    args = ap.parse_args(argv)
+    dt = 1.0 / args.rate
     print(f"control period {dt * 1e3:.3f} ms at {args.rate:g} Hz; plant through the hub motors, "
           f"setpoints at half period; median of {args.repeats} x {args.periods} periods")
     print(f"{'part':<12}{'us/period':>12}{'share':>8}")
-    runs = [one_repeat() for _ in range(args.repeats)]
-    results = {p: statistics.median(r[p] for r in runs) for p in PARTS}
-    for part, sec in results.items():
-        print(f"{part:<12}{sec * 1e6:>12.1f}{sec / results['all']:>8.0%}")
-    print(f"budget: one period of simulated time costs {results['all'] / dt:.3f} s of wall time per "
-          f"simulated s -> at most {dt / results['all']:.0f}x real time before boards and CAN")
+    results = measure(args.rate, args.periods, args.repeats)
+    for part, us in results.items():
+        print(f"{part:<12}{us:>12.1f}{us / results['all']:>8.0%}")
+    print(f"budget: one period of simulated time costs {results['all'] * 1e-6 / dt:.3f} s of wall "
+          f"time per simulated s -> at most {dt * 1e6 / results['all']:.0f}x real time before "
+          "boards and CAN")
 
 
 if __name__ == "__main__":

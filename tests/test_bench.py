@@ -26,6 +26,8 @@ def test_bench_json_has_every_figure_and_they_agree(tmp_path):
     # one figure two ways: the factor is the control period over the wall time per period
     assert lock["realtime_factor"] * lock["period_us"] == pytest.approx(1e6 / lock["rate_hz"], rel=1e-9)
     assert lock["period_over_floor"] == lock["period_us"] / lock["library_floor_us"]
+    # the plant, sensors and controller are our code inside the period, beside the floor
+    assert 0 < lock["model_us"] < lock["period_us"] - lock["library_floor_us"]
     assert rt["verdict"] in EXIT_STATUS and rt["rate_hz"] == 500.0
     assert 0 <= rt["lateness_p99_ms"] <= rt["lateness_max_ms"]
     assert rt["misses_per_10k"] >= 0 and rt["late_wakeups_per_10k"] >= 0
@@ -34,5 +36,5 @@ def test_bench_json_has_every_figure_and_they_agree(tmp_path):
     assert machine["reference_loop_us"] > 0 and machine["cores"] >= 1 and machine["quick"]
     assert 0 < f["campaign"]["efficiency"] <= 1.5
     text = table(f).splitlines()
-    assert text[0].startswith("escooter-sil bench --quick, ") and len(text) == 12
+    assert text[0].startswith("escooter-sil bench --quick, ") and len(text) == 13
     assert any(line.startswith("lockstep") and f"{lock['period_us']:.0f} us" in line for line in text)

@@ -8,7 +8,9 @@ machine-readable).
 Parts (each also a module of bench/ with its own options and detail):
 - lockstep (bench.lockstep_rtf): wall time per simulated 500 Hz period of paper_fig12, against
   the library floor (the cantools encodes and decodes, the candump writes and the filterpy step
-  the frames and the filter cannot avoid), measured in the same run;
+  the frames and the filter cannot avoid), measured in the same run; beside it
+  (bench.control_period) what the plant, the sensors and the controller cost on their own, the
+  work the emulation needs besides those library calls;
 - realtime (bench.realtime_holds): one rest_10s run in real time on udp_multicast, the control
   boards' release lateness and deadline misses; where cyclictest (Debian package rt-tests) is
   installed, cyclictest with as many threads at the same period and policy, right after our run
@@ -42,11 +44,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def measure(quick: bool, say) -> dict:
-    from bench import campaign_throughput, dump_rate, lockstep_rtf, realtime_holds
+    from bench import campaign_throughput, control_period, dump_rate, lockstep_rtf, realtime_holds
     from hil.campaign.engine import default_workers
 
     say("lockstep: timed runs and one profiled run of paper_fig12 ...")
     lock = lockstep_rtf.measure("paper_fig12", 500.0, repeats=1 if quick else 3)
+    parts = control_period.measure(500.0, 2000 if quick else 5000, 3 if quick else 7)
+    model_us = parts["plant"] + parts["sensors"] + parts["controller"]  # the filter is in the floor
     say("realtime: a rest_10s run in real time, then cyclictest ...")
     with tempfile.TemporaryDirectory(prefix="escooter-bench-") as tmp:
         rt = realtime_holds.floor_figures(500.0, 4.0 if quick else 10.0, "fifo", Path(tmp))
@@ -64,6 +68,7 @@ def measure(quick: bool, say) -> dict:
         "lockstep": {"scenario": lock["scenario"], "rate_hz": lock["rate_hz"],
                      "period_us": lock["period_us"], "library_floor_us": lock["library_floor_us"],
                      "period_over_floor": lock["period_us"] / lock["library_floor_us"],
+                     "model_us": model_us,
                      "realtime_factor": lock["realtime_factor"]},
         "realtime": {"rate_hz": rt["rate_hz"], "verdict": rt["verdict"], "scheduling": rt["scheduling"],
                      "lateness_p99_ms": rt["lateness_p99_ms"], "lateness_max_ms": rt["lateness_max_ms"],
@@ -88,6 +93,8 @@ def table(f: dict) -> str:
         ("lockstep", f"wall per simulated {lock['rate_hz']:g} Hz period", f"{lock['period_us']:.0f} us"),
         ("lockstep", "library floor (cantools, candump writer, filterpy)",
          f"{lock['library_floor_us']:.0f} us (period / floor {lock['period_over_floor']:.2f})"),
+        ("lockstep", "plant, sensors, controller on their own",
+         f"{lock['model_us']:.0f} us (floor + these {lock['library_floor_us'] + lock['model_us']:.0f} us)"),
         ("lockstep", f"real-time factor ({lock['scenario']})", f"{lock['realtime_factor']:.2f}x"),
         ("realtime", f"release lateness p99 / max, {rt['rate_hz']:g} Hz",
          f"{rt['lateness_p99_ms']:.3f} / {rt['lateness_max_ms']:.3f} ms"
