@@ -11,7 +11,9 @@ compared.
 The "library floor" is what the calls every frame must make cost on their own: cantools encode
 (strict=False) and decode, python-can's candump Logger, filterpy's predict + update, each timed
 in a tight loop and multiplied by how often the profiled run made it. No code of ours can make
-the lockstep faster than that ceiling while frames pass through those libraries.
+the lockstep faster than that ceiling while frames pass through those libraries. One more run
+times the same calls where the run makes them (a clock around each, its own cost taken off):
+inside the run they cost more than in their tight loops, which keeps the ceiling out of reach.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ import cProfile
 import pstats
 import statistics
 import tempfile
+import time
 import timeit
 from io import StringIO
 from pathlib import Path
@@ -92,6 +95,50 @@ def library_floor(db, stats: pstats.Stats, frames_by_message: dict[str, int], pe
     ]
 
 
+def library_calls():
+    """(what, class, method) of the floor's calls, as the run makes them."""
+    import cantools
+    from firmware.app.kalman import PitchKalman
+    return (("cantools Message.encode", cantools.database.can.Message, "encode"),
+            ("cantools Message.decode", cantools.database.can.Message, "decode"),
+            ("python-can candump Logger", can.io.CanutilsLogWriter, "on_message_received"),
+            ("PitchKalman.step (filterpy)", PitchKalman, "step"))
+
+
+def library_in_run(sc, db, out_dir: Path) -> dict[str, tuple[int, float]]:
+    """{what: (calls, seconds)} of the floor's calls inside one lockstep run: each timed with
+    perf_counter around it, less what that timing costs around a call doing nothing."""
+    spent: dict[str, list] = {}
+    clock = time.perf_counter
+
+    def timed(what, fn):
+        cell = spent.setdefault(what, [0, 0.0])
+
+        def call(*args, **kwargs):
+            t0 = clock()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                cell[0] += 1
+                cell[1] += clock() - t0
+        return call
+
+    nothing = timed("nothing", lambda *args, **kwargs: None)
+    for _ in range(20000):
+        nothing(1, 2, strict=False)
+    calls, secs = spent.pop("nothing")
+    overhead = secs / calls
+    originals = [(cls, name, cls.__dict__[name]) for _, cls, name in library_calls()]
+    try:
+        for (what, cls, name), (_, _, fn) in zip(library_calls(), originals):
+            setattr(cls, name, timed(what, fn))
+        run_lockstep(sc, out_dir, db)
+    finally:
+        for cls, name, fn in originals:
+            setattr(cls, name, fn)
+    return {what: (n, max(0.0, t - n * overhead)) for what, (n, t) in spent.items()}
+
+
 def reference_loop_us() -> float:
     """sum(range(1000)), best of 5: how fast this machine runs plain Python."""
     return min(timeit.repeat("sum(range(1000))", number=2000, repeat=5)) / 2000 * 1e6
@@ -112,17 +159,20 @@ def measure(scenario: str = "paper_fig12", rate: float = 500.0, repeats: int = 3
         prof.enable()
         run_lockstep(sc, Path(tmp) / "prof", db)
         prof.disable()
+        in_run = library_in_run(sc, db, Path(tmp) / "timed-calls")
     stats = pstats.Stats(prof)
     by_area: dict[str, float] = {}
     for (filename, _, _), (_, _, tottime, _, _) in stats.stats.items():
         by_area[area_of(filename)] = by_area.get(area_of(filename), 0.0) + tottime
     periods = s["total_sim_time_s"] * rate
     floor = library_floor(db, stats, s["frames_by_message"], periods)
+    in_run_us = {what: secs / periods * 1e6 for what, (_, secs) in in_run.items()}
     rtf = statistics.median(rtfs)
     return {"scenario": sc.name, "rate_hz": rate, "sim_s": s["total_sim_time_s"],
             "frames": sum(s["frames_by_message"].values()), "realtime_factors": rtfs,
             "realtime_factor": rtf, "period_us": 1e6 / rate / rtf,
             "library_floor_us": sum(calls * us for _, calls, us in floor), "floor": floor,
+            "library_in_run_us": sum(in_run_us.values()), "library_in_run": in_run_us,
             "areas": by_area, "reference_loop_us": ref_us, "stats": stats}
 
 
@@ -150,6 +200,13 @@ def main(argv=None) -> None:
     print(f"  {'sum':<28}{floor_us:37.1f} us -> ceiling {1e6 / args.rate / floor_us:.1f}x real "
           f"time, {100 * floor_us / m['period_us']:.0f} % of the measured period "
           f"(period / floor = {m['period_us'] / floor_us:.2f})")
+    print("\nthe same calls inside the run (timed around each call, the timing's cost taken off):")
+    for what, calls, us in m["floor"]:
+        run_us = m["library_in_run"].get(what, 0.0)
+        print(f"  {what:<28}{run_us:37.1f} us ({run_us / (calls * us):.2f}x its tight loop)")
+    in_run = m["library_in_run_us"]
+    print(f"  {'sum':<28}{in_run:37.1f} us ({in_run / floor_us:.2f}x the floor); our code "
+          f"{m['period_us'] - in_run:.0f} us of the period")
     print("\ntop functions by own time:")
     m["stats"].sort_stats("tottime").print_stats(12)
 

@@ -8,7 +8,8 @@ machine-readable).
 Parts (each also a module of bench/ with its own options and detail):
 - lockstep (bench.lockstep_rtf): wall time per simulated 500 Hz period of paper_fig12, against
   the library floor (the cantools encodes and decodes, the candump writes and the filterpy step
-  the frames and the filter cannot avoid), measured in the same run; beside it
+  the frames and the filter cannot avoid), measured in the same run, and what those calls cost
+  inside the run (more than in their tight loops); beside it
   (bench.control_period) what the plant, the sensors and the controller cost on their own, the
   work the emulation needs besides those library calls;
 - realtime (bench.realtime_holds): one rest_10s run in real time on udp_multicast, the control
@@ -68,7 +69,7 @@ def measure(quick: bool, say) -> dict:
         "lockstep": {"scenario": lock["scenario"], "rate_hz": lock["rate_hz"],
                      "period_us": lock["period_us"], "library_floor_us": lock["library_floor_us"],
                      "period_over_floor": lock["period_us"] / lock["library_floor_us"],
-                     "model_us": model_us,
+                     "library_in_run_us": lock["library_in_run_us"], "model_us": model_us,
                      "realtime_factor": lock["realtime_factor"]},
         "realtime": {"rate_hz": rt["rate_hz"], "verdict": rt["verdict"], "scheduling": rt["scheduling"],
                      "lateness_p99_ms": rt["lateness_p99_ms"], "lateness_max_ms": rt["lateness_max_ms"],
@@ -93,6 +94,8 @@ def table(f: dict) -> str:
         ("lockstep", f"wall per simulated {lock['rate_hz']:g} Hz period", f"{lock['period_us']:.0f} us"),
         ("lockstep", "library floor (cantools, candump writer, filterpy)",
          f"{lock['library_floor_us']:.0f} us (period / floor {lock['period_over_floor']:.2f})"),
+        ("lockstep", "the same library calls inside the run",
+         f"{lock['library_in_run_us']:.0f} us ({lock['library_in_run_us'] / lock['library_floor_us']:.2f}x the floor)"),
         ("lockstep", "plant, sensors, controller on their own",
          f"{lock['model_us']:.0f} us (floor + these {lock['library_floor_us'] + lock['model_us']:.0f} us)"),
         ("lockstep", f"real-time factor ({lock['scenario']})", f"{lock['realtime_factor']:.2f}x"),
