@@ -30,11 +30,16 @@ class _Channel:
         self.routes: dict[int, tuple[InProcessBus, ...]] = {}
 
     def route(self, msg: can.Message) -> tuple[InProcessBus, ...]:
-        buses = tuple(bus for bus in self.buses if bus._accepts(msg))
-        if not msg.is_extended_id and all(b._exact_ids is not None or b._accept_all
-                                          for b in self.buses):
-            self.routes[msg.arbitration_id] = buses  # exact-ID filters: the ID alone decides
+        with self.lock:  # not kept if a bus joins or leaves meanwhile (another thread)
+            buses = tuple(bus for bus in self.buses if bus._accepts(msg))
+            if not msg.is_extended_id and all(b._exact_ids is not None or b._accept_all
+                                              for b in self.buses):
+                self.routes[msg.arbitration_id] = buses  # exact-ID filters: the ID decides
         return buses
+
+    def forget_routes(self) -> None:
+        with self.lock:
+            self.routes = {}
 
 
 _CHANNELS: dict[str, _Channel] = {}
@@ -63,9 +68,7 @@ class InProcessBus(can.BusABC):
     def _apply_filters(self, filters: CanFilters | None) -> None:
         self._accept_all = not filters
         self._exact_ids = exact_ids(filters)  # the common case becomes a set lookup
-        channel = getattr(self, "_channel", None)
-        if channel is not None:
-            channel.routes = {}
+        self._channel.forget_routes()
 
     def _accepts(self, msg: can.Message) -> bool:
         if self._accept_all:
