@@ -1,7 +1,7 @@
 """Run every benchmark and print one table to paste into an issue (--json: the same figures,
 machine-readable).
 
-    escooter-sil bench            # about 3 minutes
+    escooter-sil bench            # about 2 minutes
     escooter-sil bench --quick    # shorter runs, about a minute: a first look
     escooter-sil bench --json > bench.json
 
