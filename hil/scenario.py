@@ -336,6 +336,12 @@ def spell(value) -> str:
     return f"{value:g}" if isinstance(value, float) else str(value)
 
 
+def fault_text(table: dict) -> str:
+    """A [[fault]] table in the --fault spelling: ``drop message=PLANT_SENSORS p=0.1``."""
+    return " ".join([str(table.get("kind"))] + [f"{k}={spell(v)}" for k, v in table.items()
+                                                 if k != "kind"])
+
+
 def _dotted(section: str, key: str) -> str:
     return f"{section}.{key}" if section else key
 
@@ -425,9 +431,7 @@ def parse(data: dict, where: str = "<scenario>", path: Path | None = None) -> Sc
                 entry = _check_table(item, key, f"{where} ([[{key}]] #{i + 1})")
                 g = {k: v for (_, k), v in entry.items()}
                 if key == "fault":
-                    text = " ".join([str(g.get("kind"))] + [f"{k}={spell(v)}" for k, v in g.items()
-                                                             if k != "kind"])
-                    faults.append(fault_rules.from_values(g, len(faults) + 1, text,
+                    faults.append(fault_rules.from_values(g, len(faults) + 1, fault_text(g),
                                                           f"{where} ([[fault]] #{i + 1})"))
                     continue
                 required = ("t_s", "force_n") if key == "push" else ("board", "t_s")

@@ -214,7 +214,7 @@ def _build_runs(matrix: Matrix) -> list[Run]:
                 scenario_keys[(section, key)] = value
         sc = matrix.base.with_values(scenario_keys, where)
         if fault is not None:
-            sc = sc.with_faults([rule_text(fault)], where)
+            sc = sc.with_faults([scenario_mod.fault_text(fault)], where)
         try:
             resolve(sc.faults, can_dbc.default_database(), BOARD_NAMES)
         except ScenarioError as exc:
@@ -223,11 +223,6 @@ def _build_runs(matrix: Matrix) -> list[Run]:
             runs.append(Run(len(runs), cell, tuple(zip(names, combo)),
                             seed, sc.with_overrides(seed=seed)))
     return runs
-
-
-def rule_text(table: dict) -> str:
-    """A [fault] table in the --fault spelling: ``drop message=PLANT_SENSORS p=0.1``."""
-    return " ".join([str(table["kind"])] + [f"{k}={scenario_mod.spell(v)}" for k, v in table.items() if k != "kind"])
 
 
 def _folder_name(cell: str) -> str:
