@@ -128,13 +128,13 @@ def library_in_run(sc, db, out_dir: Path) -> dict[str, tuple[int, float]]:
         nothing(1, 2, strict=False)
     calls, secs = spent.pop("nothing")
     overhead = secs / calls
-    originals = [(cls, name, cls.__dict__[name]) for _, cls, name in library_calls()]
+    originals = [(what, cls, name, cls.__dict__[name]) for what, cls, name in library_calls()]
     try:
-        for (what, cls, name), (_, _, fn) in zip(library_calls(), originals):
+        for what, cls, name, fn in originals:
             setattr(cls, name, timed(what, fn))
         run_lockstep(sc, out_dir, db)
     finally:
-        for cls, name, fn in originals:
+        for _, cls, name, fn in originals:
             setattr(cls, name, fn)
     return {what: (n, max(0.0, t - n * overhead)) for what, (n, t) in spent.items()}
 
