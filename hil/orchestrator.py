@@ -31,6 +31,7 @@ from hil.boards import BOARD_NAMES
 from hil.dashboard import BusMonitor, Dashboard
 from hil.errors import RunError, Terminated
 from hil.faults.record import FAULTS_LOG, add_counts, merge_logs, summary_of
+from hil.host import StopSignals
 from hil.lockstep import RELEASE_TIMEOUT_S
 from hil.outputs import (STATES_CSV, BusRecorder, figures_of_states, first_push, logs_dir,
                          scenario_fields, summarise, write_summary)
@@ -128,12 +129,19 @@ class Orchestrator:
         self.injected: list[dict] = []  # what the kill faults did
         self.epoch: float | None = None
         self.release_time: float | None = None  # board time, from the plant
+        self.stop_signals = StopSignals()
 
     # -- life cycle ---------------------------------------------------------------------------
     def run(self) -> dict:
         """Runs the scenario; returns the summary (a run that could not complete, because a
         board died or the master never balanced, has the verdict "stopped" and the reason in
-        ``stopped_because``). Ctrl-C / SIGTERM write the summary and propagate."""
+        ``stopped_because``). Ctrl-C / SIGTERM write the summary and propagate: the
+        supervision loops take them at their next poll (``StopSignals``), and a signal during
+        the clean-up does not cut it short."""
+        with self.stop_signals:
+            return self._run()
+
+    def _run(self) -> dict:
         self.out.mkdir(parents=True, exist_ok=True)
         logs_dir(self.out)
         bus = notifier = recorder = None
@@ -259,6 +267,7 @@ class Orchestrator:
     def _wait_ready(self) -> None:
         deadline = time.monotonic() + self.ready_timeout_s
         while not all(c.ready for c in self.children.values()):
+            self.stop_signals.raise_if_stopped()
             self._handle_next(0.1)
             for child in self.children.values():
                 if not child.ready and child.proc.poll() is not None:
@@ -275,6 +284,7 @@ class Orchestrator:
         run_limit = None
         next_draw = 0.0
         while True:
+            self.stop_signals.raise_if_stopped()
             try:
                 while True:
                     self._handle(*self.events.get(timeout=0.05))

@@ -156,9 +156,9 @@ def test_multiprocess_balances_on_udp_multicast(tmp_path, reaper):
     assert wait_gone(reaper, 5) == []  # no board process left
 
 
-def balancing_run(out: Path, duration_s: str) -> Proc:
+def balancing_run(out: Path, duration_s: str, launcher: tuple[str, ...] = ()) -> Proc:
     """A long rest_10s run, returned once the scooter has been released."""
-    run = Proc(run_cmd(out, udp_bus(), "--scenario", "rest_10s", "--duration", duration_s))
+    run = Proc([*launcher, *run_cmd(out, udp_bus(), "--scenario", "rest_10s", "--duration", duration_s)])
     assert run.wait_for("all boards ready", READY_WAIT_S), run.stderr
     assert run.wait_for("plant RELEASED", 30), run.stderr
     return run
@@ -191,12 +191,20 @@ def test_killed_board_is_reported_by_name(tmp_path, reaper, sig, how):
         run.proc.kill()
 
 
-@pytest.mark.parametrize("sig,status,because", [
-    (signal.SIGINT, 130, "interrupted (Ctrl-C)"), (signal.SIGTERM, 143, "terminated (SIGTERM)")],
-    ids=["SIGINT", "SIGTERM"])
-def test_ctrl_c_or_sigterm_stops_everything_and_keeps_the_recording(tmp_path, reaper, sig, status, because):
+# A script's background job starts with SIGINT ignored (bash does so without job control):
+# kill -INT must stop such a run cleanly all the same.
+IGNORING_SIGINT = ("bash", "-c", 'trap "" INT; exec "$@"', "launcher")
+
+
+@pytest.mark.parametrize("sig,status,because,launcher", [
+    (signal.SIGINT, 130, "interrupted (Ctrl-C)", ()),
+    (signal.SIGINT, 130, "interrupted (Ctrl-C)", IGNORING_SIGINT),
+    (signal.SIGTERM, 143, "terminated (SIGTERM)", ())],
+    ids=["SIGINT", "SIGINT-inherited-ignored", "SIGTERM"])
+def test_ctrl_c_or_sigterm_stops_everything_and_keeps_the_recording(tmp_path, reaper, sig, status,
+                                                                    because, launcher):
     out = tmp_path / "run"
-    run = balancing_run(out, "60")
+    run = balancing_run(out, "60", launcher)
     try:
         run.proc.send_signal(sig)
         assert run.proc.wait(60) == status

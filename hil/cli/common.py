@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import signal
-import threading
 from pathlib import Path
 
 import can_dbc
@@ -61,31 +59,3 @@ def _check_board_signals(db, where: str) -> None:
             raise DbcError(f"{where}: {name} lacks the signal{'s' if len(lacking) > 1 else ''} "
                            f"{', '.join(lacking)} the boards use")
 
-
-class StopSignals:
-    """SIGINT and SIGTERM set a flag instead of raising, so that no write is cut in half.
-
-    The handler only assigns an attribute: a handler that takes a lock (``Event.set``) can
-    deadlock when a second signal arrives while the first is still being handled."""
-
-    def __init__(self):
-        self.stopped = False
-        self.signal_name: str | None = None  # which one stopped us: SIGINT or SIGTERM
-        self._previous: dict[int, object] = {}
-
-    def _handler(self, signum, frame) -> None:
-        self.stopped = True
-        self.signal_name = signal.Signals(signum).name
-
-    def __enter__(self) -> StopSignals:
-        return self.install()
-
-    def install(self) -> StopSignals:
-        if threading.current_thread() is threading.main_thread():
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                self._previous[sig] = signal.signal(sig, self._handler)
-        return self
-
-    def __exit__(self, *exc) -> None:
-        for sig, handler in self._previous.items():
-            signal.signal(sig, handler)

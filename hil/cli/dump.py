@@ -27,8 +27,9 @@ from pathlib import Path
 import can
 
 from hil.candump import format_frame, format_log_frame, iface_label
-from hil.cli.common import StopSignals, add_dbc_argument, load_dbc
+from hil.cli.common import add_dbc_argument, load_dbc
 from hil.errors import BusError, EscooterError
+from hil.host import StopSignals
 from hil.outputs import check_record
 from hil.transport.filters import bus_filters, parse_filters, passes
 from hil.transport.spec import add_bus_arguments, open_bus, spec_from_args

@@ -46,6 +46,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     if args.command != "node":  # a node handles its signals itself (a clean stop of its loop)
         signal.signal(signal.SIGTERM, _terminate)
+        # A script's background job inherits SIGINT ignored: Ctrl-C's clean stop (kill -INT)
+        # must work there as well.
+        signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         return int(args._main(args) or 0)
     except EscooterError as exc:

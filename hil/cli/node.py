@@ -28,13 +28,13 @@ from pathlib import Path
 
 from firmware.hal.display import LogDisplay, TerminalDisplay
 from hil.boards import BOARD_NAMES, build_board
-from hil.cli.common import StopSignals, add_dbc_argument, load_dbc
+from hil.cli.common import add_dbc_argument, load_dbc
 from hil.candump import iface_label
 from hil.cli.run import add_scenario_arguments, load_scenario
 from hil.errors import EscooterError
 from hil.faults.record import FaultRecord
 from hil.faults.rules import resolve
-from hil.host import (Collector, add_scheduling_argument, rate_monotonic_priority,
+from hil.host import (Collector, StopSignals, add_scheduling_argument, rate_monotonic_priority,
                       use_normal_scheduling, use_scheduling)
 from hil.orchestrator import PROTOCOL_PREFIX
 from hil.outputs import STATES_CSV, StatesWriter, logs_dir, receive_errors
