@@ -111,7 +111,7 @@ def cyclictest(period_us: int, seconds: float, scheduling: str) -> dict | None:
         if seen >= 0.99 * total:
             p99 = us
             break
-    return {"per_10k": 1e4 * late / total, "p99_ms": (p99 if p99 is not None else hist_max) / 1e3,
+    return {"per_10k": 1e4 * late / total, "late": late, "p99_ms": (p99 if p99 is not None else hist_max) / 1e3,
             "max_ms": max_us / 1e3, "samples": total}
 
 
@@ -122,29 +122,39 @@ def floor_figures(rate: float, seconds: float, scheduling: str, tmp: Path) -> di
                  str(seconds), "--rate", str(rate))
     nodes = {n: r for n, r in s["nodes"].items() if n in CONTROL_BOARDS}
     periods = sum(r["periods"] for r in nodes.values())
-    return {"rate_hz": rate, "verdict": s["verdict"],
-            "late_wakeups_per_10k": 1e4 * sum(r["late_wakeups"] for r in nodes.values()) / periods,
-            "misses_per_10k": 1e4 * sum(r["deadline_misses"] for r in nodes.values()) / periods,
+    late = sum(r["late_wakeups"] for r in nodes.values())
+    misses = sum(r["deadline_misses"] for r in nodes.values())
+    return {"rate_hz": rate, "verdict": s["verdict"], "periods": periods,
+            "late_wakeups": late, "late_wakeups_per_10k": 1e4 * late / periods,
+            "deadline_misses": misses, "misses_per_10k": 1e4 * misses / periods,
             "lateness_p99_ms": max(r["lateness_p99_ms"] for r in nodes.values()),
             "lateness_max_ms": max(r["lateness_max_ms"] for r in nodes.values()),
             "scheduling": sorted(set(s["scheduling"].values())),
             "host": cyclictest(int(round(1e6 / rate)), seconds, scheduling)}
 
 
+def ratio_text(ours: float, host: float) -> str:
+    if not host:
+        return "1.0x" if not ours else "- (host 0)"
+    return f"{ours / host:.1f}x"
+
+
 def floor_comparison(rate: float, seconds: float, scheduling: str, tmp: Path) -> None:
+    # The counts are printed beside the rates: a few events per 10 000 periods are a handful
+    # in a run, and a ratio of two handfuls is mostly counting noise.
     f = floor_figures(rate, seconds, scheduling, tmp)
     late, host = f["late_wakeups_per_10k"], f["host"]
-    print(f"{rate:>6g} Hz  boards: late wake-ups {late:7.1f}/10k, deadline misses "
-          f"{f['misses_per_10k']:7.1f}/10k, lateness p99 {f['lateness_p99_ms']:.3f} ms max "
+    print(f"{rate:>6g} Hz  boards: late wake-ups {late:7.2f}/10k ({f['late_wakeups']} of "
+          f"{f['periods']}), deadline misses {f['misses_per_10k']:.2f}/10k "
+          f"({f['deadline_misses']}), lateness p99 {f['lateness_p99_ms']:.3f} ms max "
           f"{f['lateness_max_ms']:.3f} ms; verdict {f['verdict']}")
     if host is None:
         print("           cyclictest: not installed (apt-get install rt-tests)")
         return
-    ratio = late / host["per_10k"] if host["per_10k"] else float("inf") if late else 1.0
-    print(f"{'':>9}  host:   late wake-ups {host['per_10k']:7.1f}/10k"
-          f"{'':>27}lateness p99 {host['p99_ms']:.3f} ms max {host['max_ms']:.3f} ms "
-          f"(cyclictest, {host['samples']} wake-ups); boards/host late wake-ups: "
-          + ("-" if ratio == float("inf") else f"{ratio:.1f}x"))
+    print(f"{'':>9}  host:   late wake-ups {host['per_10k']:7.2f}/10k ({host['late']} of "
+          f"{host['samples']}, cyclictest), lateness p99 {host['p99_ms']:.3f} ms max "
+          f"{host['max_ms']:.3f} ms; boards/host: late wake-ups {ratio_text(late, host['per_10k'])}, "
+          f"deadline misses {ratio_text(f['misses_per_10k'], host['per_10k'])}")
 
 
 def main(argv=None) -> None:

@@ -409,7 +409,7 @@ def test_a_stalled_master_is_a_host_overrun_not_a_firmware_fault(tmp_path, reape
     (["run", "-i", "virtual", "-c", "bench"], "an in-process bus, which a real-time run cannot use"),
     (["node", "master", "--bus", "virtual:bench"], "an in-process bus, which a node cannot use"),
     (["dump", "--bus", "virtual:"], "virtual needs a channel name"),
-    (["run", "--lockstep", "--bus", "udp_multicast:[ff02::1]:43000"], "--lockstep runs every board"),
+    (["run", "--lockstep", "--bus", "udp_multicast:[ff01::1]:43000"], "--lockstep runs every board"),
 ])
 def test_bad_bus_spec_is_one_line_exit_2(args, expect):
     cmd = without_network(cli(*args)) if "interface-local" in expect else cli(*args)
