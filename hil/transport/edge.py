@@ -22,6 +22,7 @@ import time
 from collections import Counter
 
 import can
+from can.interfaces.socketcan import SocketcanBus
 
 from hil.transport.filters import exact_ids
 
@@ -52,7 +53,7 @@ class EdgeBus(can.BusABC):
         # Push the acceptance filters down (SocketCAN filters in the kernel). Interfaces that
         # cannot filter (udp_multicast hands every process every frame) are filtered here; the
         # common case of exact 11-bit IDs is a set lookup per frame.
-        if getattr(self.inner, "_is_filtered", None) is not None:  # SocketcanBus: kernel filters
+        if isinstance(self.inner, SocketcanBus):  # the kernel filters: pushed down
             self.inner.set_filters(filters)
         self._exact_ids = exact_ids(filters)
 
