@@ -10,19 +10,24 @@ bench I/O standing for wiring between a board's pins and the physical world).
 from __future__ import annotations
 
 from functools import lru_cache
+from importlib import resources
 from pathlib import Path
 
-DBC_PATH = Path(__file__).with_name("escooter.dbc")
+DBC_PATH = resources.files(__name__) / "escooter.dbc"  # package data, wherever it is installed
 ROLE_VEHICLE = "vehicle"
 ROLE_IO = "io"
 DEFAULT_BITRATE = 1_000_000  # classic CAN's highest, when a DBC does not say
 
 
 def load(path: str | Path | None = None, strict: bool = True):
-    """Load the DBC with cantools (strict: overlapping or out-of-frame signals are errors)."""
+    """Load a DBC, by default the shipped one, with cantools (strict: overlapping or
+    out-of-frame signals are errors)."""
     import cantools
 
-    return cantools.database.load_file(str(path or DBC_PATH), strict=strict)
+    if path is not None:
+        return cantools.database.load_file(str(path), strict=strict)
+    with resources.as_file(DBC_PATH) as dbc_file:  # cantools reads a file on disk
+        return cantools.database.load_file(str(dbc_file), strict=strict)
 
 
 @lru_cache(maxsize=1)

@@ -15,6 +15,8 @@ import itertools
 import math
 import tomllib
 from dataclasses import dataclass, replace
+from importlib import resources
+from importlib.resources.abc import Traversable
 from pathlib import Path
 from typing import Any
 
@@ -31,7 +33,7 @@ from plant.params import Push, ScooterParams
 from plant.profiles import Profile
 from plant.sensors import ACCEL_MODELS, SensorConfig
 
-SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
+SHIPPED = resources.files("hil.scenarios")  # installed with the package, wherever that is
 BOARD_CHOICES = tuple(BOARD_NAMES)
 
 
@@ -173,7 +175,7 @@ def _fmt_key(section: str, key: str) -> str:
 
 @dataclass(frozen=True)
 class Scenario:
-    path: Path | None
+    path: Path | Traversable | None
     values: dict[tuple[str, str], Any]
     pushes: tuple[Push, ...] = ()
     faults: tuple[fault_rules.FaultRule, ...] = ()
@@ -188,7 +190,7 @@ class Scenario:
 
     @property
     def name(self) -> str:
-        return self.get("", "name") or (self.path.stem if self.path else "default")
+        return self.get("", "name") or (Path(self.path.name).stem if self.path else "default")
 
     @property
     def title(self) -> str:
@@ -469,13 +471,14 @@ def _check_fields(scenario: Scenario, where: str) -> None:
         raise ScenarioError(f"{where}: {exc}") from None
 
 
-def load(path: str | Path) -> Scenario:
-    """Read and validate a scenario file; a bare name is looked up in ``scenarios/``."""
-    p = resolve(path)
+def load(path: str | Path | Traversable) -> Scenario:
+    """Read and validate a scenario file; a bare name (``push_recovery``) is a shipped one."""
+    p = resolve(path) if isinstance(path, (str, Path)) else path
     try:
         text = p.read_text(encoding="utf-8")
     except OSError as exc:
-        raise ScenarioError(f"{path}: cannot read scenario ({exc.strerror or exc})") from None
+        names = f"; shipped scenarios: {', '.join(shipped_names())}" if not Path(p.name).suffix else ""
+        raise ScenarioError(f"{path}: cannot read scenario ({exc.strerror or exc}{names})") from None
     except UnicodeDecodeError as exc:
         raise ScenarioError(f"{p}: not UTF-8 text (byte {exc.start}); a scenario is a TOML file") from None
     try:
@@ -485,25 +488,29 @@ def load(path: str | Path) -> Scenario:
     return parse(data, str(p), p)
 
 
-def resolve(path: str | Path) -> Path:
-    """A path as given, or a bare name (``push_recovery``) from the shipped ``scenarios/``."""
+def resolve(path: str | Path, shipped: Traversable = SHIPPED) -> Path | Traversable:
+    """A path as given, or the shipped file a bare name (``push_recovery``) names."""
     p = Path(path)
-    if p.exists() or p.suffix:
+    if p.is_file() or p.suffix:  # a folder of that name is no scenario: the shipped one is meant
         return p
-    for folder in (SCENARIO_DIR, Path.cwd() / "scenarios"):
-        if (folder / f"{p.name}.toml").exists():
-            return folder / f"{p.name}.toml"
-    return p
+    return shipped_file(str(path), shipped) or p
 
 
-def shipped() -> list[Path]:
-    return sorted(SCENARIO_DIR.glob("*.toml"))
+def shipped_file(name: str, shipped: Traversable = SHIPPED) -> Traversable | None:
+    """The shipped ``NAME.toml`` of a bare name (no folder, no suffix); None if there is none."""
+    if Path(name).name != name or Path(name).suffix:
+        return None
+    found = shipped / f"{name}.toml"
+    return found if found.is_file() else None
+
+
+def shipped_names(shipped: Traversable = SHIPPED) -> list[str]:
+    return sorted(Path(f.name).stem for f in shipped.iterdir() if f.name.endswith(".toml"))
 
 
 DEFAULT_NAME = "default"
 
 
 def default() -> Scenario:
-    """``scenarios/default.toml`` when it is there, else the built-in defaults of SCHEMA."""
-    p = resolve(DEFAULT_NAME)
-    return load(p) if p.exists() else parse({}, "<default>")
+    """The shipped ``default.toml``: the ride ``escooter-sil run`` makes without --scenario."""
+    return load(SHIPPED / f"{DEFAULT_NAME}.toml")

@@ -45,7 +45,7 @@ def test_library_calls_timed_inside_a_run_are_every_call_and_put_back(tmp_path):
     """The in-run timing wraps the floor's calls for one run: it must see every one (a frame
     encoded and logged once each) and leave the libraries as they were for whatever runs next."""
     import can_dbc
-    from bench import lockstep_rtf
+    from hil.bench import lockstep_rtf
     from hil import scenario
 
     before = [cls.__dict__[name] for _, cls, name in lockstep_rtf.library_calls()]
@@ -57,3 +57,36 @@ def test_library_calls_timed_inside_a_run_are_every_call_and_put_back(tmp_path):
     assert got["python-can candump Logger"][0] == frames
     assert got["PitchKalman.step (filterpy)"][0] > 0
     assert all(seconds > 0 for _, seconds in got.values())
+
+
+def test_without_dask_bench_runs_the_other_parts_and_its_row_names_the_extra(monkeypatch):
+    """Dask is the campaign extra: without it bench still measures the rest, and the campaign
+    row says how to install it instead of bench failing after its other parts (the figures of
+    those parts are stand-ins here: only the campaign part is under test)."""
+    from hil.bench import campaign_throughput, control_period, dump_rate, lockstep_rtf, realtime_holds
+    from hil.cli.bench import measure
+
+    monkeypatch.setitem(sys.modules, "distributed", None)  # as on a machine without the extra
+    monkeypatch.setattr(lockstep_rtf, "measure", lambda *a, **k: {
+        "scenario": "paper_fig12", "rate_hz": 500.0, "period_us": 380.0, "library_floor_us": 120.0,
+        "library_in_run_us": 170.0, "realtime_factor": 5.2, "reference_loop_us": 10.0})
+    monkeypatch.setattr(control_period, "measure", lambda *a, **k: {
+        "plant": 40.0, "sensors": 18.0, "controller": 4.0})
+    monkeypatch.setattr(realtime_holds, "floor_figures", lambda *a, **k: {
+        "rate_hz": 500.0, "verdict": "stayed_up", "scheduling": ["fifo"], "lateness_p99_ms": 0.1,
+        "lateness_max_ms": 1.0, "misses_per_10k": 0.0, "late_wakeups_per_10k": 0.0, "host": None})
+    monkeypatch.setattr(dump_rate, "measure", lambda *a, **k: 7400.0)
+
+    def no_run(*args, **kwargs):
+        raise AssertionError("a campaign benchmark run started without Dask")
+
+    monkeypatch.setattr(campaign_throughput.job, "execute", no_run)
+    said = []
+    f = measure(True, said.append)
+    assert list(f["campaign"]) == ["not_measured"]
+    assert "pip install 'escooter-sil[campaign]'" in f["campaign"]["not_measured"]
+    assert any(text.startswith("campaign") for text in said)
+    text = table(f).splitlines()
+    (row,) = [line for line in text if line.startswith("campaign")]
+    assert "not measured" in row and "pip install 'escooter-sil[campaign]'" in row
+    assert len(text) == 14  # the same table, every other row there

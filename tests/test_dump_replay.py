@@ -289,7 +289,7 @@ def read_lines(proc: subprocess.Popen, n: int, timeout: float = 10.0) -> list[st
 # --fast sends ~25k frames/s, a little faster than dump prints; the backlog waits in the UDP
 # receive buffer, which holds only ~500 datagrams where rmem_max is the kernel default (208 kB)
 # and the process cannot force more. So the burst stays below that, wherever the test runs
-# (bench/dump_rate.py measures the sustained rate). The first 400 frames hold all 14 messages.
+# (hil/bench/dump_rate.py measures the sustained rate). The first 400 frames hold all 14 messages.
 BURST = 400
 
 

@@ -9,16 +9,15 @@ from pathlib import Path
 
 from hil.campaign.matrix import Matrix
 from hil.campaign.results import Cell, cell_text
-from hil.errors import EscooterError
+from hil.extras import require
 
 MAP_PNG = "map.png"
 
 
 def draw(path: Path, matrix: Matrix, summary: list[Cell]) -> Path:
-    try:
-        import matplotlib
-    except ImportError:
-        raise EscooterError("map.png needs matplotlib: pip install 'escooter-sil[plot]'") from None
+    require("plot", "map.png")
+    import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import numpy as np

@@ -30,6 +30,8 @@ import math
 import tomllib
 from dataclasses import dataclass
 from functools import cached_property
+from importlib import resources
+from importlib.resources.abc import Traversable
 from pathlib import Path
 from typing import Any
 
@@ -39,7 +41,7 @@ from hil.boards import BOARD_NAMES
 from hil.errors import ScenarioError
 from hil.faults.rules import resolve
 
-CAMPAIGN_DIR = scenario_mod.SCENARIO_DIR / "campaigns"
+SHIPPED = resources.files("hil.scenarios.campaigns")  # installed with the package
 TOP_KEYS = ("name", "description", "scenario", "seeds", "fault", "axes", "map")
 MAX_RUNS = 100_000
 
@@ -62,7 +64,7 @@ class Run:
 
 @dataclass(frozen=True)
 class Matrix:
-    path: Path
+    path: Path | Traversable
     name: str
     description: str
     base: scenario_mod.Scenario
@@ -83,15 +85,16 @@ class Matrix:
 
 
 def load(path: str | Path) -> Matrix:
-    """Read and check a matrix; a bare name is looked up in ``scenarios/campaigns/``."""
-    p = Path(path)
-    if not p.exists() and not p.suffix and (CAMPAIGN_DIR / f"{p.name}.toml").exists():
-        p = CAMPAIGN_DIR / f"{p.name}.toml"
+    """Read and check a matrix; a bare name (``drop_sweep``) is a shipped one."""
+    p = scenario_mod.resolve(path, SHIPPED)
     try:
         raw = p.read_bytes()
         text = raw.decode("utf-8")
     except OSError as exc:
-        raise ScenarioError(f"{path}: cannot read the campaign matrix ({exc.strerror or exc})") from None
+        names = (f"; shipped matrices: {', '.join(scenario_mod.shipped_names(SHIPPED))}"
+                 if not Path(p.name).suffix else "")
+        raise ScenarioError(f"{path}: cannot read the campaign matrix ({exc.strerror or exc}"
+                            f"{names})") from None
     except UnicodeDecodeError:
         raise ScenarioError(f"{p}: not a text file (UTF-8 TOML expected)") from None
     try:
@@ -101,7 +104,7 @@ def load(path: str | Path) -> Matrix:
     return parse(data, p, raw)
 
 
-def parse(data: dict, path: Path, raw: bytes = b"") -> Matrix:
+def parse(data: dict, path: Path | Traversable, raw: bytes = b"") -> Matrix:
     where = str(path)
     unknown = [k for k in data if k not in TOP_KEYS]
     if unknown:
@@ -128,17 +131,17 @@ def parse(data: dict, path: Path, raw: bytes = b"") -> Matrix:
     if n_runs > MAX_RUNS:
         raise ScenarioError(f"{where}: {n_runs} runs; at most {MAX_RUNS} in one campaign")
     digest = hashlib.sha256(raw + b"\0" + base_path.read_bytes()).hexdigest()[:16]
-    matrix = Matrix(path, data.get("name", path.stem), data.get("description", ""), base, fault,
-                    tuple(axes), seeds, map_axes, digest)
+    matrix = Matrix(path, data.get("name", Path(path.name).stem), data.get("description", ""), base,
+                    fault, tuple(axes), seeds, map_axes, digest)
     matrix.runs  # every cell built and checked now, before any run starts
     return matrix
 
 
-def _scenario_path(name: str, matrix_path: Path) -> Path:
-    beside = (matrix_path.parent / name)
-    if beside.suffix and beside.exists():
-        return beside
-    return scenario_mod.resolve(name)
+def _scenario_path(name: str, matrix_path: Path | Traversable) -> Path | Traversable:
+    """The base scenario: a shipped one's bare name, or a file relative to the matrix (whether
+    the matrix is shipped or the user's). ``parent`` is there on both kinds of file a package's
+    resources can be, pathlib.Path and zipfile.Path."""
+    return scenario_mod.shipped_file(name) or matrix_path.parent / name
 
 
 def _seeds(value, where: str) -> tuple[int, ...]:

@@ -5,20 +5,22 @@ machine-readable).
     escooter-sil bench --quick    # shorter runs, about a minute: a first look
     escooter-sil bench --json > bench.json
 
-Parts (each also a module of bench/ with its own options and detail):
-- lockstep (bench.lockstep_rtf): wall time per simulated 500 Hz period of paper_fig12, against
+Parts (each also a module of hil/bench/ with its own options and detail, run as
+`python -m hil.bench.NAME`):
+- lockstep (hil.bench.lockstep_rtf): wall time per simulated 500 Hz period of paper_fig12, against
   the library floor (the cantools encodes and decodes, the candump writes and the filterpy step
   the frames and the filter cannot avoid), measured in the same run, and what those calls cost
   inside the run (more than in their tight loops); beside it
-  (bench.control_period) what the plant, the sensors and the controller cost on their own, the
+  (hil.bench.control_period) what the plant, the sensors and the controller cost on their own, the
   work the emulation needs besides those library calls;
-- realtime (bench.realtime_holds): one rest_10s run in real time on udp_multicast, the control
+- realtime (hil.bench.realtime_holds): one rest_10s run in real time on udp_multicast, the control
   boards' release lateness and deadline misses; where cyclictest (Debian package rt-tests) is
   installed, cyclictest with as many threads at the same period and policy, right after our run
   (beside it, each would load the other's two cores): the lateness the host itself allows;
-- dump (bench.dump_rate): the highest frame rate `dump` follows without loss;
-- campaign (bench.campaign_throughput): scenario-seconds per wall second on a LocalCluster
-  against one process, the parallel efficiency;
+- dump (hil.bench.dump_rate): the highest frame rate `dump` follows without loss;
+- campaign (hil.bench.campaign_throughput): scenario-seconds per wall second on a LocalCluster
+  against one process, the parallel efficiency; it needs the campaign extra (Dask): without
+  it the other parts run and this row says how to install it;
 - machine: cores, Python, and a reference loop, so figures of two machines can be compared.
 Speed figures are printed, never asserted: these machines are noisy.
 """
@@ -45,8 +47,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def measure(quick: bool, say) -> dict:
-    from bench import campaign_throughput, control_period, dump_rate, lockstep_rtf, realtime_holds
+    from hil.bench import campaign_throughput, control_period, dump_rate, lockstep_rtf, realtime_holds
     from hil.campaign.engine import default_workers
+    from hil.extras import ExtraMissing
 
     say("lockstep: timed runs and one profiled run of paper_fig12 ...")
     lock = lockstep_rtf.measure("paper_fig12", 500.0, repeats=1 if quick else 3)
@@ -59,7 +62,15 @@ def measure(quick: bool, say) -> dict:
     rates = [2000, 7400] if quick else [2000, 4000, 7400, 9000, 15000, 30000]
     lossless = dump_rate.measure(rates, 1.0 if quick else 2.0, 1 if quick else 3)
     say("campaign: one process against a LocalCluster ...")
-    camp = campaign_throughput.measure(4 if quick else 12, 1.0 if quick else 5.0)
+    try:
+        camp = campaign_throughput.measure(4 if quick else 12, 1.0 if quick else 5.0)
+    except ExtraMissing as exc:  # no Dask: the row says how to install it
+        campaign = {"not_measured": str(exc)}
+    else:
+        campaign = {"workers": camp["workers"], "serial_sim_s_per_s": camp["serial_sim_s_per_s"],
+                    "parallel_sim_s_per_s": camp["parallel_sim_s_per_s"],
+                    "speedup": camp["speedup"], "efficiency": camp["efficiency"],
+                    "cluster_start_s": camp["cluster_start_s"]}
     host = rt["host"]
     return {
         "machine": {"date": _dt.date.today().isoformat(), "platform": platform.platform(),
@@ -80,10 +91,7 @@ def measure(quick: bool, say) -> dict:
                          "lateness_max_ms": host["max_ms"], "late_wakeups_per_10k": host["per_10k"],
                          "samples": host["samples"]}},
         "dump": {"lossless_fps": lossless, "rates_tried": rates},
-        "campaign": {"workers": camp["workers"], "serial_sim_s_per_s": camp["serial_sim_s_per_s"],
-                     "parallel_sim_s_per_s": camp["parallel_sim_s_per_s"],
-                     "speedup": camp["speedup"], "efficiency": camp["efficiency"],
-                     "cluster_start_s": camp["cluster_start_s"]},
+        "campaign": campaign,
     }
 
 
@@ -109,6 +117,8 @@ def table(f: dict) -> str:
         ("realtime", "verdict, scheduling", f"{rt['verdict']}, {', '.join(rt['scheduling'])}"),
         ("dump", "highest rate without loss",
          f"{dump['lossless_fps']:.0f} frames/s" if dump["lossless_fps"] else "none of the rates tried"),
+        ("campaign", "parallel efficiency", f"not measured: {camp['not_measured']}")
+        if "not_measured" in camp else
         ("campaign", f"parallel efficiency, {camp['workers']} workers",
          f"{camp['efficiency']:.0%} ({camp['parallel_sim_s_per_s']:.1f} against "
          f"{camp['serial_sim_s_per_s']:.1f} scenario-s per s)"),

@@ -10,6 +10,7 @@ the vehicle load is above --max-load.
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 import can_dbc
 from firmware.config import DEFAULT_CONTROL_RATE_HZ, check_control_rate
@@ -29,9 +30,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="bus bitrate in bit/s (default: the DBC's Baudrate attribute)")
     p.add_argument("--max-load", type=float, default=50.0, metavar="PERCENT",
                    help="vehicle-frame load above which the command exits 1 (default: 50)")
+    p.add_argument("--path", action="store_true",
+                   help="only print where the DBC file is (the shipped one lives in the "
+                        "installed package), e.g. for cantools decode (default: the matrix)")
 
 
 def main(args: argparse.Namespace) -> int:
+    if args.path:
+        db_file = args.dbc if args.dbc is not None else can_dbc.DBC_PATH
+        load_dbc(args.dbc, for_boards=False)  # a path that is no DBC is refused, not printed
+        print(Path(str(db_file)).resolve())
+        return 0
     try:
         check_control_rate(args.rate)
     except ValueError as exc:

@@ -11,6 +11,7 @@ import importlib
 import signal
 import sys
 
+from hil import __version__
 from hil.errors import EscooterError, Terminated
 
 SUBCOMMANDS = ("run", "campaign", "dbc", "node", "dump", "replay", "plot", "bench")
@@ -21,6 +22,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="escooter-sil",
         description="Software-in-the-loop emulator of a self-balancing two-wheel e-scooter "
                     "whose boards talk over CAN.")
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in SUBCOMMANDS:
         module = importlib.import_module(f"hil.cli.{name}")
@@ -38,7 +40,17 @@ def _terminate(signum, frame) -> None:
     raise Terminated()
 
 
+def _spare_asammdf(argv: list[str]) -> None:
+    """python-can imports asammdf, where it is installed (the [mf4] extra), at ``import can``:
+    0.4-0.6 s for every process, every board process of a run included (a board restarted by a
+    kill fault pays it again). A command line that names no .mf4 file runs as if asammdf were
+    not installed: None in sys.modules fails its import, and python-can leaves MF4 out."""
+    if not any(".mf4" in arg.lower() for arg in argv):
+        sys.modules.setdefault("asammdf", None)
+
+
 def main(argv: list[str] | None = None) -> int:
+    _spare_asammdf(sys.argv[1:] if argv is None else argv)
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "_main", None):

@@ -6,7 +6,7 @@ setpoints arriving half-way through each period (two RK4 sub-steps), and samples
 four channels and both motor slaves' three.
 Prints medians over repeats (these machines are shared and noisy: compare ratios within a run).
 
-    python -m bench.control_period [--rate 500] [--periods 5000] [--repeats 7]
+    python -m hil.bench.control_period [--rate 500] [--periods 5000] [--repeats 7]
 """
 
 from __future__ import annotations

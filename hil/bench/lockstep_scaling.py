@@ -1,7 +1,7 @@
 """How the lockstep's cost grows: wall time per simulated second against the control rate and
 against the run's length, and the peak memory of each run.
 
-    python -m bench.lockstep_scaling [--rates 100 250 500 1000] [--durations 10 60 600]
+    python -m hil.bench.lockstep_scaling [--rates 100 250 500 1000] [--durations 10 60 600]
 
 Each run is rest_10s (a rider standing still) in a fresh process, so that its peak resident
 memory (ru_maxrss) is its own; the wall time is the simulation loop's (the summary's

@@ -1,7 +1,7 @@
 """Campaign throughput: scenario-seconds simulated per wall second, N Dask workers against one
 process running the same runs in a row, in one run of this benchmark.
 
-    python -m bench.campaign_throughput [--runs 12] [--duration 5] [--workers N]
+    python -m hil.bench.campaign_throughput [--runs 12] [--duration 5] [--workers N]
 
 The runs are one cell of drop_sweep's kind (rest_10s, 10 % PLANT_SENSORS loss) over --runs
 seeds, each --duration s after release (+0.5 s calibration hold). Each run writes its folder
@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import functools
 import statistics
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -22,6 +23,7 @@ from pathlib import Path
 from hil import scenario as scenario_mod
 from hil.campaign import engine, job
 from hil.campaign.matrix import Run
+from hil.extras import ExtraMissing, require
 
 CALIBRATION_S = 0.5  # the rest_10s hold before release, simulated too
 
@@ -38,7 +40,9 @@ def _warm_up(root: str) -> None:
 
 
 def measure(n_runs: int = 12, duration: float = 5.0, workers: int | None = None) -> dict:
-    """Serial against ``workers`` Dask workers over the same runs, both warm."""
+    """Serial against ``workers`` Dask workers over the same runs, both warm; ``ExtraMissing``
+    before any run when Dask is not installed."""
+    require("campaign", "the campaign benchmark")
     workers = workers or engine.default_workers()
     runs = _runs(n_runs, duration)
     with tempfile.TemporaryDirectory(prefix="bench-campaign-") as tmp:
@@ -77,7 +81,10 @@ def main(argv=None) -> None:
     ap.add_argument("--duration", type=float, default=5.0, help="simulated s after release per run")
     ap.add_argument("--workers", type=int, default=engine.default_workers())
     args = ap.parse_args(argv)
-    m = measure(args.runs, args.duration, args.workers)
+    try:
+        m = measure(args.runs, args.duration, args.workers)
+    except ExtraMissing as exc:
+        sys.exit(f"campaign_throughput: {exc}")
     print(f"{m['runs']} runs x {m['run_sim_s']:g} s simulated, rest_10s with 10 % "
           f"PLANT_SENSORS loss; {m['workers']} workers on {m['cores']} cores")
     print(f"  one process, in a row : {m['serial_s']:7.2f} s wall  {m['serial_sim_s_per_s']:6.2f} "

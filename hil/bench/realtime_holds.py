@@ -1,7 +1,7 @@
 """Real time on a busy 2-core host: verdicts of default runs, idle and beside a CPU hog, and
 the boards' lateness against the host's own floor (cyclictest, Debian package rt-tests).
 
-    python -m bench.realtime_holds [--idle-runs 20] [--loaded-runs 5] [--rates 500 1000]
+    python -m hil.bench.realtime_holds [--idle-runs 20] [--loaded-runs 5] [--rates 500 1000]
                                    [--scheduling fifo|normal] [--floor-s 10]
 
 Part 1 runs `escooter-sil run` (the default scenario, real time, a fresh ff01:: group per run)
@@ -32,7 +32,6 @@ from pathlib import Path
 from hil.host import RT_PRIORITY
 from hil.transport.spec import default_udp_spec
 
-ROOT = Path(__file__).resolve().parent.parent
 BOARDS = ("plant", "master", "motor-left", "motor-right", "hmi")
 CONTROL_BOARDS = ("plant", "master", "motor-left", "motor-right")  # at the control rate
 
@@ -43,7 +42,7 @@ def fresh_bus() -> str:
 
 def run_once(out: Path, scheduling: str, *extra: str) -> dict:
     subprocess.run([sys.executable, "-m", "hil.cli.main", "run", "--bus", fresh_bus(), "--out",
-                    str(out), "--scheduling", scheduling, *extra], cwd=ROOT, capture_output=True,
+                    str(out), "--scheduling", scheduling, *extra], capture_output=True,
                    timeout=600)
     summary = json.loads((out / "summary.json").read_text())
     summary["nodes"] = {n: json.loads((out / f"node-{n}.json").read_text()) for n in BOARDS

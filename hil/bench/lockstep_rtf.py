@@ -1,6 +1,6 @@
 """Lockstep real-time factor of paper_fig12 at 500 Hz on one core, and where the time goes.
 
-    python -m bench.lockstep_rtf [--scenario paper_fig12] [--rate 500] [--repeats 3]
+    python -m hil.bench.lockstep_rtf [--scenario paper_fig12] [--rate 500] [--repeats 3]
 
 Real-time factor = simulated seconds (calibration hold included) per wall second of the
 simulation loop (the summary's ``realtime_factor``; building the boards is start-up and not

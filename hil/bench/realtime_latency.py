@@ -1,6 +1,6 @@
 """Real-time loop latency and deadline misses on udp_multicast, at 500 Hz and 1 kHz.
 
-    python -m bench.realtime_latency [--rates 500 1000] [--duration 10]
+    python -m hil.bench.realtime_latency [--rates 500 1000] [--duration 10]
 
 For each rate it runs `escooter-sil run` (five board processes) on a fresh interface-local
 ff01:: group and reads the recorded bus.log: the latency is from a PLANT_SENSORS frame to the
@@ -24,7 +24,6 @@ import numpy as np
 import can_dbc
 from hil.transport.spec import default_udp_spec
 
-ROOT = Path(__file__).resolve().parent.parent
 
 
 def loop_latencies(log: Path, db) -> np.ndarray:
@@ -58,7 +57,7 @@ def main(argv=None) -> None:
             out = Path(tmp) / "run"
             subprocess.run([sys.executable, "-m", "hil.cli.main", "run", "--scenario", "rest_10s",
                             "--duration", str(args.duration), "--rate", str(rate), "--bus", bus,
-                            "--out", str(out)], cwd=ROOT, check=True, capture_output=True)
+                            "--out", str(out)], check=True, capture_output=True)
             summary = json.loads((out / "summary.json").read_text())
             lat = loop_latencies(out / "bus.log", db) * 1e3
             misses = {n: json.loads((out / f"node-{n}.json").read_text())["misses_per_10k"]

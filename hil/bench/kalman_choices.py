@@ -3,7 +3,7 @@
 Prints the table the README quotes: rest pitch RMS (Fig. 18) and settling from -3 and 2.3 deg
 (Fig. 20-21), plant + firmware algorithms coupled directly (no CAN), 500 Hz.
 
-    python -m bench.kalman_choices [--seed 0]
+    python -m hil.bench.kalman_choices [--seed 0]
 """
 
 from __future__ import annotations

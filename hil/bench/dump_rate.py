@@ -6,7 +6,7 @@ stops once the bus has been quiet for a second. Per rate: frames sent and printe
 how long dump needed after the last frame to drain its socket backlog. Medians over repeats
 (these machines are shared and noisy), compared with classic CAN at 1 Mbit/s.
 
-    python -m bench.dump_rate [--rates 1000 2000 4000 7400 9000 15000 20000 30000] [--seconds 2] [--repeats 3]
+    python -m hil.bench.dump_rate [--rates 1000 2000 4000 7400 9000 15000 20000 30000] [--seconds 2] [--repeats 3]
 """
 
 from __future__ import annotations
@@ -28,7 +28,6 @@ from hil.busload import frame_bits
 from hil.cli.dump import wait_listening  # the same wait the dump tests use
 from hil.transport.spec import fresh_group, open_bus, parse_spec
 
-REPO = Path(__file__).resolve().parent.parent
 QUIET_S = 1.0  # dump --timeout: the bus is quiet once the sender is done
 FRAME_ID = 0x123
 
@@ -60,12 +59,12 @@ def one_run(rate: float, seconds: float, workdir: Path) -> dict:
     try:
         with open(out_path, "wb") as out:
             dump = subprocess.Popen([sys.executable, "-m", "hil.cli.main", "dump", "--bus", bus,
-                                     "--timeout", str(QUIET_S)], cwd=REPO, stdout=out,
+                                     "--timeout", str(QUIET_S)], stdout=out,
                                     stderr=subprocess.PIPE)
             procs.append(dump)
             wait_listening(dump)
-            sender = subprocess.Popen([sys.executable, "-m", "bench.dump_rate", "--send", bus,
-                                       str(rate), str(seconds)], cwd=REPO, stdout=subprocess.PIPE)
+            sender = subprocess.Popen([sys.executable, "-m", "hil.bench.dump_rate", "--send", bus,
+                                       str(rate), str(seconds)], stdout=subprocess.PIPE)
             procs.append(sender)
             report = json.loads(sender.communicate(timeout=seconds * 10 + 30)[0])
             sender_done = time.monotonic()

@@ -1,0 +1,1 @@
+"""The shipped scenarios (TOML), found by name: ``escooter-sil run --scenario push_recovery``."""
