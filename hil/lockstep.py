@@ -36,6 +36,7 @@ from hil.outputs import (RunRecorder, first_push, logs_dir, receive_errors, scen
 from hil.progress import Progress
 from hil.scenario import Scenario
 from hil.transport.filters import acceptance_filters
+from hil.transport.inproc import FrozenMessage
 from hil.verdict import decide
 
 LOCKSTEP_IFACE = "sil0"  # interface name the frames carry in bus.log
@@ -70,6 +71,8 @@ class _Bench:
         log = self.logs[name]
         display = (self.display or LogDisplay(log)) if name == "hmi" else None
         board = build_board(name, self.scenario, self.db, self.recorder.on_state, display, log)
+        # Frames nobody can change: the bus hands each to every receiver, no copy per receiver.
+        board.port.frame_type, board.port.frame_channel = FrozenMessage, LOCKSTEP_IFACE
         bus = can.Bus(interface="escooter_inproc", channel=self.channel, iface=LOCKSTEP_IFACE,
                       can_filters=acceptance_filters(board.rx_ids))
         if self.edge is not None:

@@ -78,6 +78,11 @@ class CanPort:
         self._rx = {m.frame_id: _Rx(m) for m in db.messages if node in m.receivers}
         self._rx_by_name = {rx.name: rx for rx in self._rx.values()}
         self.stats = RxStats()
+        # What encode builds frames of (a can.Message subclass taking its parameters) and the
+        # channel they carry (None: the bus names it). The lockstep gives its boards immutable
+        # frames, which its in-process bus shares among receivers instead of copying.
+        self.frame_type: type[can.Message] = can.Message
+        self.frame_channel: str | None = None
 
     def error_score(self, name: str) -> int:
         """The leaky bad-frame score of a received message (``e2e.ErrorScore``)."""
@@ -129,8 +134,11 @@ class CanPort:
         if tx.protected:
             data = bytearray(data)
             data[-1] = frame_crc(tx.frame_id, data)
-        return can.Message(arbitration_id=tx.frame_id, data=data, is_extended_id=False,
-                           timestamp=timestamp)
+        # can.Message's parameters by position (by keyword they cost ~0.2 us more per frame):
+        # timestamp, arbitration_id, is_extended_id, is_remote_frame, is_error_frame, channel,
+        # dlc (None: from the data), data.
+        return self.frame_type(timestamp, tx.frame_id, False, False, False, self.frame_channel,
+                               None, data)
 
     def _saturated(self, tx: _Tx, signals: dict) -> dict:
         out = {}

@@ -3,8 +3,8 @@
 It wraps a board's bus (in lockstep the in-process bus, in real time the ``EdgeBus``) and sees
 frames on the board's clock: ``send`` applies the ``tx`` rules before a frame reaches the wire,
 ``recv``/``drain`` the ``rx`` rules before the board gets it. Frames are never changed in place
-(in lockstep one ``can.Message`` is shared by every receiver): a corrupted, delayed or stale
-frame is a new one, so a fault at one receiver stays local to it.
+(in lockstep a board's frame is one immutable ``FrozenMessage`` shared by every receiver): a
+corrupted, delayed or stale frame is a new one, so a fault at one receiver stays local to it.
 
 Per matching frame inside its window a rule first draws ``p`` (when below 1), then acts:
 

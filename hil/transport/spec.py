@@ -17,8 +17,10 @@ from __future__ import annotations
 import argparse
 import errno
 import ipaddress
+import os
 import random
 import re
+import socket
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -234,25 +236,25 @@ def _tune_udp_socket(bus: can.BusABC, size: int = 4 << 20) -> None:
       (IPV6_MULTICAST_ALL = 1), so two runs on one port would hear each other: switch it off;
     - bursts of thousands of frames/s overflow the default ~200 kB receive buffer: enlarge it
       (SO_RCVBUFFORCE needs CAP_NET_ADMIN; otherwise SO_RCVBUF, capped by rmem_max).
-    """
-    import socket
 
-    sock = getattr(getattr(bus, "_multicast", None), "_socket", None)
-    if sock is None:
-        return
-    if sock.family == socket.AF_INET6:
-        try:
-            sock.setsockopt(socket.IPPROTO_IPV6, IPV6_MULTICAST_ALL, 0)
-        except OSError:
-            pass
-    for opt in (getattr(socket, "SO_RCVBUFFORCE", None), socket.SO_RCVBUF):
-        if opt is None:
-            continue
-        try:
-            sock.setsockopt(socket.SOL_SOCKET, opt, size)
-            return
-        except OSError:
-            continue
+    python-can has no option for either and no public socket object: the options are set on a
+    duplicate of its public ``fileno()`` (the same kernel socket), closed afterwards, so
+    python-can's own socket object is left untouched.
+    """
+    with socket.socket(fileno=os.dup(bus.fileno())) as sock:
+        if sock.family == socket.AF_INET6:
+            try:
+                sock.setsockopt(socket.IPPROTO_IPV6, IPV6_MULTICAST_ALL, 0)
+            except OSError:
+                pass  # a kernel before 4.20 has no such option
+        for opt in (getattr(socket, "SO_RCVBUFFORCE", None), socket.SO_RCVBUF):
+            if opt is None:
+                continue
+            try:
+                sock.setsockopt(socket.SOL_SOCKET, opt, size)
+                return
+            except OSError:
+                continue
 
 
 def is_process_local(spec: BusSpec) -> bool:
