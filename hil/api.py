@@ -28,6 +28,7 @@ import can
 import numpy as np
 
 import can_dbc
+from hil import run_folder
 from hil import scenario as scenario_mod
 from hil.faults.record import FAULTS_LOG
 from hil.lockstep import run_lockstep
@@ -96,8 +97,10 @@ class Result:
 
 def run(scenario: str | Path = "default", faults=(), *, seed: int | None = None,
         duration_s: float | None = None, rate_hz: float | None = None,
-        out: str | Path | None = None, dbc: str | Path | None = None) -> Result:
-    """Run a scenario (a shipped name or a TOML file) in lockstep with fault rules."""
+        out: str | Path | None = None, dbc: str | Path | None = None,
+        overwrite: bool = False) -> Result:
+    """Run a scenario (a shipped name or a TOML file) in lockstep with fault rules, into ``out``
+    (new or empty; with ``overwrite``, a folder an earlier run wrote) or a new temporary folder."""
     from hil.cli.common import load_dbc
 
     sc = scenario_mod.load(scenario)
@@ -107,7 +110,10 @@ def run(scenario: str | Path = "default", faults=(), *, seed: int | None = None,
         raise scenario_mod.ScenarioError(f"{scenario}: a scenario with a [sweep] runs several "
                                          "variants; run each with its overrides instead")
     db = load_dbc(Path(dbc)) if dbc else can_dbc.default_database()
-    out = Path(out) if out is not None else Path(tempfile.mkdtemp(prefix=f"escooter-{sc.name}-"))
+    if out is None:
+        out = tempfile.mkdtemp(prefix=f"escooter-{sc.name}-")
+    out = run_folder.claim(out, run_folder.RUN, overwrite, option="out",
+                           command=f"hil.api.run({str(scenario)!r}, faults={list(faults)!r})")
     return Result(out, run_lockstep(sc, out, db), db)
 
 

@@ -2,14 +2,17 @@
 
 1. Start ``escooter-sil node <board> --supervised`` for every board (stderr -> logs/<board>.log).
 2. Wait until each reports ``ready`` (imports and bus set-up are slow in emulated VMs).
-3. Open our own handle on the bus: every frame -> bus.log (+ --record) and the live view.
+3. Open our own handle on the bus, the tap: every frame -> logs/tap.log and the live view.
 4. Send every node the same start time on the shared monotonic clock.
 5. Supervise: a node that dies is reported with its name, exit status and last log lines and the
    run stops, unless the scenario killed it on purpose ([[kill]]); the plant says when it is done.
 6. Stop all nodes (SIGTERM: they shut down cleanly), reap them, write summary.json with the
    verdict (``hil.verdict``): a node that reports a scheduling gap longer than its frames'
-   tightest timeout allows makes it "host overrun", whatever the scooter did. Ctrl-C or SIGTERM
-   at any point keeps what was recorded. Nodes also stop by themselves if this process dies.
+   tightest timeout allows makes it "host overrun", whatever the scooter did. bus.log (and the
+   --record file) is merged from what each node journalled it sent and what the tap heard from
+   elsewhere (``hil.journal``): a frame a node sent that bus.log lacks makes it "evidence
+   incomplete". Ctrl-C or SIGTERM at any point keeps what was recorded. Nodes also stop by
+   themselves if this process dies.
 """
 
 from __future__ import annotations
@@ -27,14 +30,17 @@ from pathlib import Path
 
 import can
 
+import can_dbc
 from hil.boards import BOARD_NAMES
+from hil.candump import iface_label
 from hil.dashboard import BusMonitor, Dashboard
 from hil.errors import RunError, Terminated
 from hil.faults.record import FAULTS_LOG, add_counts, merge_logs, summary_of
 from hil.host import StopSignals
+from hil.journal import JOURNAL_PREFIX, TAP_LOG, MergeCounts, convert, merge
 from hil.lockstep import RELEASE_TIMEOUT_S
-from hil.outputs import (STATES_CSV, BusRecorder, figures_of_states, first_push, logs_dir,
-                         scenario_fields, summarise, write_summary)
+from hil.outputs import (BUS_LOG, STATES_CSV, BusRecorder, figures_of_states, first_push,
+                         frame_counts, logs_dir, scenario_fields, summarise, write_summary)
 from hil.scenario import Scenario
 from hil.transport.edge import EdgeBus
 from hil.transport.spec import BusSpec, open_bus
@@ -153,7 +159,7 @@ class Orchestrator:
             self._wait_ready()
             self._say_scheduling()
             bus = EdgeBus(open_bus(self.spec))
-            recorder = BusRecorder(self.out, self.db, self.record)
+            recorder = BusRecorder(logs_dir(self.out) / TAP_LOG, self.db, channel=iface_label(self.spec))
             monitor = BusMonitor(self.db)
             notifier = BatchingNotifier(bus, [recorder, monitor])
             self._say(f"all boards ready on {self.spec}; watch it from another terminal with:\n"
@@ -178,7 +184,8 @@ class Orchestrator:
                 notifier.stop()
             if recorder is not None:
                 recorder.stop()
-            summary = self._summary(recorder, bus, epoch, wall_start, stop_time, stopped_because)
+            evidence = self._write_bus_log()
+            summary = self._summary(evidence, bus, epoch, wall_start, stop_time, stopped_because)
             if bus is not None:
                 bus.shutdown()
             write_summary(self.out, summary)
@@ -372,7 +379,25 @@ class Orchestrator:
                     child.report = json.loads(path.read_text())
 
     # -- results ------------------------------------------------------------------------------
-    def _summary(self, recorder, bus, epoch, wall_start, stop_time, stopped_because) -> dict:
+    def _write_bus_log(self) -> MergeCounts | str:
+        """bus.log (and the --record file) from the boards' journals and the tap; the
+        journals and the tap are removed once bus.log holds them. A failure is returned as its
+        text (the journals are kept): the evidence is then incomplete."""
+        logs = logs_dir(self.out)
+        journals = {path.stem[len(JOURNAL_PREFIX):]: path
+                    for path in sorted(logs.glob(f"{JOURNAL_PREFIX}*.log"))}
+        self._say("writing bus.log from the boards' journals ...")
+        try:
+            counts = merge(journals, logs / TAP_LOG, self.out / BUS_LOG)
+            if self.record is not None:
+                convert(self.out / BUS_LOG, self.record)
+        except (OSError, ValueError, can.CanError) as exc:
+            return f"bus.log could not be written ({exc}); the journals stay in {logs}"
+        for path in (*journals.values(), logs / TAP_LOG):
+            path.unlink(missing_ok=True)
+        return counts
+
+    def _summary(self, evidence, bus, epoch, wall_start, stop_time, stopped_because) -> dict:
         figures = figures_of_states(self.out / STATES_CSV, first_push(self.sc.pushes))
         window = (stop_time - epoch) if (epoch is not None and stop_time is not None) else None
         sim_time = figures.t_last or 0.0
@@ -392,15 +417,15 @@ class Orchestrator:
             add_counts(fault_counts, r.get("faults"))
         if self.sc.faults:
             merge_logs(sorted(logs_dir(self.out).glob("faults-*.log")), self.out / FAULTS_LOG)
-        recorded = recorder.frame_counts if recorder else {}
-        # A recorder starved of CPU (boards that cannot keep up, at a real-time priority) loses
-        # frames: never silently. A node killed on purpose reports nothing: not counted.
-        not_recorded = {name: n - recorded.get(name, 0) for name, n in sent.items()
-                        if n > recorded.get(name, 0)}
-        foreign = self._foreign_frames(recorded, sent, reports)
+        names = can_dbc.frame_names(self.db)
+        merged = evidence if isinstance(evidence, MergeCounts) else MergeCounts()
+        # What a board says it put on the wire and bus.log lacks: never silently.
+        not_recorded, foreign = merged.account(
+            {n: r["sent"] for n, r in reports.items() if r.get("sent") is not None}, names)
         summary = summarise(
             figures,
-            verdict=decide(completed, fell, overruns),
+            verdict=decide(completed, fell, overruns, evidence_complete=not not_recorded
+                           and isinstance(evidence, MergeCounts)),
             fell=fell,
             completed=completed,
             stopped_because=stopped_because,
@@ -428,10 +453,13 @@ class Orchestrator:
             exit_status={n: c.proc.returncode for n, c in self.children.items()},
             faults=summary_of(self.sc.faults, fault_counts, self.injected),
             injected_faults=self.injected,
-            frames_by_message=recorded,
+            frames_by_message=frame_counts(names, merged.in_bus_log),
             frames_sent_by_message=sent,
             frames_not_recorded=not_recorded,
             frames_from_elsewhere=foreign,
+            frames_missed_by_tap=frame_counts(names, merged.tap_missed),
+            bus_log_error=None if isinstance(evidence, MergeCounts) else evidence,
+            journal_errors={n: r.get("journal_errors") for n, r in reports.items()},
             frame_window_s=round(window, 3) if window else None,
             recording_started_unix=wall_start,
             mode="realtime",
@@ -439,24 +467,6 @@ class Orchestrator:
             **scenario_fields(self.sc),
         )
         return summary
-
-    def _foreign_frames(self, recorded: dict[str, int], sent: dict[str, int],
-                        reports: dict[str, dict]) -> dict[str, int]:
-        """Frames on the bus beyond what this run's boards sent: another sender (a second run
-        on the same bus, a replay). Messages of a board that did not report (killed on
-        purpose) are not judged."""
-        node_board = {node: board for board, node in BOARD_NAMES.items()}
-        reported = {n for n, r in reports.items() if r}
-        out = {}
-        for msg in self.db.messages:
-            if not all(node_board.get(s) in reported for s in msg.senders):
-                continue
-            extra = recorded.get(msg.name, 0) - sent.get(msg.name, 0)
-            if extra > 0:
-                out[msg.name] = extra
-        unknown = {k: n for k, n in recorded.items() if k.startswith("0x")}  # IDs not in the DBC
-        return {**out, **unknown}
-
 
 def host_overruns(reports: dict[str, dict], release_time_s: float | None,
                   duration_s: float) -> list[dict]:

@@ -15,11 +15,11 @@ Files are flushed and closed on every exit path, so an interrupted run keeps wha
 
 from __future__ import annotations
 
+import copy
 import datetime as _dt
 import json
 import math
 import operator
-import shutil
 from collections import Counter
 from collections.abc import Iterator
 from pathlib import Path
@@ -30,7 +30,10 @@ from can.io import MESSAGE_WRITERS
 import can_dbc
 from hil import metrics
 from hil.errors import OutputError
+from hil.extras import require
 from hil.replay import log_suffix
+from hil.run_folder import check_new_file
+from hil.transport.inproc import FrozenMessage
 from plant.board import STATE_COLUMNS
 
 BUS_LOG = "bus.log"
@@ -54,45 +57,37 @@ def receive_errors(stats, transport: dict | None = None) -> dict[str, int]:
             "wrong_dlc": stats.wrong_dlc, "bad_value": stats.bad_values}
 
 
-def claim_out_dir(path: Path, overwrite: bool = False, option: str = "--out") -> Path:
-    """The folder a run writes, checked before anything runs: not a file, writable, and empty
-    unless ``overwrite`` (then its contents are cleared, so no file of an older run is left
-    beside the new ones). Problems are one-line ``OutputError``s."""
-    path = Path(path)
-    if path.exists() and not path.is_dir():
-        raise OutputError(f"{option} {path}: is a file, not a folder")
-    if path.is_dir() and any(path.iterdir()):
-        if not overwrite:
-            raise OutputError(f"{option} {path}: holds a run already; give a new folder, or "
-                              "--overwrite to replace it")
-        for child in path.iterdir():
-            if child.is_dir() and not child.is_symlink():
-                shutil.rmtree(child)
-            else:
-                child.unlink()
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-        probe = path / ".escooter-write-test"
-        probe.write_bytes(b"")
-        probe.unlink()
-    except OSError as exc:
-        raise OutputError(f"{option} {path}: cannot write there ({exc.strerror or exc})") from None
-    return path
+def record_suffixes(verb: str = "writes") -> str:
+    """The log suffixes python-can writes (or reads), for --help: '.asc, .blf, ... .mf4 (needs
+    the [mf4] extra) ...'."""
+    from can.io import MESSAGE_READERS, MESSAGE_WRITERS
+
+    known = MESSAGE_WRITERS if verb == "writes" else MESSAGE_READERS
+    return ", ".join(s + (" (needs the [mf4] extra)" if s == MF4 else "") for s in sorted(known))
 
 
-def check_record(path: Path | None) -> None:
-    """--record FILE: a suffix python-can writes, in a folder that exists."""
-    if path is None:
-        return
+MF4 = ".mf4"  # ASAM MDF4: python-can reads and writes it through asammdf, an extra
+
+
+def check_record(path: Path, option: str = "--record") -> None:
+    """A log file to write: a suffix python-can writes, its extra installed (.mf4), not a
+    folder. Where it may go (its folder, whether it exists) is the caller's check."""
     suffix = log_suffix(Path(path))
     if suffix not in MESSAGE_WRITERS:
-        raise OutputError(f"--record {path}: python-can writes no {suffix or 'suffix-less'} log; "
+        raise OutputError(f"{option} {path}: python-can writes no {suffix or 'suffix-less'} log; "
                           f"use one of {', '.join(sorted(MESSAGE_WRITERS))} (optionally .gz)")
+    if suffix == MF4:
+        require("mf4", f"{option} {path}: an ASAM MDF4 log")
+    if Path(path).is_dir():
+        raise OutputError(f"{option} {path}: is a folder")
+
+
+def check_record_outside(path: Path, option: str = "--record") -> None:
+    """A log file outside any folder of ours: its folder exists and the file does not."""
     folder = Path(path).parent
     if not folder.is_dir():
-        raise OutputError(f"--record {path}: no folder {folder}")
-    if Path(path).is_dir():
-        raise OutputError(f"--record {path}: is a folder")
+        raise OutputError(f"{option} {path}: no folder {folder}")
+    check_new_file(path, option)
 
 
 def new_run_dir(base: str | Path = "runs", name: str = "run") -> Path:
@@ -138,36 +133,52 @@ def read_states(path: Path) -> list[tuple]:
 _figure_values = operator.itemgetter(*(STATE_COLUMNS.index(c) for c in ("t", "theta", "C_L", "C_R")))
 
 
+def frame_counts(names: dict[int, str], counts: Counter[int]) -> dict[str, int]:
+    """Counts by frame ID as counts by DBC message name (unknown IDs as hex), in ID order."""
+    return {can_dbc.frame_label(names, i): n for i, n in sorted(counts.items())}
+
+
 class BusRecorder(can.Listener):
-    """Every frame into bus.log (and the --record file), counted per message.
+    """Every frame into a candump log (and the --record file), counted per message: bus.log in
+    lockstep, the tap of a real-time run (``hil.journal``). ``channel`` names the interface on
+    every line (a udp_multicast frame carries none).
 
     A python-can Listener: lockstep calls it directly, real-time runs hang it on a Notifier.
     """
 
-    def __init__(self, out_dir: Path, db, record: Path | None = None, listeners=()):
+    def __init__(self, path: Path, db, record: Path | None = None, listeners=(),
+                 channel: str | None = None):
         self._names = can_dbc.frame_names(db)
         self._counts: Counter[int] = Counter()
-        self._writers: list[can.Listener] = [can.Logger(Path(out_dir) / BUS_LOG)]
-        if record is not None:
-            self._writers.append(can.Logger(record))
+        self._channel = channel
+        self._writers: list[can.Listener] = [can.Logger(path)]
         self._writers.extend(listeners)  # e.g. a campaign's watch on the firmware's reactions
+        self._record = can.Logger(record) if record is not None else None
         self._stopped = False
 
     def on_message_received(self, msg: can.Message) -> None:
+        if self._channel is not None:
+            msg.channel = self._channel
         for w in self._writers:
             w.on_message_received(msg)
+        if self._record is not None:
+            # python-can's writers are written for can.Message, whose data is a bytearray (the
+            # MF4 writer fills a numpy array from it): a frozen lockstep frame goes as a copy.
+            self._record.on_message_received(copy.copy(msg) if isinstance(msg, FrozenMessage) else msg)
         self._counts[msg.arbitration_id] += 1
 
     @property
     def frame_counts(self) -> dict[str, int]:
         """Frames seen per DBC message name (unknown IDs as hex)."""
-        return {can_dbc.frame_label(self._names, i): n for i, n in sorted(self._counts.items())}
+        return frame_counts(self._names, self._counts)
 
     def stop(self) -> None:
         if not self._stopped:
             self._stopped = True
             for w in self._writers:
                 w.stop()
+            if self._record is not None:
+                self._record.stop()
 
 
 class RunRecorder:
@@ -179,7 +190,7 @@ class RunRecorder:
                  push_start: float | None = None):
         self.out_dir = Path(out_dir)
         self.out_dir.mkdir(parents=True, exist_ok=True)
-        self.bus = BusRecorder(self.out_dir, db, record, listeners)
+        self.bus = BusRecorder(self.out_dir / BUS_LOG, db, record, listeners)
         self.on_frame = self.bus.on_message_received
         self.figures = metrics.PitchFigures(push_start)
         self._states = StatesWriter(self.out_dir / STATES_CSV)
@@ -264,7 +275,8 @@ def format_table(summary: dict) -> str:
             if key == "frames_by_message":
                 total = sum(value.values())
                 rows.append((key, f"{total} frames in {len(value)} messages"))
-            elif key in ("frames_sent_by_message", "frames_not_recorded", "frames_from_elsewhere"):
+            elif key in ("frames_sent_by_message", "frames_not_recorded", "frames_from_elsewhere",
+                         "frames_missed_by_tap"):
                 rows.append((key, f"{sum(value.values())} frames"))
             else:
                 rows.append((key, ", ".join(f"{k}={show(v)}" for k, v in value.items())))

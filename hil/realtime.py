@@ -24,7 +24,6 @@ import math
 import os
 import threading
 import time
-from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -36,6 +35,7 @@ from firmware.boards.base import Board
 from hil.faults.bus import FaultBus
 from hil.faults.record import FaultRecord
 from hil.host import Collector
+from hil.journal import TxJournal
 from hil.transport.edge import EdgeBus
 from hil.transport.filters import acceptance_filters
 from hil.verdict import TimeoutLimit
@@ -81,7 +81,7 @@ class DeadlineStats:
             "lateness_p99_ms": round(float(np.percentile(late, 99)) * 1e3, 4),
             "lateness_max_ms": round(float(late.max()) * 1e3, 4),
             # releases more than half a period late: what cyclictest's late wake-ups are
-            # counted as in bench/realtime_holds.py
+            # counted as in hil/bench/realtime_holds.py
             "late_wakeups": int(np.count_nonzero(late > 0.5 * self.period_s)),
             "longest_stall_ms": round(self.longest_stall_s * 1e3, 3),
             "longest_stall_at_s": round(self.longest_stall_at_s, 3),
@@ -108,7 +108,8 @@ class NodeRunner:
     def __init__(self, board: Board, bus: can.BusABC, epoch: float, limit: TimeoutLimit | None = None,
                  clock: Callable[[], float] = time.monotonic, wall: Callable[[], float] = time.time,
                  stall: tuple[float, float] | None = None, collector: Collector | None = None,
-                 faults: tuple[str, list, int, FaultRecord] | None = None):
+                 faults: tuple[str, list, int, FaultRecord] | None = None,
+                 journal: TxJournal | None = None):
         self.board = board
         db = board.port.db
         self.epoch = epoch
@@ -116,8 +117,10 @@ class NodeRunner:
         self.wall = wall
         # Wall-clock time of the epoch: receive timestamps minus this are on the board's clock.
         self.wall_epoch = epoch + (wall() - clock())
+        self.journal = journal
         self.edge = EdgeBus(bus, drop_ids=board.port.tx_ids, can_filters=acceptance_filters(board.rx_ids),
-                            known_ids={m.frame_id for m in db.messages}, clock_offset=self.wall_epoch)
+                            known_ids={m.frame_id for m in db.messages}, clock_offset=self.wall_epoch,
+                            journal=journal, wall=wall)
         self.now = 0.0  # board time of the current tick
         self.release_time: float | None = None
         self.bus: can.BusABC = self.edge
@@ -133,20 +136,19 @@ class NodeRunner:
         self.collector = collector
         self.stop = threading.Event()
         self.stats = DeadlineStats(board.period_s)
-        self.sent: Counter[int] = Counter()  # frames handed to the transport, per ID
 
     def _send(self, frames) -> None:
         for msg in frames:
-            msg.timestamp = self.wall()
             try:
                 self.bus.send(msg)
-                self.sent[msg.arbitration_id] += 1
             except can.CanOperationError as exc:
                 # ENOBUFS on a full SocketCAN queue (txqueuelen): the frame is lost, as on a
                 # real controller whose mailbox is full; count it and go on.
                 if getattr(exc, "error_code", None) not in (errno.ENOBUFS, None):
                     raise
                 self.stats.tx_errors += 1
+        if self.journal is not None:
+            self.journal.flush()
 
     def _overrun(self, at: float, gap: float) -> None:
         stats = self.stats
@@ -204,7 +206,7 @@ class NodeRunner:
             stats.lateness.append(late)
             now = self.now = release - epoch
             if fault_bus is not None:
-                fault_bus.poll(now)
+                fault_bus.poll(now)  # frames delayed at this sender (journalled with the tick's)
             while (msg := bus.recv(0)) is not None:
                 inbox.append(msg)
             edge = self.edge
@@ -229,8 +231,9 @@ class NodeRunner:
         self._send(board.shutdown(now))
 
     def sent_by_message(self) -> dict[str, int]:
+        """Frames that reached the wire, per message (a fault at this sender already applied)."""
         names = can_dbc.frame_names(self.board.port.db)
-        return {can_dbc.frame_label(names, i): n for i, n in sorted(self.sent.items())}
+        return {can_dbc.frame_label(names, i): n for i, n in sorted(self.edge.sent.items())}
 
     def close(self) -> None:
         self.bus.shutdown()

@@ -20,6 +20,7 @@ import can.io
 
 from firmware.boards.base import Board
 from hil.errors import LogReadError
+from hil.extras import require
 
 
 def log_suffix(path: Path) -> str:
@@ -42,6 +43,8 @@ def check_log_path(path: str | Path) -> Path:
         known = ", ".join(sorted(can.io.MESSAGE_READERS))
         raise LogReadError(f"{path}: unknown log format {suffix or '(no suffix)'!r}; "
                            f"python-can reads {known} (also gzipped, e.g. .log.gz)")
+    if suffix == ".mf4":
+        require("mf4", f"{path}: an ASAM MDF4 log")
     return path
 
 
@@ -56,8 +59,6 @@ def read_log(path: str | Path) -> Iterator[can.Message]:
         reader = can.LogReader(path)
     except OSError as exc:
         raise LogReadError(f"{path}: cannot read ({exc.strerror or exc})") from None
-    except ImportError as exc:  # .mf4 needs asammdf
-        raise LogReadError(f"{path}: cannot read {log_suffix(path)} files here ({exc})") from None
     except Exception as exc:  # a reader that checks a header: BLFParseError, struct.error...
         raise LogReadError(f"{path}: not a valid {log_suffix(path)} file ({_detail(exc)})") from None
     return _frames(path, reader)

@@ -1,19 +1,25 @@
 """The verdict of a run, and what makes a host stall an overrun rather than a firmware fault.
 
-A run ends in one of four verdicts, each with its exit status (the CLI's last line names it):
+A run ends in one of five verdicts, each with its exit status (the CLI's last line names it):
 
-==============  ======  ====================================================================
-verdict         status  meaning
-==============  ======  ====================================================================
-stayed up       0       the scenario ran to its end and the scooter did not fall
-fell            1       the scooter fell: the firmware's doing (no host overrun)
-host overrun    3       a board process was not scheduled for longer than a timeout on its
-                        frames allows: whatever happened, the firmware cannot be judged
-stopped         4       the run did not complete (a board died, the master never balanced);
-                        interrupted by SIGINT / SIGTERM it exits 130 / 143 instead
-==============  ======  ====================================================================
+===================  ======  ===============================================================
+verdict              status  meaning
+===================  ======  ===============================================================
+stayed up            0       the scenario ran to its end, the scooter did not fall, and
+                             bus.log holds every frame the boards sent
+fell                 1       the scooter fell: the firmware's doing (no host overrun)
+host overrun         3       a board process was not scheduled for longer than a timeout on
+                             its frames allows: whatever happened, the firmware cannot be judged
+stopped              4       the run did not complete (a board died, the master never
+                             balanced); interrupted by SIGINT / SIGTERM it exits 130 / 143
+evidence incomplete  5       the scooter stayed up, but bus.log lacks frames a board sent
+===================  ======  ===============================================================
 
-(Exit status 2 is bad input, refused before anything ran.)
+(Exit status 2 is bad input, refused before anything ran.) Evidence incomplete only replaces
+"stayed up": a fall is the plant's own report, not read from bus.log, so it stands with the
+missing frames named beside it; a host overrun or a stopped run already says the firmware
+cannot be judged. Every one of them is non-zero, so a script that trusts the exit status never
+takes an incomplete record for a clean run.
 
 A board's frames are supervised by receive timeouts (the DBC's SilTimeoutCycles); the
 tightest one on any frame a board sends or receives is its limit. A board whose periodic task
@@ -28,9 +34,10 @@ from dataclasses import dataclass
 import can_dbc
 
 STAYED_UP, FELL, HOST_OVERRUN, STOPPED = "stayed up", "fell", "host overrun", "stopped"
-EXIT_STATUS = {STAYED_UP: 0, FELL: 1, HOST_OVERRUN: 3, STOPPED: 4}
+EVIDENCE_INCOMPLETE = "evidence incomplete"
+EXIT_STATUS = {STAYED_UP: 0, FELL: 1, HOST_OVERRUN: 3, STOPPED: 4, EVIDENCE_INCOMPLETE: 5}
 EXIT_SIGINT, EXIT_SIGTERM = 130, 143
-SEVERITY = (STAYED_UP, FELL, HOST_OVERRUN, STOPPED)  # a sweep exits with the worst
+SEVERITY = (STAYED_UP, EVIDENCE_INCOMPLETE, FELL, HOST_OVERRUN, STOPPED)  # a sweep exits with the worst
 
 
 @dataclass(frozen=True)
@@ -58,12 +65,14 @@ def tightest_timeouts(db, control_rate_hz: float) -> dict[str, TimeoutLimit]:
     return out
 
 
-def decide(completed: bool, fell: bool, host_overruns: list) -> str:
+def decide(completed: bool, fell: bool, host_overruns: list, evidence_complete: bool = True) -> str:
     if host_overruns:
         return HOST_OVERRUN
     if not completed:
         return STOPPED
-    return FELL if fell else STAYED_UP
+    if fell:
+        return FELL
+    return STAYED_UP if evidence_complete else EVIDENCE_INCOMPLETE
 
 
 def worst(verdicts) -> str:
@@ -85,6 +94,12 @@ def describe(summary: dict) -> str:
         text += f" at t = {summary.get('fall_time_s') or 0:.3f} s"
     elif verdict == STOPPED:  # the first line: a dead board's log tail is printed before
         text += f": {str(summary.get('stopped_because', 'did not complete')).splitlines()[0]}"
+    elif verdict == EVIDENCE_INCOMPLETE:
+        missed = sum((summary.get("frames_not_recorded") or {}).values())
+        text += (f": the scooter stayed up, but bus.log lacks {missed} "
+                 f"{_plural('frame{s}', missed)} the boards sent")
+        if summary.get("bus_log_error"):
+            text += f" ({summary['bus_log_error']})"
     fault = summary.get("master_fault")
     if fault and fault != "NONE":
         text += f"; master {summary.get('master_state', 'FAULT')} {fault}"
@@ -116,6 +131,9 @@ def problem_counts(summary: dict) -> list[str]:
     missed = sum((summary.get("frames_not_recorded") or {}).values())
     if missed:
         out.append(f"{missed} {_plural('frame{s}', missed)} sent but not recorded in bus.log")
+    for board, n in (summary.get("journal_errors") or {}).items():
+        if n:
+            out.append(f"{n} failed {_plural('write{s}', n)} to {board}'s journal")
     return out
 
 

@@ -316,8 +316,8 @@ def check_killed_motor_coasts(out: Path, s: dict) -> None:
     drive = DB.get_message_by_name("MOTOR_L_DRIVE")
     with can.LogReader(str(out / "bus.log")) as reader:
         last_drive = max(m.timestamp for m in reader if m.arbitration_id == drive.frame_id)
-    # bus.log has the recorder's receive times (wall clock); its epoch and the plant's release
-    # put them on the states.csv axis, to within the two sockets' receive times (< 1 ms).
+    # bus.log has the send times the boards journalled (wall clock); the run's epoch and the
+    # plant's release put them on the states.csv axis, to within the plant's receive time (< 1 ms).
     t_last = last_drive - s["recording_started_unix"] - s["release_time_s"]
     timeout = can_dbc.timeout_s(drive, s["control_rate_hz"])
     rows = np.array(read_states(out / "states.csv"))
@@ -371,6 +371,60 @@ def test_malformed_frames_and_junk_datagrams_are_counted_not_fatal(tmp_path, rea
     # the replay's decodable frames came from no board of the run: another sender, named
     assert s["frames_from_elsewhere"] == {"PLANT_SENSORS": 1, "0x7FF": 1}
     assert "2 frames on the bus that no board of this run sent (another sender on udp_multicast" in last
+    assert wait_gone(reaper, 10) == []
+
+
+def run_with_a_deaf_supervisor(out: Path, stopped_s: float, meanwhile=None):
+    """A real-time run whose supervisor (the tap's process) is stopped for ``stopped_s`` after
+    the release, as on a host too busy to schedule it: its socket buffer overflows and the tap
+    loses frames, as three listeners and a CPU hog made it lose a third of them. Returns the
+    exit status, stdout and the summary."""
+    run = Proc(run_cmd(out, udp_bus(), "--scenario", "rest_10s", "--duration", str(stopped_s + 3)))
+    try:
+        assert run.wait_for("plant RELEASED", READY_WAIT_S), run.stderr
+        os.kill(run.proc.pid, signal.SIGSTOP)
+        time.sleep(stopped_s)
+        if meanwhile is not None:
+            meanwhile()
+        os.kill(run.proc.pid, signal.SIGCONT)
+        rc = run.proc.wait(READY_WAIT_S)
+        stdout = run.proc.stdout.read()
+    finally:
+        run.proc.send_signal(signal.SIGCONT)  # a no-op once it has ended
+        run.proc.kill()
+    return rc, stdout, json.loads((out / "summary.json").read_text())
+
+
+def test_bus_log_holds_every_frame_sent_while_the_supervisor_could_not_listen(tmp_path, reaper):
+    out = tmp_path / "run"
+    rc, stdout, s = run_with_a_deaf_supervisor(out, 4.0)
+    assert rc in (0, 3), stdout[-2000:]  # stayed up, or the host overran a board meanwhile
+    missed = sum(s["frames_missed_by_tap"].values())
+    sent = sum(s["frames_sent_by_message"].values())
+    assert missed > 1000, s["frames_missed_by_tap"]  # the tap really lost frames ...
+    # ... and bus.log still holds every frame every board sent, and nothing else
+    assert s["frames_not_recorded"] == {} and s["frames_from_elsewhere"] == {}
+    assert s["frames_by_message"] == s["frames_sent_by_message"]
+    assert sum(1 for _ in open(out / "bus.log")) == sent
+    assert not list((out / "logs").glob("tx-*.log")) and not (out / "logs" / "tap.log").exists()
+    assert wait_gone(reaper, 10) == []
+
+
+def test_frames_missing_from_bus_log_make_the_evidence_incomplete_and_the_exit_status_say_so(tmp_path, reaper):
+    out = tmp_path / "run"
+    # While the tap is deaf, the master's journal loses what it held (a disk that failed):
+    # frames neither the journal nor the tap has.
+    rc, stdout, s = run_with_a_deaf_supervisor(
+        out, 4.0, meanwhile=lambda: os.truncate(out / "logs" / "tx-master.log", 0))
+    missing = sum(s["frames_not_recorded"].values())
+    assert missing > 0 and set(s["frames_not_recorded"]) <= set(s["frames_sent_by_message"])
+    assert sum(s["frames_by_message"].values()) == sum(s["frames_sent_by_message"].values()) - missing
+    last = stdout.strip().splitlines()[-1]
+    assert f"{missing} frames sent but not recorded in bus.log" in last, last
+    if s["verdict"] != "host overrun":  # a busy host's own verdict would say more
+        assert rc == 5 and last.startswith(f"verdict: evidence incomplete: the scooter stayed up, "
+                                           f"but bus.log lacks {missing} frames the boards sent"), last
+    assert (out / "logs" / "tx-master.log").exists() or s["bus_log_error"] is None
     assert wait_gone(reaper, 10) == []
 
 

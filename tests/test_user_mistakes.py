@@ -1,14 +1,11 @@
 """What a user gets wrong is refused with one line on stderr, exit status 2, no traceback, and
-nothing recorded lost: no partial output left behind, no run overwritten. The bus cases
-(multicast scope, in-process buses, a missing interface) are in test_realtime.py."""
+nothing recorded lost: no partial output left behind. The bus cases (multicast scope, in-process
+buses, a missing interface) are in test_realtime.py, --out and --overwrite in test_run_folder.py,
+the record formats in test_record_formats.py."""
 
 from __future__ import annotations
 
-import json
 import os
-import subprocess
-import sys
-from pathlib import Path
 
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -19,20 +16,7 @@ from hil import scenario as scenario_mod
 from hil.cli.dump import Decoder
 from hil.errors import EscooterError
 from hil.replay import read_log
-
-ROOT = Path(__file__).resolve().parent.parent
-
-
-def escooter(*args, env=None, timeout=180):
-    return subprocess.run([sys.executable, "-m", "hil.cli.main", *map(str, args)], cwd=ROOT,
-                          capture_output=True, text=True, timeout=timeout, env=env)
-
-
-def refused(res, expect: str) -> None:
-    assert res.returncode == 2, (res.returncode, res.stderr[-2000:])
-    assert "Traceback" not in res.stderr and len(res.stderr.strip().splitlines()) == 1, res.stderr
-    assert expect in res.stderr, res.stderr
-
+from tests.cli import escooter, refused
 
 def lockstep(out, *extra):
     return escooter("run", "--lockstep", "--scenario", "rest_10s", "--duration", "0.2", "--out", out, *extra)
@@ -88,19 +72,6 @@ def test_out_that_is_a_file_under_a_file_or_unwritable(tmp_path):
     refused(lockstep("/proc/escooter-x"), "cannot write there")
 
 
-def test_an_existing_run_is_never_overwritten_unless_asked(tmp_path):
-    out = tmp_path / "run"
-    assert lockstep(out).returncode == 0
-    (out / "node-master.json").write_text("{}")  # as if a real-time run had been here
-    before = (out / "summary.json").read_text()
-    refused(lockstep(out), "holds a run already; give a new folder, or --overwrite")
-    assert (out / "summary.json").read_text() == before
-    res = lockstep(out, "--overwrite", "--seed", "7")
-    assert res.returncode == 0, res.stderr
-    assert not (out / "node-master.json").exists()  # no file of the older run left beside
-    assert json.loads((out / "summary.json").read_text())["seed"] == 7
-
-
 @pytest.mark.parametrize("record,expect", [
     ("bus.xyz", "python-can writes no .xyz log"),
     ("missing/bus.asc", "no folder"),
@@ -133,22 +104,25 @@ def test_plot_of_a_damaged_states_csv(a_run, tmp_path, damage):
     assert not (run / "states.png").exists()
 
 
+def test_plot_never_overwrites_a_file_it_did_not_write(a_run, tmp_path):
+    mine = tmp_path / "figure.png"
+    mine.write_bytes(b"my figure")
+    refused(escooter("plot", a_run, "--output", mine), f"--output {mine}: exists already")
+    assert mine.read_bytes() == b"my figure"
+    for _ in range(2):  # the run's own states.png, in the run's marked folder: replaced
+        assert escooter("plot", a_run).returncode == 0
+    assert (a_run / "states.png").read_bytes()[:4] == b"\x89PNG"
+
+
 def test_plot_with_a_bad_output(a_run, tmp_path):
     refused(escooter("plot", a_run, "--output", tmp_path / "states.xyz"), "--output")
     refused(escooter("plot", a_run, "--output", tmp_path / "no" / "such" / "states.png"), "cannot write it")
 
 
-def without_matplotlib(*args):
-    """escooter-sil as on a machine without matplotlib (None in sys.modules: not importable)."""
-    code = ("import sys; sys.modules['matplotlib'] = None; from hil.cli.main import main; "
-            f"sys.exit(main({[str(a) for a in args]!r}))")
-    return subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=180)
-
-
 def test_plot_and_run_plot_without_matplotlib_say_how_to_install_it(a_run, tmp_path):
-    refused(without_matplotlib("plot", a_run), "pip install 'escooter-sil[plot]'")
+    refused(escooter("plot", a_run, hide="matplotlib"), "pip install 'escooter-sil[plot]'")
     out = tmp_path / "out"
-    refused(without_matplotlib("run", "--lockstep", "--duration", "0.2", "--plot", "--out", out),
+    refused(escooter("run", "--lockstep", "--duration", "0.2", "--plot", "--out", out, hide="matplotlib"),
             "--plot needs matplotlib")
     assert not out.exists()  # refused before the run, not after it
 

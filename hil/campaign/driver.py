@@ -40,17 +40,17 @@ class Outcome:
 
 
 def open_folder(matrix: Matrix, out: Path) -> ResultsFile:
-    """The campaign's folder, new or one this matrix started; refuses any other."""
+    """The campaign's folder (claimed by ``hil.run_folder``: new, or a campaign's), new to
+    campaigns or one this matrix started; refuses one another matrix started."""
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise CampaignError(f"--out {out}: is a file, not a folder")
     marker = out / CAMPAIGN_JSON
-    if out.exists() and any(out.iterdir()):
+    if marker.exists():
         try:
             mine = json.loads(marker.read_text(encoding="utf-8")).get("fingerprint") == matrix.fingerprint
         except (OSError, ValueError):
-            raise CampaignError(f"--out {out}: not empty and not a campaign's folder; give a new "
-                                "folder") from None
+            mine = False
         if not mine:
             raise CampaignError(f"--out {out}: holds a campaign of another matrix (or its base "
                                 "scenario changed since); give a new folder")

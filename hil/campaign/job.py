@@ -16,7 +16,6 @@ from __future__ import annotations
 import math
 import os
 import re
-import shutil
 import socket
 import time
 from pathlib import Path
@@ -25,6 +24,7 @@ import can
 
 import can_dbc
 from firmware.boards.base import DEBUG_LINE
+from hil import run_folder
 from hil.campaign.matrix import Run
 from hil.lockstep import run_lockstep
 from hil.outputs import LOGS_DIR
@@ -107,7 +107,9 @@ def execute(run: Run, root: str) -> dict:
     folder = Path(root) / run.folder
     row = base_row(run)
     try:
-        shutil.rmtree(folder, ignore_errors=True)  # a run cut short last time starts afresh
+        # A run cut short last time starts afresh: only what it wrote is cleared.
+        run_folder.claim(folder, run_folder.RUN, overwrite=True,
+                         command=f"escooter-sil campaign: run {run.index} ({run.cell}, seed {run.seed})")
         db = can_dbc.default_database()
         watch = ReactionWatch(db, run.scenario.control_rate_hz)
         summary = run_lockstep(run.scenario, folder, db, listeners=[watch])

@@ -1,6 +1,6 @@
 """Run a fault campaign: every cell x seed of a matrix as a lockstep run, on Dask.
 
-    escooter-sil campaign scenarios/campaigns/drop_sweep.toml
+    escooter-sil campaign my_matrix.toml
     escooter-sil campaign drop_sweep --workers 2 --out campaigns/drop
     escooter-sil campaign drop_sweep --scheduler tcp://10.0.0.5:8786
 
@@ -21,8 +21,9 @@ import argparse
 import sys
 from pathlib import Path
 
+from hil import run_folder
 from hil.errors import EscooterError, Terminated
-from hil.outputs import claim_out_dir
+from hil.extras import require
 
 NAME = "campaign"
 HELP = "run a fault campaign over a matrix of scenarios, faults and seeds (Dask)"
@@ -32,12 +33,13 @@ EXIT_RUNS_FAILED = 4
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("matrix", metavar="MATRIX", help="campaign matrix TOML, or the name of a "
                    "shipped one (drop_sweep, gap_sweep)")
-    p.add_argument("--out", metavar="DIR", type=Path, default=None,
+    p.add_argument("--out", metavar="DIR", default=None,
                    help="output folder; the same folder again resumes (default: "
                         "campaigns/<matrix name>)")
     p.add_argument("--overwrite", action="store_true",
-                   help="clear --out first and start the campaign afresh (default: resume a "
-                        "campaign of the same matrix there, refuse anything else)")
+                   help="clear what an earlier campaign wrote in --out and start afresh; a "
+                        "folder holding anything else is refused, nothing deleted (default: "
+                        "resume a campaign of the same matrix there, refuse anything else)")
     p.add_argument("--workers", metavar="N", type=int, default=None,
                    help="worker processes of the local Dask cluster (default: one per core)")
     p.add_argument("--scheduler", metavar="ADDRESS", default=None,
@@ -46,6 +48,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    require("campaign", "a campaign")  # Dask is an extra: refused before any folder is made
     from hil.campaign import driver, engine, heatmap, matrix as matrix_mod, results
 
     if args.workers is not None and args.scheduler is not None:
@@ -54,9 +57,9 @@ def main(args: argparse.Namespace) -> int:
     if args.workers is not None and not 1 <= args.workers <= 512:
         raise EscooterError(f"--workers {args.workers}: give 1 .. 512")
     matrix = matrix_mod.load(args.matrix)
-    out = args.out if args.out is not None else Path("campaigns") / matrix.name
-    if args.overwrite:
-        claim_out_dir(out, overwrite=True)
+    out = Path(run_folder.claim(args.out if args.out is not None else Path("campaigns") / matrix.name,
+                                run_folder.CAMPAIGN, args.overwrite, resume=True,
+                                command=args.command_line))
     driver.open_folder(matrix, out)  # refused now, before a cluster starts
     n_runs = len(matrix.runs)
     where = args.scheduler or f"a local Dask cluster of {args.workers or engine.default_workers()} workers"

@@ -1,7 +1,7 @@
 """Print the frames on a bus like candump: the same line formats, on any bus escooter-sil uses.
 
   escooter-sil dump                      # the default bus: socketcan:vcan0 if up, else udp_multicast
-  escooter-sil dump --bus udp_multicast:[ff01::e5c0:77:1]:45001 -L | python -m cantools decode can_dbc/escooter.dbc
+  escooter-sil dump --bus udp_multicast:[ff01::e5c0:77:1]:45001 -L | python -m cantools decode "$(escooter-sil dbc --path)"
   escooter-sil dump 100:7FE --decode     # the two torque commands, decoded with the DBC
   escooter-sil dump 700~700 -n 20        # 20 frames that are not heartbeats
 
@@ -30,7 +30,7 @@ from hil.candump import format_frame, format_log_frame, iface_label
 from hil.cli.common import add_dbc_argument, load_dbc
 from hil.errors import BusError, EscooterError
 from hil.host import StopSignals
-from hil.outputs import check_record
+from hil.outputs import check_record, check_record_outside, record_suffixes
 from hil.transport.filters import bus_filters, parse_filters, passes
 from hil.transport.spec import add_bus_arguments, open_bus, spec_from_args
 
@@ -95,20 +95,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="append the DBC decoding: message name, Signal=value unit, choices by "
                         "name (default: off; a decoded -L line no longer parses as candump -L)")
     p.add_argument("--record", metavar="FILE", type=Path, default=None,
-                   help="also write every printed frame to FILE; its suffix picks python-can's "
-                        "writer (.log candump, .asc, .blf, .csv, .trc; default: no file)")
+                   help="also write every printed frame to FILE, a new file; its suffix picks "
+                        f"python-can's writer: {record_suffixes()}; .log is candump "
+                        "(default: no file)")
     add_dbc_argument(p)
     add_bus_arguments(p)
 
 
 def open_record(path: Path) -> can.Listener:
-    check_record(path)  # the rule `run --record` follows: a suffix python-can writes, a folder
+    check_record(path)  # the rules of `run --record`: a suffix python-can writes, a new file
+    check_record_outside(path)
     try:
         return can.Logger(path)
     except OSError as exc:
         raise EscooterError(f"--record {path}: cannot write ({exc.strerror or exc})") from None
-    except ImportError as exc:  # .mf4 without asammdf
-        raise EscooterError(f"--record {path}: {exc}") from None
 
 
 def main(args: argparse.Namespace) -> int:

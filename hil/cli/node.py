@@ -27,6 +27,7 @@ import time
 from pathlib import Path
 
 from firmware.hal.display import LogDisplay, TerminalDisplay
+from hil import run_folder
 from hil.boards import BOARD_NAMES, build_board
 from hil.cli.common import add_dbc_argument, load_dbc
 from hil.candump import iface_label
@@ -36,6 +37,7 @@ from hil.faults.record import FaultRecord
 from hil.faults.rules import resolve
 from hil.host import (Collector, StopSignals, add_scheduling_argument, rate_monotonic_priority,
                       use_normal_scheduling, use_scheduling)
+from hil.journal import TxJournal, journal_path
 from hil.orchestrator import PROTOCOL_PREFIX
 from hil.outputs import STATES_CSV, StatesWriter, logs_dir, receive_errors
 from hil.realtime import NodeRunner
@@ -55,9 +57,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_scenario_arguments(p)
     p.add_argument("--variant", type=int, default=0,
                    help="index of the [sweep] combination to run (default: 0)")
-    p.add_argument("--out", metavar="DIR", type=Path, default=None,
-                   help="folder for the plant's states.csv and this node's report "
-                        "(default: none, nothing is written)")
+    p.add_argument("--out", metavar="DIR", default=None,
+                   help="folder for the plant's states.csv and this node's report: new, empty, "
+                        "or a run's (nodes of one run share it) (default: none, nothing is written)")
     add_dbc_argument(p)
     add_scheduling_argument(p)
     p.add_argument("--supervised", action="store_true", help=argparse.SUPPRESS)
@@ -107,10 +109,10 @@ def main(args: argparse.Namespace) -> int:
     if args.supervised:
         _die_with_parent()
 
+    out = run_folder.join(args.out, command=args.command_line) if args.out is not None else None
     states = None
-    if args.board == "plant" and args.out is not None:
-        args.out.mkdir(parents=True, exist_ok=True)
-        states = StatesWriter(args.out / STATES_CSV)
+    if args.board == "plant" and out is not None:
+        states = StatesWriter(out / STATES_CSV)
     display = None
     if args.board == "hmi":
         interactive = sys.stdout.isatty() and not args.supervised
@@ -142,12 +144,15 @@ def main(args: argparse.Namespace) -> int:
     fault_record = FaultRecord(None)  # stays empty when no rule acts at this board
     targets = resolve(sc.faults, db, BOARD_NAMES)
     if any(t.board == args.board for t in targets):
-        if args.out is not None:  # merged into faults.log by `run`
-            fault_log = open(logs_dir(args.out) / f"faults-{args.board}.log", "w", encoding="utf-8")
+        if out is not None:  # merged into faults.log by `run`
+            fault_log = open(logs_dir(out) / f"faults-{args.board}.log", "w", encoding="utf-8")
         fault_record = FaultRecord(fault_log, iface_label(spec))
         faults = (args.board, targets, sc.seed, fault_record)
+    # Supervised, the node journals what it sends: `run` merges the journals into bus.log.
+    journal = (TxJournal(journal_path(logs_dir(out), args.board), iface_label(spec))
+               if args.supervised and out is not None else None)
     runner = NodeRunner(board, bus, epoch if epoch is not None else time.monotonic(), limit,
-                        stall=stall, collector=collector, faults=faults)
+                        stall=stall, collector=collector, faults=faults, journal=journal)
     if epoch is None:  # stopped (or orphaned) before the start
         runner.stop.set()
     if link is not None:
@@ -202,6 +207,8 @@ def main(args: argparse.Namespace) -> int:
             states.close()
         if fault_log is not None:
             fault_log.close()
+        if journal is not None:
+            journal.close()
         edge = runner.edge
         if stop_requested.signal_name:  # on the node's log, which `run` quotes if it matters
             print(f"{args.board}: stopped by {stop_requested.signal_name}", file=sys.stderr, flush=True)
@@ -215,6 +222,7 @@ def main(args: argparse.Namespace) -> int:
                   "lost_frames": board.port.stats.lost,
                   "receive_errors": receive_errors(board.port.stats, edge.errors),
                   "sent": runner.sent_by_message(),
+                  "journal_errors": journal.errors if journal is not None else None,
                   "faults": fault_record.counts(),
                   "gc_collections": collector.collections,
                   "dropped_own_frames": edge.dropped_own,
@@ -226,9 +234,8 @@ def main(args: argparse.Namespace) -> int:
             report["release_time_s"] = board.release_time
             report["fell"] = board.plant.fall.fell
             report["fall_time_s"] = board.plant.fall.time_s
-        if args.out is not None:
-            args.out.mkdir(parents=True, exist_ok=True)
-            (args.out / f"node-{args.board}.json").write_text(json.dumps(report, indent=2) + "\n")
+        if out is not None:
+            (out / f"node-{args.board}.json").write_text(json.dumps(report, indent=2) + "\n")
         if args.supervised:
             try:
                 _emit("exit", report)

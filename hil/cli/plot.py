@@ -12,17 +12,21 @@ from pathlib import Path
 import numpy as np
 
 from hil.errors import EscooterError
+from hil.extras import require
 from hil.outputs import STATES_CSV, SUMMARY_JSON, read_states
+from hil.run_folder import check_new_file, read_marker
 from plant.board import STATE_COLUMNS
 
 NAME = "plot"
+STATES_PNG = "states.png"
 HELP = "plot a run's states.csv into states.png"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("run", metavar="RUN_DIR", type=Path, help="a run's output folder (or a sweep's)")
     p.add_argument("--output", metavar="FILE", type=Path, default=None,
-                   help="image to write; the suffix picks the format (default: RUN_DIR/states.png)")
+                   help="image to write, a new file; the suffix picks the format (default: "
+                        "RUN_DIR/states.png, replaced when a run wrote it)")
 
 
 def _runs(folder: Path) -> list[tuple[str, dict[str, np.ndarray]]]:
@@ -52,10 +56,7 @@ def _runs(folder: Path) -> list[tuple[str, dict[str, np.ndarray]]]:
 
 
 def figure(runs):
-    try:
-        import matplotlib
-    except ImportError:
-        raise EscooterError("plotting needs matplotlib: pip install 'escooter-sil[plot]'") from None
+    import matplotlib  # main() made sure it is there
 
     matplotlib.use("Agg")  # files only: no display needed
     import matplotlib.pyplot as plt
@@ -86,10 +87,13 @@ def figure(runs):
 
 
 def main(args: argparse.Namespace) -> int:
+    require("plot", "plotting")  # the missing extra first, before the folder is looked at
     if not args.run.is_dir():
         raise EscooterError(f"{args.run}: no such run folder")
     runs = _runs(args.run)
-    out = args.output or args.run / "states.png"
+    out = args.output or args.run / STATES_PNG
+    if not (out.name == STATES_PNG and read_marker(out.parent) is not None):
+        check_new_file(out, "--output")  # only a run's own states.png is ever replaced
     fig = figure(runs)
     try:
         fig.savefig(out, dpi=110)

@@ -23,6 +23,7 @@ import can
 from hil.cli.dump import positive_int
 from hil.transport.filters import parse_filters, passes
 from hil.errors import BusError
+from hil.outputs import record_suffixes
 from hil.replay import check_log_path, read_log
 from hil.transport.spec import add_bus_arguments, open_bus, spec_from_args
 
@@ -31,7 +32,9 @@ HELP = "play a recorded log (bus.log, candump -l, .asc, .blf...) onto a bus"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("log", metavar="LOG", type=Path, help="the recorded log")
+    p.add_argument("log", metavar="LOG", type=Path,
+                   help=f"the recorded log; its suffix picks python-can's reader: "
+                        f"{record_suffixes('reads')}, also gzipped (.log.gz)")
     p.add_argument("filters", nargs="*", metavar="FILTER",
                    help="send only frames these candump filters pass, OR'ed; write them right "
                         "after LOG (default: all)")

@@ -6,7 +6,8 @@ into its own sub-folder of --out.
 
 The last line printed is the verdict, and the exit status tells them apart: 0 stayed up, 1 fell,
 3 host overrun (a board process was not scheduled for longer than a timeout on its frames
-allows: the firmware cannot be judged), 4 stopped (the run could not complete), 2 bad input,
+allows: the firmware cannot be judged), 4 stopped (the run could not complete), 5 evidence
+incomplete (the scooter stayed up, but bus.log lacks frames the boards sent), 2 bad input,
 130 / 143 interrupted by SIGINT / SIGTERM (the summary is written all the same). A sweep exits
 with its worst verdict.
 """
@@ -20,8 +21,11 @@ from pathlib import Path
 
 from hil import scenario as scenario_mod
 from hil.cli.common import add_dbc_argument, load_dbc
-from hil.errors import BusError, EscooterError, Terminated
-from hil.outputs import SUMMARY_JSON, check_record, claim_out_dir, format_table, new_run_dir
+from hil.errors import BusError, Terminated
+from hil.extras import require
+from hil import run_folder
+from hil.outputs import (SUMMARY_JSON, check_record, check_record_outside, format_table,
+                         new_run_dir, record_suffixes)
 from hil.progress import Progress
 from hil.verdict import EXIT_SIGINT, EXIT_SIGTERM, EXIT_STATUS, STOPPED, describe, worst
 
@@ -32,8 +36,8 @@ HELP = "run a scenario (real time, or --lockstep on a simulated clock)"
 def add_scenario_arguments(p: argparse.ArgumentParser) -> None:
     """--scenario and the overrides, shared with `node`."""
     p.add_argument("--scenario", metavar="FILE", default=None,
-                   help="scenario TOML file, or the name of a shipped one such as push_recovery "
-                        "(default: scenarios/default.toml)")
+                   help="scenario TOML file, or the name of a shipped one: "
+                        f"{', '.join(scenario_mod.shipped_names())} (default: default, a short ride)")
     p.add_argument("--seed", type=int, default=None, help="override the scenario's seed (default: the scenario's)")
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="override the simulated time after release, s (default: the scenario's)")
@@ -52,15 +56,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--lockstep", action="store_true",
                    help="run all boards in one process on a simulated clock (default: off: one "
                         "real-time process per board on a CAN bus)")
-    p.add_argument("--out", metavar="DIR", type=Path, default=None,
+    p.add_argument("--out", metavar="DIR", default=None,
                    help="output folder, new or empty (default: a new folder under runs/)")
     p.add_argument("--overwrite", action="store_true",
-                   help="clear an existing --out folder first (default: refuse to touch a run)")
+                   help="replace the run in --out: clear what an earlier run wrote there; a "
+                        "folder holding anything else is refused, nothing deleted (default: "
+                        "refuse a folder that holds a run)")
     p.add_argument("--plot", action="store_true",
                    help="also draw states.png in the output folder (default: off; see `plot`)")
     p.add_argument("--record", metavar="FILE", type=Path, default=None,
-                   help="also record the bus to FILE; its suffix picks python-can's writer "
-                        "(.log candump, .asc, .blf, .csv, .trc; default: only bus.log)")
+                   help="also record the bus to FILE, a new file (in --out, or a sweep's: in each "
+                        "variant's folder); its suffix picks python-can's writer: "
+                        f"{record_suffixes()}; .log is candump (default: only bus.log)")
     add_dbc_argument(p)
     from hil.host import add_scheduling_argument
     from hil.transport.spec import add_bus_arguments
@@ -74,6 +81,19 @@ def load_scenario(args: argparse.Namespace) -> scenario_mod.Scenario:
     sc = scenario_mod.load(args.scenario) if args.scenario else scenario_mod.default()
     sc = sc.with_overrides(seed=args.seed, duration_s=args.duration, control_rate_hz=args.rate)
     return sc.with_faults(args.fault)
+
+
+def _record_name(record: Path | None, out: str | Path, sweep: bool) -> str | None:
+    """--record checked before anything runs; its name when it goes into the run's folder (a
+    file of the run, which a later --overwrite may replace), None when it goes elsewhere (then
+    it must be a new file: it may be the user's)."""
+    if record is None:
+        return None
+    check_record(record)
+    if sweep or (str(out).strip() and record.resolve().parent == Path(out).resolve()):
+        return record.name
+    check_record_outside(record)
+    return None
 
 
 def _scenario_args(args: argparse.Namespace, variant: int) -> list[str]:
@@ -109,22 +129,23 @@ def main(args: argparse.Namespace) -> int:
         spec = bus_spec.spec_from_args(args, fresh=True)
         bus_spec.check_for_processes(spec, "a real-time run")
         bus_spec.probe(spec)  # a missing interface is found now, before five nodes start
-    check_record(args.record)
-    if args.plot:
-        import importlib.util
-
-        if importlib.util.find_spec("matplotlib") is None:
-            raise EscooterError("--plot needs matplotlib: pip install 'escooter-sil[plot]' "
-                                "(or run without --plot)")
-    out = claim_out_dir(args.out or new_run_dir("runs", sc.name), args.overwrite)
     variants = sc.variants()
+    out_path = args.out if args.out is not None else new_run_dir("runs", sc.name)
+    record_name = _record_name(args.record, out_path, len(variants) > 1)
+    if args.plot:
+        require("plot", "--plot")
+    also = (record_name,) if record_name else ()
+    made_by = args.command_line
+    if len(variants) == 1:
+        out = run_folder.claim(out_path, run_folder.RUN, args.overwrite, also=also, command=made_by)
+    else:
+        out = run_folder.claim(out_path, run_folder.SWEEP, args.overwrite, command=made_by)
     summaries = []
     interrupted = None
     for i, v in enumerate(variants):
-        vdir = out if len(variants) == 1 else out / v.label.replace(",", "_")
-        record = None
-        if args.record is not None:
-            record = args.record if args.record.is_absolute() or len(variants) == 1 else vdir / args.record.name
+        vdir = out if len(variants) == 1 else run_folder.claim(
+            out / v.label.replace(",", "_"), run_folder.RUN, also=also, command=made_by)
+        record = vdir / record_name if record_name else args.record
         label = v.title
         try:
             if args.lockstep:

@@ -11,7 +11,10 @@
   DBC are counted in ``errors`` and skipped, never raised into the board's loop. Only a failure
   of the transport itself (the socket is gone) is raised;
 - moves receive timestamps (the kernel's, on the wall clock) onto the board's clock by
-  subtracting ``clock_offset``, as a CAN controller's timestamp counter runs on its board's clock.
+  subtracting ``clock_offset``, as a CAN controller's timestamp counter runs on its board's clock;
+- stamps every frame it sends with the wall-clock time it goes on the wire, counts it per ID
+  (``sent``: what reached the wire, after any fault at the sender) and writes it to the board's
+  ``journal`` (``hil.journal.TxJournal``), which bus.log is merged from.
 
 The fault layer (``hil.faults.bus.FaultBus``) stacks on top of it.
 """
@@ -20,6 +23,7 @@ from __future__ import annotations
 
 import time
 from collections import Counter
+from collections.abc import Callable
 
 import can
 from can.interfaces.socketcan import SocketcanBus
@@ -36,9 +40,13 @@ def is_transport_failure(exc: can.CanOperationError) -> bool:
 
 class EdgeBus(can.BusABC):
     def __init__(self, inner: can.BusABC, drop_ids=(), can_filters=None, known_ids=None,
-                 clock_offset: float = 0.0, **kwargs):
+                 clock_offset: float = 0.0, journal=None, wall: Callable[[], float] = time.time,
+                 **kwargs):
         self.inner = inner
         self.clock_offset = clock_offset
+        self.journal = journal
+        self.wall = wall
+        self.sent: Counter[int] = Counter()
         self.drop_ids = frozenset(drop_ids)
         #: IDs of the DBC (11-bit); a frame with another ID, or a 29-bit one, is counted
         self.known_ids = None if known_ids is None else frozenset(known_ids)
@@ -58,7 +66,11 @@ class EdgeBus(can.BusABC):
         self._exact_ids = exact_ids(filters)
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        self.inner.send(msg, timeout)
+        msg.timestamp = self.wall()  # as a CAN controller stamps a frame it transmits
+        self.inner.send(msg, timeout)  # raises when the frame could not go out: not journalled
+        self.sent[msg.arbitration_id] += 1
+        if self.journal is not None:
+            self.journal.write(msg)
 
     def _count(self, kind: str, detail: str) -> None:
         self.errors[kind] += 1
