@@ -33,6 +33,9 @@ from hil.cli.dump import wait_listening
 from tests.processes import without_network
 
 REPO = Path(__file__).resolve().parent.parent
+# dump starts in about 0.4 s here; in the emulated VM of the README (ESCOOTER_SLOW_MACHINE=1)
+# it took 31 s, old and new code alike.
+LISTEN_WAIT_S = 120.0 if os.environ.get("ESCOOTER_SLOW_MACHINE") == "1" else 15.0
 TORQUE_IDS = (0x100, 0x101)  # MASTER_TORQUE_CMD_L/R
 LOG_LINE = re.compile(r"\(\d{10}\.\d{6}\) mcast0 [0-9A-F]{3}#(?:[0-9A-F]{2})*")
 
@@ -300,7 +303,7 @@ def test_dump_follows_replay_over_udp_multicast(fig7_run, spawn, tmp_path):
     n = len(recorded)
     bus, blf = udp_bus(), tmp_path / "dump.blf"
     dump = spawn("dump", "--bus", bus, "-L", "-n", n, "--timeout", 5, "--record", blf)
-    wait_listening(dump)
+    wait_listening(dump, LISTEN_WAIT_S)
     replay = subprocess.run(escooter("replay", log, "--fast", "-n", n, "--bus", bus), cwd=REPO,
                             capture_output=True, text=True, timeout=60)
     assert replay.returncode == 0, replay.stderr
@@ -341,7 +344,7 @@ def send_frames(bus_text: str, frames) -> None:
 def test_dump_stops_cleanly_on_a_signal_and_keeps_the_record(spawn, tmp_path, sig):
     bus, rec = udp_bus(), tmp_path / "rec.log"
     dump = spawn("dump", "--bus", bus, "--record", rec, "--decode", "100:7FF", "101:7FF")
-    wait_listening(dump)
+    wait_listening(dump, LISTEN_WAIT_S)
     torque = [frame(0x100 + i % 3, bytes([i, 0, 1, 0x5A])) for i in range(30)]
     send_frames(bus, torque)
     lines = read_lines(dump, 20)
@@ -361,7 +364,7 @@ def test_dump_stops_cleanly_on_a_signal_and_keeps_the_record(spawn, tmp_path, si
 def test_dump_ends_quietly_when_its_reader_goes_away(spawn):
     bus = udp_bus()
     dump = spawn("dump", "--bus", bus)
-    wait_listening(dump)
+    wait_listening(dump, LISTEN_WAIT_S)
     send_frames(bus, [frame(0x123, b"\x01")])
     assert read_lines(dump, 1) == ["  mcast0  123   [1]  01"]
     dump.stdout.close()  # like `escooter-sil dump | head -1`
@@ -376,7 +379,7 @@ def test_dump_ends_quietly_when_its_reader_goes_away(spawn):
 
 def test_dump_timeout_ends_an_idle_dump(spawn):
     dump = spawn("dump", "--bus", udp_bus(), "--timeout", "0.3")
-    wait_listening(dump)
+    wait_listening(dump, LISTEN_WAIT_S)
     stdout, _ = dump.communicate(timeout=10)
     assert dump.returncode == 0 and stdout == b""
 
@@ -442,7 +445,7 @@ def test_garbled_log_is_refused_before_any_frame_is_sent(tmp_path):
                            "vcan0 type vcan && sudo ip link set up vcan0); this kernel has none")
 def test_dump_on_socketcan_vcan0(spawn):
     dump = spawn("dump", "--bus", "socketcan:vcan0", "-n", "3", "--timeout", "5", "123:7FF")
-    wait_listening(dump)
+    wait_listening(dump, LISTEN_WAIT_S)
     with can.Bus(interface="socketcan", channel="vcan0") as bus:
         for m in (frame(0x123, b"\xDE\xAD"), frame(0x124, b"\x00"), frame(0x123, b""),
                   frame(0x123, DATA)):
