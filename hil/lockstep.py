@@ -7,9 +7,10 @@ recorder. The schedule is time-triggered: within every control period the plant 
 every 100 ms. Ties go in a fixed board order, and nothing reads wall time except the progress
 report, so one seed gives bit-identical bus.log, states.csv and faults.log.
 
-Fault rules (``hil.faults``) act at every board's edge through a ``FaultBus``; a kill fault
-stops a board at its time (no more ticks, no more frames, as if its power were cut) and, with
-``restart_s``, starts a fresh one (as after a power cycle) on the same bus.
+Fault rules (``hil.faults``) act at every board's edge through a ``FaultBus``; the kill faults
+(``hil.faults.kills``, the same schedule as in real time) stop a board at its time (no more
+ticks, no more frames, as if its power were cut) and, with ``restart_at_s``, start a fresh one
+(as after a power cycle) on the same bus at its first tick from then.
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ import can
 from firmware.hal.display import Display, LogDisplay
 from hil.boards import BOARD_NAMES, build_board
 from hil.errors import Terminated
+from hil.faults import kills
 from hil.faults.bus import FaultBus
 from hil.faults.record import FAULTS_LOG, FaultRecord, summary_of
 from hil.faults.rules import resolve
@@ -140,8 +142,8 @@ def _simulate(scenario: Scenario, bench: _Bench, tap, progress, state: _Progress
     boards, recorder = bench.boards, bench.recorder
     plant = boards["plant"]
     order = {name: i for i, name in enumerate(BOARD_NAMES)}
-    kills = {rule.board: rule for rule in scenario.kills}
-    dead: dict[str, float] = {}  # board -> board time it restarts (inf: never)
+    pending = list(scenario.outages)  # the kill schedule, in time order
+    down: dict[str, tuple[kills.Outage, dict]] = {}  # board -> its outage, until it is back
     # (time, board order, tick count, name): time = (k + phase) * period, never accumulated.
     queue = [(b.phase * b.period_s, order[n], 0, n) for n, b in boards.items()]
     heapq.heapify(queue)
@@ -154,29 +156,29 @@ def _simulate(scenario: Scenario, bench: _Bench, tap, progress, state: _Progress
             now, rank, k, name = heapq.heappop(queue)
             state.now = now
             board = boards[name]
-            if name in dead:
-                if now < dead[name] - 1e-9:
-                    continue
-                del dead[name]
-                bench.attach(name)  # a fresh board, as after a power cycle
+            if name in down:  # the first tick from restart_at_s: a fresh board, as after a power cycle
+                outage, record = down.pop(name)
+                bench.attach(name)
                 board = boards[name]
-                board.log(now, "restarted by the scenario (kill fault restart_s)")
-                next(k for k in reversed(state.kills) if k["kill"] == name)["restarted_at_s"] = now
-            elif name in kills and plant.release_time is not None and \
-                    now >= plant.release_time + kills[name].start_s - 1e-9:
-                rule = kills.pop(name)
-                board.log(now, f"killed by the scenario (fault {rule.index}: {rule.text}): "
-                               "no more ticks, no more frames")
-                state.kills.append({"kill": name, "t_s": rule.start_s, "at_s": now,
-                                    "restart_s": rule.restart_s})
+                board.log(now, f"powered up again by the scenario (fault {outage.rule.index}: "
+                               f"{outage.rule.text})")
+                record["restarted_at_s"] = now
+            elif (outage := _due(pending, name, plant.release_time, now)) is not None:
+                pending.remove(outage)
+                cut = plant.release_time + outage.down_s  # its power goes at that instant
+                board.log(cut, f"killed by the scenario (fault {outage.rule.index}: "
+                               f"{outage.rule.text}): no more ticks, no more frames")
+                record = kills.record(outage, cut)
+                state.kills.append(record)
                 bench.detach(name)
                 if name == "plant":
                     state.stopped_because = "plant killed (injected fault)"
                     break
-                if rule.restart_s is None:
+                if outage.up_s is None:
                     continue
-                dead[name] = plant.release_time + rule.restart_s
-                first = math.ceil(dead[name] / board.period_s - board.phase - 1e-9)
+                down[name] = (outage, record)
+                up = plant.release_time + outage.up_s
+                first = math.ceil(up / board.period_s - board.phase - 1e-9)
                 heapq.heappush(queue, ((first + board.phase) * board.period_s, rank, first, name))
                 continue
             for fault_bus in bench.fault_buses.values():
@@ -204,6 +206,13 @@ def _simulate(scenario: Scenario, bench: _Bench, tap, progress, state: _Progress
         state.wall_s = time.perf_counter() - wall0
     if progress is not None:
         progress.update(plant.plant.t if plant.release_time is not None else 0.0, final=True)
+
+
+def _due(pending, board: str, release: float | None, now: float) -> kills.Outage | None:
+    """The outage of ``board`` whose power cut is due by ``now``, if any (none before release)."""
+    if release is None:
+        return None
+    return next((o for o in pending if o.board == board and now >= release + o.down_s - 1e-9), None)
 
 
 def _finish(scenario: Scenario, out_dir: Path, bench: _Bench, fault_record: FaultRecord,

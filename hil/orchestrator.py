@@ -35,6 +35,7 @@ from hil.boards import BOARD_NAMES
 from hil.candump import iface_label
 from hil.dashboard import BusMonitor, Dashboard
 from hil.errors import RunError, Terminated
+from hil.faults import kills
 from hil.faults.record import FAULTS_LOG, add_counts, merge_logs, summary_of
 from hil.host import StopSignals
 from hil.journal import JOURNAL_PREFIX, TAP_LOG, MergeCounts, convert, merge
@@ -57,6 +58,7 @@ class Child:
     name: str
     proc: subprocess.Popen
     log_path: Path
+    instance: int = 0  # which power-up of the board (hil.faults.kills): 0 starts the run
     ready: bool = False
     report_ready: dict = field(default_factory=dict)  # what the node said when ready
     report: dict = field(default_factory=dict)
@@ -99,9 +101,10 @@ class BatchingNotifier:
         self._drain()
 
 
-def node_command(name: str, spec: BusSpec, out_dir: Path, scenario_args: list[str]) -> list[str]:
+def node_command(name: str, spec: BusSpec, out_dir: Path, scenario_args: list[str],
+                 instance: int = 0) -> list[str]:
     return [sys.executable, "-m", "hil.cli.main", "node", name, *spec.cli_args,
-            "--out", str(out_dir), "--supervised", *scenario_args]
+            "--out", str(out_dir), "--supervised", "--instance", str(instance), *scenario_args]
 
 
 def _reader(child: Child, events: queue.Queue) -> None:
@@ -112,8 +115,8 @@ def _reader(child: Child, events: queue.Queue) -> None:
                 payload = json.loads(rest[0]) if rest else {}
             except json.JSONDecodeError:
                 payload = {"raw": rest[0]}
-            events.put((child.name, kind, payload))
-    events.put((child.name, "eof", {}))
+            events.put((child, kind, payload))
+    events.put((child, "eof", {}))
 
 
 class Orchestrator:
@@ -128,11 +131,13 @@ class Orchestrator:
         self.record = record
         self.ready_timeout_s = ready_timeout_s
         self.stream = stream or sys.stderr
-        self.children: dict[str, Child] = {}
+        self.children: dict[str, Child] = {}  # each board's process that is (or was last) up
+        self.replacements: list[Child] = []  # waiting for a kill's restart_at_s (hil.faults.kills)
+        self.outages = scenario.outages
         self.events: queue.Queue = queue.Queue()
         self.status: dict[str, dict] = {}
         self.finished: dict | None = None
-        self.injected: list[dict] = []  # what the kill faults did
+        self.injected: list[dict] = []  # what the kill faults did (hil.faults.kills.record)
         self.epoch: float | None = None
         self.release_time: float | None = None  # board time, from the plant
         self.stop_signals = StopSignals()
@@ -166,7 +171,7 @@ class Orchestrator:
                       f"  escooter-sil dump {' '.join(self.spec.cli_args)} --decode")
             epoch = self.epoch = time.monotonic() + START_DELAY_S
             wall_start = time.time() + START_DELAY_S
-            for child in self.children.values():
+            for child in self._all():
                 self._tell(child, f"start {epoch!r}")
             stopped_because = self._supervise(epoch, monitor)
             stop_time = time.monotonic()
@@ -204,20 +209,26 @@ class Orchestrator:
         print(text, file=self.stream, flush=True)
 
     def _spawn(self) -> None:
+        """Every board, and a replacement for every kill with a restart: started now, so that
+        it is imported and waiting when its time comes."""
         for name in BOARD_NAMES:
-            self._spawn_one(name, "w")
+            self.children[name] = self._spawn_one(name, 0)
+        for name, instance in kills.restarts(self.outages):
+            self.replacements.append(self._spawn_one(name, instance))
 
-    def _spawn_one(self, name: str, mode: str) -> Child:
+    def _spawn_one(self, name: str, instance: int) -> Child:
         log_path = self.out / "logs" / f"{name}.log"
-        log = open(log_path, mode)
-        proc = subprocess.Popen(node_command(name, self.spec, self.out, self.scenario_args),
-                                stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=log,
-                                text=True, bufsize=1)
-        log.close()
-        child = Child(name, proc, log_path)
-        self.children[name] = child
+        with open(log_path, "a") as log:  # every power-up of a board writes the one log
+            proc = subprocess.Popen(node_command(name, self.spec, self.out, self.scenario_args,
+                                                 instance),
+                                    stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=log,
+                                    text=True, bufsize=1)
+        child = Child(name, proc, log_path, instance)
         threading.Thread(target=_reader, args=(child, self.events), daemon=True).start()
         return child
+
+    def _all(self) -> list[Child]:
+        return [*self.children.values(), *self.replacements]
 
     def _tell(self, child: Child, line: str) -> None:
         if child.proc.poll() is None:
@@ -227,18 +238,14 @@ class Orchestrator:
             except (BrokenPipeError, OSError):
                 pass  # it died meanwhile: supervision reports that
 
-    def _handle(self, name: str, kind: str, payload: dict) -> None:
-        child = self.children[name]
+    def _handle(self, child: Child, kind: str, payload: dict) -> None:
+        name = child.name
         if kind == "ready":
             child.ready = True
             child.report_ready = payload
-            if self.epoch is not None:  # a board restarted by a kill fault joins the run
-                self._tell(child, f"start {self.epoch!r}")
-                if self.release_time is not None:
-                    self._tell(child, f"release {self.release_time!r}")
         elif kind == "released":
             self.release_time = float(payload["t"])
-            for other in self.children.values():
+            for other in self._all():
                 self._tell(other, f"release {self.release_time!r}")
         elif kind == "status":
             self.status[name] = payload
@@ -246,6 +253,17 @@ class Orchestrator:
             child.report = payload
         elif kind == "finished":
             self.finished = payload
+        elif kind == "killed":  # a kill fault: the node cut its own power at its time
+            child.killed_on_purpose = True
+            outage = kills.of_board(self.outages, name)[child.instance]
+            self.injected.append(kills.record(outage, float(payload["at_s"])))
+            self._say(f"injected fault: killed {name} at t = {outage.down_s:g} s")
+        elif kind == "joined":  # a replacement is up: its first frame went out
+            self.replacements.remove(child)
+            self.children[name] = child
+            record = next(r for r in reversed(self.injected) if r["kill"] == name)
+            record["restarted_at_s"] = float(payload["at_s"])
+            self._say(f"injected fault: {name} back at t = {record['restart_at_s']:g} s")
 
     def _handle_next(self, timeout: float) -> None:
         """One event of a node, if one comes within ``timeout``."""
@@ -254,8 +272,16 @@ class Orchestrator:
         except queue.Empty:
             pass
 
-    def _died(self, child: Child) -> RunError:
+    def _died(self, child: Child) -> RunError | None:
+        """Why a board's process ended, as the error that stops the run; None when a kill
+        fault ended it (its "killed" line may come just after its exit is seen)."""
         rc = child.proc.poll()
+        if rc == -signal.SIGKILL:
+            deadline = time.monotonic() + 0.5
+            while not child.killed_on_purpose and time.monotonic() < deadline:
+                self._handle_next(0.05)
+            if child.killed_on_purpose:
+                return None
         deadline = time.monotonic() + 0.5  # its last lines (the exit report) may still be queued
         while not child.report and time.monotonic() < deadline:
             self._handle_next(0.05)
@@ -273,20 +299,18 @@ class Orchestrator:
 
     def _wait_ready(self) -> None:
         deadline = time.monotonic() + self.ready_timeout_s
-        while not all(c.ready for c in self.children.values()):
+        while not all(c.ready for c in self._all()):
             self.stop_signals.raise_if_stopped()
             self._handle_next(0.1)
-            for child in self.children.values():
+            for child in self._all():
                 if not child.ready and child.proc.poll() is not None:
-                    raise self._died(child)
+                    raise self._died(child) or RunError(f"board {child.name} ended before it was ready")
             if time.monotonic() > deadline:
-                late = [c.name for c in self.children.values() if not c.ready]
+                late = [c.name for c in self._all() if not c.ready]
                 raise RunError(f"boards not ready after {self.ready_timeout_s:g} s: {', '.join(late)}")
 
     def _supervise(self, epoch: float, monitor: BusMonitor) -> str:
         dashboard = Dashboard(monitor, self.stream)
-        kills = sorted(self.sc.kills, key=lambda rule: rule.start_s)
-        restarts: list[tuple[float, str, dict]] = []  # (board time, board, its kill record)
         hold_limit = epoch + self.sc.master_config().calibration_s + RELEASE_TIMEOUT_S
         run_limit = None
         next_draw = 0.0
@@ -306,28 +330,11 @@ class Orchestrator:
             plant = self.children["plant"]
             if plant.killed_on_purpose and plant.proc.poll() is not None:
                 return "plant killed (injected fault)"  # the world stopped: nothing more to see
-            for child in self.children.values():
+            for child in self._all():
                 if child.proc.poll() is not None and not child.killed_on_purpose:
-                    raise self._died(child)
-            board_now = now - epoch
-            while kills and release is not None and board_now >= release + kills[0].start_s:
-                rule = kills.pop(0)
-                child = self.children[rule.board]
-                child.killed_on_purpose = True
-                child.proc.kill()
-                record = {"kill": rule.board, "t_s": rule.start_s, "at_s": round(board_now, 4),
-                          "restart_s": rule.restart_s}
-                self.injected.append(record)
-                self._say(f"injected fault: killed {rule.board} at t = {rule.start_s:g} s")
-                if rule.restart_s is not None:
-                    restarts.append((release + rule.restart_s, rule.board, record))
-            for item in [r for r in restarts if board_now >= r[0]]:
-                restarts.remove(item)
-                _, name, record = item
-                self.children[name].proc.wait()
-                self._spawn_one(name, "a")  # joins at the next period once it is ready
-                record["restarted_at_s"] = round(board_now, 4)
-                self._say(f"injected fault: restarted {name}")
+                    error = self._died(child)
+                    if error is not None:
+                        raise error
             if release is None and now > hold_limit:
                 raise RunError("the master never started balancing (plant still held after "
                                f"{hold_limit - epoch:g} s); see {self.out / 'logs' / 'master.log'}")
@@ -351,11 +358,11 @@ class Orchestrator:
         return sum(int(s.get("faults_injected", 0)) for s in self.status.values()) + len(self.injected)
 
     def _stop_all(self) -> None:
-        for child in self.children.values():
+        for child in self._all():  # replacements never up end without a frame or a report
             if child.proc.poll() is None:
                 child.proc.send_signal(signal.SIGTERM)
         deadline = time.monotonic() + STOP_GRACE_S
-        for child in self.children.values():
+        for child in self._all():
             try:
                 child.proc.wait(max(0.1, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:

@@ -111,6 +111,9 @@ class StatesWriter:
     def write(self, row: tuple) -> None:
         self._file.write(",".join(map(repr, row)) + "\n")
 
+    def flush(self) -> None:
+        self._file.flush()
+
     def close(self) -> None:
         self._file.close()
 

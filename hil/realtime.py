@@ -96,20 +96,27 @@ class DeadlineStats:
 
 
 class NodeRunner:
-    """Drives one board in real time until ``stop`` is set.
+    """Drives one board in real time until ``stop`` is set, or until its power is cut.
 
     ``limit`` is the tightest receive timeout on the board's frames (``hil.verdict``);
     ``stall`` = (board time, seconds) makes the process sleep once, on purpose: a test-only
     hook that stands for a host that did not schedule it. ``faults`` = (board name, targets,
     seed, record) stacks the fault layer on the edge; ``release_time`` (board time) is when
     the plant let go, which fault windows count from (the orchestrator passes it on).
+    ``power_off_after_s`` (after release) is a kill fault's power cut: the loop sleeps to it
+    as to a release, between ticks if need be, calls ``on_power_off(board time)`` and ends
+    without a shutdown frame (``before_power_cut()`` first, once it is the next wake-up);
+    ``power_on_at`` (board time) is when a replacement's power came.
     """
 
     def __init__(self, board: Board, bus: can.BusABC, epoch: float, limit: TimeoutLimit | None = None,
                  clock: Callable[[], float] = time.monotonic, wall: Callable[[], float] = time.time,
                  stall: tuple[float, float] | None = None, collector: Collector | None = None,
                  faults: tuple[str, list, int, FaultRecord] | None = None,
-                 journal: TxJournal | None = None):
+                 journal: TxJournal | None = None, power_off_after_s: float | None = None,
+                 on_power_off: Callable[[float], None] | None = None,
+                 power_on_at: float | None = None,
+                 before_power_cut: Callable[[], None] | None = None):
         self.board = board
         db = board.port.db
         self.epoch = epoch
@@ -136,11 +143,25 @@ class NodeRunner:
         self.collector = collector
         self.stop = threading.Event()
         self.stats = DeadlineStats(board.period_s)
+        self.power_off_after_s = power_off_after_s
+        self.on_power_off = on_power_off
+        self.power_on_at = power_on_at  # board time a replacement's power came (its first period)
+        self.before_power_cut = before_power_cut  # once, when the cut is the next wake-up
+        self.powered_off_at: float | None = None  # board time of the power cut, once it came
+        self.first_sent_at: float | None = None  # board time of the tick of its first frame
+
+    def _power_cut(self) -> float | None:
+        """Board time of the power cut, once the release it counts from is known."""
+        if self.power_off_after_s is None or self.release_time is None:
+            return None
+        return self.release_time + self.power_off_after_s
 
     def _send(self, frames) -> None:
         for msg in frames:
             try:
                 self.bus.send(msg)
+                if self.first_sent_at is None:
+                    self.first_sent_at = self.now
             except can.CanOperationError as exc:
                 # ENOBUFS on a full SocketCAN queue (txqueuelen): the frame is lost, as on a
                 # real controller whose mailbox is full; count it and go on.
@@ -165,8 +186,10 @@ class NodeRunner:
         period, phase, epoch = board.period_s, board.phase, self.epoch
         overrun_gap = self.overrun_gap_s
         inbox: list[can.Message] = []
-        # A board started late (restarted after a kill) joins at the next period, none missed.
-        k = max(0, math.ceil((clock() - epoch) / period - phase))
+        # A replacement ticks from its first period since its power came, late by the ms its
+        # set-up took; any other board started late joins at the next period, none missed.
+        since = clock() - epoch if self.power_on_at is None else self.power_on_at
+        k = max(0, math.ceil(since / period - phase - 1e-9))
         now = 0.0
         last_start: float | None = None
         fault_bus = self.fault_bus
@@ -175,13 +198,25 @@ class NodeRunner:
         first_error_logged = False
         while not self.stop.is_set():
             release = epoch + (k + phase) * period
-            # Sleep to the release, then take what the transport queued meanwhile: frames are
-            # only used at ticks (time-triggered), and waking per frame would cost every
-            # process a context switch per frame on the bus (~3700/s at 500 Hz).
-            while (left := release - clock()) > 0 and not self.stop.is_set():
+            # Sleep to the release (or to a power cut before it), then take what the transport
+            # queued meanwhile: frames are only used at ticks (time-triggered), and waking per
+            # frame would cost every process a context switch per frame on the bus.
+            while not self.stop.is_set():
+                cut = self._power_cut()
+                if cut is not None and epoch + cut < release and self.before_power_cut is not None:
+                    self.before_power_cut()  # e.g. a priority above every board's: on time
+                    self.before_power_cut = None
+                left = (release if cut is None else min(release, epoch + cut)) - clock()
+                if left <= 0:
+                    break
                 time.sleep(min(left, SLEEP_SLICE_S))
             if self.stop.is_set():
                 break
+            if (cut := self._power_cut()) is not None and clock() - epoch >= cut:
+                self.powered_off_at = clock() - epoch
+                if self.on_power_off is not None:
+                    self.on_power_off(self.powered_off_at)
+                return  # the power is gone: no shutdown frame
             if stall is not None and release - epoch >= stall[0]:
                 time.sleep(stall[1])  # test hook: the host does not run us for a while
                 stall = None
@@ -227,8 +262,10 @@ class NodeRunner:
                 break  # the orchestrator is gone: nobody will ever stop us
             if on_period is not None:
                 on_period()
-        # Leave the bus as a real board would on power-down (motors: zero torque first).
-        self._send(board.shutdown(now))
+        # Leave the bus as a real board would on power-down (motors: zero torque first); a
+        # board stopped before its first period was never on it.
+        if stats.periods:
+            self._send(board.shutdown(now))
 
     def sent_by_message(self) -> dict[str, int]:
         """Frames that reached the wire, per message (a fault at this sender already applied)."""

@@ -27,7 +27,7 @@ from firmware.config import CONTROL_RATE_RANGE_HZ, MasterConfig
 from firmware.app.motor_control import MotorControlConfig
 from hil.boards import BOARD_NAMES
 from hil.errors import ScenarioError
-from hil.faults import rules as fault_rules
+from hil.faults import kills, rules as fault_rules
 from plant.drivetrain import HubMotorParams
 from plant.params import Push, ScooterParams
 from plant.profiles import Profile
@@ -111,7 +111,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "jitter_ms": F("float", 0.0, 0, 10_000, "ms", "delay: plus up to this much, uniform"),
         "bits": F("int", 1, 1, 64, "", "corrupt: bits flipped (the CRC fails)"),
         "valid_crc": F("bool", False, help="corrupt: change a value and recompute the CRC"),
-        "restart_s": F("float", None, 0, 600, "s", "kill: start the board again, after release"),
+        "restart_at_s": F("float", None, 0, 600, "s", "kill: when a fresh board starts, after release"),
     },
     "sensors": {
         "accel_model": F("choice", "specific_force", choices=ACCEL_MODELS,
@@ -167,6 +167,8 @@ SCHEMA: dict[str, dict[str, Field]] = {
     },
 }
 SECTIONS_AS_ARRAY = {"push", "kill", "fault"}
+RENAMED = {("fault", "restart_s"): "restart_at_s: when the fresh board starts, a time after "
+                                   "release like start_s (not a down-time)"}
 
 
 def _fmt_key(section: str, key: str) -> str:
@@ -215,9 +217,10 @@ class Scenario:
         return math.radians(deg) if deg is not None else float(rad or 0.0)
 
     @property
-    def kills(self) -> tuple[fault_rules.FaultRule, ...]:
-        """The kill faults: a board dies at start_s (and comes back at restart_s)."""
-        return tuple(f for f in self.faults if f.kind == "kill")
+    def outages(self) -> tuple[kills.Outage, ...]:
+        """The kill faults as one schedule (``hil.faults.kills``): a board dies at start_s, and
+        a fresh one starts at restart_at_s."""
+        return kills.schedule(self.faults)
 
     @property
     def paper(self) -> dict[str, Any]:
@@ -311,6 +314,7 @@ class Scenario:
             table = fault_rules.cli_table(text)
             values = {k: v for (_, k), v in _check_table(table, "fault", at).items()}
             faults.append(fault_rules.from_values(values, len(faults) + 1, text, at))
+        kills.schedule(faults)  # kills that cannot happen (a board down already): refused now
         return replace(self, faults=tuple(faults))
 
     def with_overrides(self, **overrides: Any) -> Scenario:
@@ -398,6 +402,8 @@ def _check_table(table: Any, section: str, where: str) -> dict[tuple[str, str], 
     fields = SCHEMA[section]
     out = {}
     for key, value in table.items():
+        if (section, key) in RENAMED:
+            raise ScenarioError(f"{where}: {_fmt_key(section, key)} is now {RENAMED[section, key]}")
         if key not in fields:
             raise ScenarioError(f"{where}: unknown key {_fmt_key(section, key)!r}; allowed keys "
                                 f"{'at top level' if not section else f'in [{section}]'}: "
@@ -455,6 +461,10 @@ def parse(data: dict, where: str = "<scenario>", path: Path | None = None) -> Sc
     values.update(_check_table(top, "", where))
     if ("initial", "theta_deg") in values and ("initial", "theta_rad") in values:
         raise ScenarioError(f"{where}: give [initial] theta_deg or theta_rad, not both")
+    try:
+        kills.schedule(faults)
+    except ScenarioError as exc:
+        raise ScenarioError(f"{where}: {exc}") from None
     scenario = Scenario(path, values, tuple(pushes), tuple(faults), tuple(sweep))
     for variant in scenario.variants():
         _check_fields(variant, where)

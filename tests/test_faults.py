@@ -174,6 +174,67 @@ def test_cli_and_toml_spell_the_same_rule(tmp_path):
     assert cli_table("corrupt valid_crc=true bits=3") == {"kind": "corrupt", "valid_crc": True, "bits": 3}
 
 
+def test_a_second_kill_of_a_board_must_wait_until_it_is_back():
+    from hil import scenario as sm
+
+    sc = sm.default().with_faults(["kill board=hmi start_s=0.5 restart_at_s=1.0",
+                                   "kill board=hmi start_s=2.0 restart_at_s=2.5",
+                                   "kill board=motor-right start_s=3.0"])
+    assert [(o.board, o.instance, o.down_s, o.up_s) for o in sc.outages] == [
+        ("hmi", 0, 0.5, 1.0), ("hmi", 1, 2.0, 2.5), ("motor-right", 0, 3.0, None)]
+    with pytest.raises(ScenarioError, match=r"hmi is down then \(fault 1 kills it at 0.5 s and it "
+                                            r"is back at 1 s\); kill it again once it is back"):
+        sm.default().with_faults(["kill board=hmi start_s=0.5 restart_at_s=1.0",
+                                  "kill board=hmi start_s=0.8"])
+    with pytest.raises(ScenarioError, match="never comes back"):
+        sm.default().with_faults(["kill board=hmi start_s=0.5", "kill board=hmi start_s=2"])
+
+
+def test_a_window_with_only_an_end_opens_at_start_up():
+    # [start-up, release + end_s): before the release too, as a rule without a window does
+    until = FaultRule(1, "drop end_s=1", "drop", end_s=1.0)
+    always = FaultRule(2, "drop", "drop")
+    for rule in (until, always):
+        assert rule.active(0.1, None)  # before the release
+        assert rule.active(1.2, 0.5)  # after it, inside the window
+    assert not until.active(1.6, 0.5) and always.active(1.6, 0.5)
+    late = FaultRule(3, "drop start_s=1", "drop", start_s=1.0)
+    assert not late.active(0.1, None) and not late.active(1.2, 0.5) and late.active(1.6, 0.5)
+
+
+def test_corrupt_without_a_message_flips_only_frames_a_crc_protects():
+    from hil.boards import BOARD_NAMES
+    from hil.faults.rules import resolve
+
+    db = can_dbc.default_database()
+    names = lambda target: {db.get_message_by_frame_id(i).name for i in target.frame_ids}
+    # the left motor slave hears its torque command (protected), EMERGENCY and the master's
+    # heartbeat (not): flipped bits that fail a CRC only where there is one
+    (crc,) = resolve([FaultRule(1, "corrupt board=motor-left", "corrupt", board="motor-left")],
+                     db, BOARD_NAMES)
+    assert names(crc) == {"MASTER_TORQUE_CMD_L"}
+    (valid,) = resolve([FaultRule(1, "corrupt board=motor-left valid_crc=true", "corrupt",
+                                  board="motor-left", valid_crc=True)], db, BOARD_NAMES)
+    assert names(valid) == {"MASTER_TORQUE_CMD_L", "EMERGENCY", "MASTER_HEARTBEAT"}
+    with pytest.raises(ScenarioError, match="hmi does not receive any vehicle message a CRC protects"):
+        resolve([FaultRule(1, "corrupt board=hmi", "corrupt", board="hmi")], db, BOARD_NAMES)
+
+
+def test_two_rules_that_differ_draw_independently_and_one_rule_always_the_same():
+    from hil.faults.bus import _Active
+
+    def draws(rule: FaultRule, seed: int = 0) -> list[float]:
+        rng = _Active(Target(rule, "master", "rx", frozenset({1})), seed).rng
+        return [rng.random() for _ in range(5)]
+
+    sensors = FaultRule(1, "drop message=PLANT_SENSORS p=0.5", "drop", message="PLANT_SENSORS", p=0.5)
+    status = FaultRule(1, "drop message=MOTOR_L_STATUS p=0.5", "drop", message="MOTOR_L_STATUS", p=0.5)
+    respelled = FaultRule(1, "drop p=0.50 message=PLANT_SENSORS", "drop", message="PLANT_SENSORS", p=0.5)
+    assert draws(sensors) != draws(status)  # two campaign cells that differ only in the message
+    assert draws(sensors) == draws(sensors) == draws(respelled)  # the rule, not its spelling
+    assert draws(sensors, 1) != draws(sensors, 0)
+
+
 def test_duration_s_gives_the_window_by_its_length():
     from hil import scenario as sm
 
@@ -195,6 +256,12 @@ def test_duration_s_gives_the_window_by_its_length():
     ("drop duration_s=0.1", "duration_s needs start_s and replaces end_s"),
     ("drop start_s=1 end_s=2 duration_s=0.1", "duration_s needs start_s and replaces end_s"),
     ("drop message", "'message' is not key=value"),
+    # restart_s was a time after release that read like a down-time: renamed, and said so
+    ("kill board=hmi start_s=1 restart_s=2", "restart_s is now restart_at_s: when the fresh board starts"),
+    ("kill board=plant start_s=1 restart_at_s=2", "the plant is the world; killing it ends the run"),
+    # no CRC to fail: the flipped bits would be taken by every receiver
+    ("corrupt message=EMERGENCY", "EMERGENCY has no CRC (no E2E protection)"),
+    ("corrupt message=MASTER_HEARTBEAT bits=2", "MASTER_HEARTBEAT has no CRC"),
 ])
 def test_a_bad_rule_is_one_line_and_exit_2(tmp_path, text, expect):
     res = subprocess.run([sys.executable, "-m", "hil.cli.main", "run", "--lockstep", "--fault", text,

@@ -282,7 +282,7 @@ def test_dump_of_a_live_run_decodes_every_message(tmp_path, reaper):
 def test_killed_motor_board_is_detected_by_the_master_and_rejoins_after_restart(tmp_path, reaper):
     out = tmp_path / "run"
     res = subprocess.run(run_cmd(out, udp_bus(), "--scenario", "rest_10s", "--duration", "3",
-                                 "--fault", "kill board=motor-left start_s=1.0 restart_s=1.4"),
+                                 "--fault", "kill board=motor-left start_s=1.0 restart_at_s=1.8"),
                          cwd=ROOT, capture_output=True, text=True, timeout=READY_WAIT_S + 60)
     s = json.loads((out / "summary.json").read_text())
     assert res.returncode in (1, 3), res.stderr[-3000:]  # no torque on the left: it falls
@@ -303,8 +303,51 @@ def test_killed_motor_board_is_detected_by_the_master_and_rejoins_after_restart(
     assert lost and back and float(back.group(1)) > kill["restarted_at_s"]
     # A fresh board: it leaves INIT again (to READY, or to FAULT if EMERGENCY comes first).
     assert "MOTOR_L INIT -> " in (out / "logs" / "motor-left.log").read_text().split("RUNNING")[-1]
-    assert s["faults"] == [{"rule": 1, "fault": "kill board=motor-left start_s=1.0 restart_s=1.4",
+    assert s["faults"] == [{"rule": 1, "fault": "kill board=motor-left start_s=1.0 restart_at_s=1.8",
                             "matched": 1, "injected": 1, "first_at_s": kill["at_s"]}]
+    assert wait_gone(reaper, 10) == []
+
+
+MULTI_KILL = ("kill board=hmi start_s=0.5 restart_at_s=1.0",
+              "kill board=hmi start_s=2.0 restart_at_s=2.5",
+              "kill board=motor-right start_s=3.0")
+
+
+def test_one_kill_schedule_in_lockstep_and_in_real_time(tmp_path, reaper):
+    """Every kill and restart of one schedule happens in both modes: a board killed twice, one
+    for good. Real time: each power cut within a control period of its time (a timer in the
+    node, not the supervisor's poll), each restart's first frame at the board's first period
+    from restart_at_s (a replacement waiting, imported), as in lockstep; and the killed
+    instances' frames are in bus.log as the run's own, never as another sender's."""
+    faults = [word for rule in MULTI_KILL for word in ("--fault", rule)]
+    common = ("--scenario", "rest_10s", "--duration", "4", *faults)
+    summaries = {}
+    for mode, cmd in (("lockstep", cli("run", "--lockstep", "--out", str(tmp_path / "lockstep"), *common)),
+                      ("realtime", run_cmd(tmp_path / "realtime", udp_bus(), *common))):
+        res = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=READY_WAIT_S + 120)
+        summaries[mode] = s = json.loads((tmp_path / mode / "summary.json").read_text())
+        assert s["completed"], (mode, res.stderr[-2000:])
+        kills = s["injected_faults"]
+        assert [(k["kill"], k["rule"], k["t_s"], k["restart_at_s"]) for k in kills] == [
+            ("hmi", 1, 0.5, 1.0), ("hmi", 2, 2.0, 2.5), ("motor-right", 3, 3.0, None)], mode
+        assert [f["injected"] for f in s["faults"]] == [1, 1, 1]
+        release, period = s["release_time_s"], 1 / s["control_rate_hz"]
+        for k in kills:
+            late = k["at_s"] - (release + k["t_s"])
+            if mode == "lockstep":  # simulated time: the power goes at that instant
+                assert late == pytest.approx(0.0, abs=1e-9)
+            else:  # the node sleeps to its power cut as to a release: SCHED_FIFO keeps it on time
+                fifo = s["scheduling"][k["kill"]].startswith("SCHED_FIFO")
+                assert 0.0 <= late < (period if fifo else 0.02), (k, s["scheduling"])
+            if k["restart_at_s"] is not None:  # the HMI's first 100 ms period from then
+                back = k["restarted_at_s"] - (release + k["restart_at_s"])
+                assert 0.0 <= back < 0.1 + 1e-9, (mode, k)
+    rt = summaries["realtime"]
+    assert rt["frames_from_elsewhere"] == {} and rt["frames_not_recorded"] == {}
+    # Only the last HMI reports what it sent; the two before it sent a heartbeat every 100 ms
+    # for about 1 s each, in bus.log as this run's own.
+    extra = rt["frames_by_message"]["HMI_HEARTBEAT"] - rt["frames_sent_by_message"]["HMI_HEARTBEAT"]
+    assert 15 <= extra <= 22, extra
     assert wait_gone(reaper, 10) == []
 
 

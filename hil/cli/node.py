@@ -33,14 +33,15 @@ from hil.cli.common import add_dbc_argument, load_dbc
 from hil.candump import iface_label
 from hil.cli.run import add_scenario_arguments, load_scenario
 from hil.errors import EscooterError
+from hil.faults import kills
 from hil.faults.record import FaultRecord
 from hil.faults.rules import resolve
-from hil.host import (Collector, StopSignals, add_scheduling_argument, rate_monotonic_priority,
-                      use_normal_scheduling, use_scheduling)
+from hil.host import (RT_PRIORITY, Collector, StopSignals, add_scheduling_argument,
+                      rate_monotonic_priority, use_normal_scheduling, use_scheduling)
 from hil.journal import TxJournal, journal_path
 from hil.orchestrator import PROTOCOL_PREFIX
 from hil.outputs import STATES_CSV, StatesWriter, logs_dir, receive_errors
-from hil.realtime import NodeRunner
+from hil.realtime import SLEEP_SLICE_S, NodeRunner
 from hil.transport.spec import add_bus_arguments, check_for_processes, open_bus, spec_from_args
 from hil.verdict import tightest_timeouts
 
@@ -63,6 +64,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_dbc_argument(p)
     add_scheduling_argument(p)
     p.add_argument("--supervised", action="store_true", help=argparse.SUPPRESS)
+    # Which power-up of the board this process is (hil.faults.kills): 0 starts the run, n > 0
+    # is a replacement that waits, imported, until the n-th kill's restart_at_s.
+    p.add_argument("--instance", type=int, default=0, help=argparse.SUPPRESS)
 
 
 def _emit(kind: str, payload: dict | str = "") -> None:
@@ -102,6 +106,9 @@ def main(args: argparse.Namespace) -> int:
     if not 0 <= args.variant < len(variants):
         raise EscooterError(f"--variant {args.variant}: the scenario has {len(variants)} variant(s)")
     sc = variants[args.variant]
+    joins_s, ends = kills.life(sc.outages, args.board, args.instance)
+    if args.instance and joins_s is None:
+        raise EscooterError(f"--instance {args.instance}: {args.board} does not come back that often")
     db = load_dbc(args.dbc)
     spec = spec_from_args(args)
     check_for_processes(spec, "a node")
@@ -120,7 +127,7 @@ def main(args: argparse.Namespace) -> int:
     board = build_board(args.board, sc, db, states.write if states else None, display, sys.stderr)
     limit = tightest_timeouts(db, sc.control_rate_hz).get(board.node)
     stall = _test_stall(args.board)
-    bus = open_bus(spec)
+    bus = open_bus(spec) if joins_s is None else None  # a replacement has none until it is up
     policy, why_not = use_scheduling(
         args.scheduling, rate_monotonic_priority(board.period_s, sc.master_config().period_s))
     if why_not:
@@ -139,20 +146,41 @@ def main(args: argparse.Namespace) -> int:
         epoch = math.ceil(time.monotonic()) + 1.0
         print(f"{args.board}: {spec}, {board.period_s * 1e3:g} ms period, starting", file=sys.stderr)
     collector = Collector(GC_BUDGET_PERIODS * board.period_s)
+    power_on_at = None
+    if joins_s is not None:  # a replacement: powered off, and off the bus, until restart_at_s
+        open_bus(spec).shutdown()  # a first open imports the interface (ms): not at power-up
+        collector.start()  # its start-up pause now, not in its first period
+        power_on_at = link.wait_for_power(epoch, joins_s) if epoch is not None else None
+        if power_on_at is None:
+            epoch = None  # stopped, or the run ended, before it came back
+        bus = open_bus(spec)
     fault_log = None
     faults = None
     fault_record = FaultRecord(None)  # stays empty when no rule acts at this board
     targets = resolve(sc.faults, db, BOARD_NAMES)
     if any(t.board == args.board for t in targets):
         if out is not None:  # merged into faults.log by `run`
-            fault_log = open(logs_dir(out) / f"faults-{args.board}.log", "w", encoding="utf-8")
+            fault_log = open(logs_dir(out) / f"faults-{args.board}.log", "a", encoding="utf-8")
         fault_record = FaultRecord(fault_log, iface_label(spec))
         faults = (args.board, targets, sc.seed, fault_record)
     # Supervised, the node journals what it sends: `run` merges the journals into bus.log.
     journal = (TxJournal(journal_path(logs_dir(out), args.board), iface_label(spec))
                if args.supervised and out is not None else None)
+    def power_off(at_s: float) -> None:
+        """A kill fault: what was sent and recorded is on disk, then the power goes."""
+        if args.supervised:
+            _emit("killed", {"rule": ends.rule.index, "at_s": round(at_s, 6)})
+        for stream in (journal, states, fault_log):
+            if stream is not None:
+                stream.flush()
+        os.kill(os.getpid(), signal.SIGKILL)
+
     runner = NodeRunner(board, bus, epoch if epoch is not None else time.monotonic(), limit,
-                        stall=stall, collector=collector, faults=faults, journal=journal)
+                        stall=stall, collector=collector, faults=faults, journal=journal,
+                        power_off_after_s=ends.down_s if ends is not None else None,
+                        on_power_off=power_off, power_on_at=power_on_at,
+                        # the power cut is not the board's to delay: it preempts every board
+                        before_power_cut=lambda: use_scheduling(args.scheduling, RT_PRIORITY + 1))
     if epoch is None:  # stopped (or orphaned) before the start
         runner.stop.set()
     if link is not None:
@@ -161,10 +189,14 @@ def main(args: argparse.Namespace) -> int:
     next_status = [time.monotonic() + STATUS_INTERVAL_S]
     finished_told = [False]
     release_told = [False]
+    joined_told = [joins_s is None]
 
     def on_period() -> None:
         if stop_requested.stopped:
             runner.stop.set()
+        if not joined_told[0] and runner.first_sent_at is not None:
+            _emit("joined", {"at_s": round(runner.first_sent_at, 6)})  # the restart's first frame
+            joined_told[0] = True
         if args.board == "plant" and not release_told[0] and board.release_time is not None:
             runner.release_time = board.release_time  # the plant knows it first-hand
             if args.supervised:
@@ -184,7 +216,8 @@ def main(args: argparse.Namespace) -> int:
 
     # Everything built so far lives for the whole run: keep the cyclic GC from walking it
     # (a full collection over numpy/scipy's objects is a multi-millisecond pause).
-    collector.start()
+    if joins_s is None:
+        collector.start()
     cpu_at_start = time.process_time()
     profile_dir = os.environ.get("ESCOOTER_PROFILE_DIR")  # developers: where the time goes
     profiler = None
@@ -234,7 +267,7 @@ def main(args: argparse.Namespace) -> int:
             report["release_time_s"] = board.release_time
             report["fell"] = board.plant.fall.fell
             report["fall_time_s"] = board.plant.fall.time_s
-        if out is not None:
+        if out is not None and runner.stats.periods:  # a replacement never up reports nothing
             (out / f"node-{args.board}.json").write_text(json.dumps(report, indent=2) + "\n")
         if args.supervised:
             try:
@@ -254,6 +287,7 @@ class SupervisorLink:
         self._runner: NodeRunner | None = None
         self._started = threading.Event()
         self._release: float | None = None
+        self.gone = False
         threading.Thread(target=self._read, daemon=True).start()
 
     def _read(self) -> None:
@@ -266,6 +300,7 @@ class SupervisorLink:
                 self._release = float(parts[1])
                 if self.runner is not None:
                     self.runner.release_time = self._release
+        self.gone = True
         self._started.set()  # EOF: the orchestrator is gone
 
     def wait_for_start(self) -> float | None:
@@ -274,6 +309,17 @@ class SupervisorLink:
             if self.stop_requested.stopped:
                 return None
         return self.epoch
+
+    def wait_for_power(self, epoch: float, after_release_s: float) -> float | None:
+        """A replacement board: sleep until ``after_release_s`` after the plant's release
+        (restart_at_s) and return that board time; None on EOF or a signal first."""
+        while not (self.stop_requested.stopped or self.gone):
+            left = SLEEP_SLICE_S if self._release is None else \
+                epoch + self._release + after_release_s - time.monotonic()
+            if left <= 0:
+                return self._release + after_release_s
+            time.sleep(min(left, SLEEP_SLICE_S))
+        return None
 
     @property
     def runner(self) -> NodeRunner | None:

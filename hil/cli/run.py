@@ -47,7 +47,7 @@ def add_scenario_arguments(p: argparse.ArgumentParser) -> None:
                    help="a fault rule, after the scenario's [[fault]] tables; repeatable. KIND: "
                         "drop, delay, corrupt, duplicate, stale, silence, kill; keys: message, "
                         "board, direction (rx|tx), start_s, end_s, duration_s, p, burst, p_good_bad, "
-                        "p_bad_good, loss_bad, delay_ms, jitter_ms, bits, valid_crc, restart_s "
+                        "p_bad_good, loss_bad, delay_ms, jitter_ms, bits, valid_crc, restart_at_s "
                         "(e.g. \"drop message=PLANT_SENSORS p=0.1\"; default: none)")
 
 

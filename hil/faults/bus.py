@@ -49,7 +49,10 @@ class _Active:
     def __init__(self, target: Target, seed: int):
         self.target = target
         self.rule = target.rule
-        self.rng = random.Random(f"{seed}:{target.rule.index}:{target.board}:{target.direction}")
+        # The whole rule (its message too), where it acts, and the run's seed: two rules that
+        # differ draw independently; one rule and seed draw the same at every run.
+        self.rng = random.Random(f"{seed}:{target.rule.index}:{target.rule.identity}:"
+                                 f"{target.board}:{target.direction}")
         self.burst_left = target.rule.burst
         self.bad_state = False
         self.last: dict[int, can.Message] = {}  # stale: the previous frame per ID

@@ -50,12 +50,10 @@ class FaultRecord:
 
 def summary_of(rules, counts: dict[int, dict[str, int]], kills=()) -> list[dict]:
     """summary.json's ``faults``: each rule as written, with what it did. ``kills``: what the
-    runner's kill faults did (``{"kill": board, ...}``); a kill rule acts once, on the runner."""
-    killed = {k["kill"]: k["at_s"] for k in kills}
+    kill faults did (``hil.faults.kills.record``); a kill rule acts once."""
     counts = dict(counts)
-    for rule in rules:
-        if rule.kind == "kill" and rule.board in killed:
-            counts[rule.index] = {"matched": 1, "injected": 1, "first_at_s": killed[rule.board]}
+    for k in kills:
+        counts[k["rule"]] = {"matched": 1, "injected": 1, "first_at_s": k["at_s"]}
     return [{"rule": r.index, "fault": r.text, "matched": counts.get(r.index, {}).get("matched", 0),
              "injected": counts.get(r.index, {}).get("injected", 0),
              "first_at_s": counts.get(r.index, {}).get("first_at_s")} for r in rules]

@@ -19,6 +19,7 @@ import tomllib
 from dataclasses import dataclass, fields
 
 import can_dbc
+from firmware.hal.can_port import is_protected
 from hil.errors import ScenarioError
 
 KINDS = ("drop", "delay", "corrupt", "duplicate", "stale", "silence", "kill")
@@ -30,7 +31,7 @@ KIND_KEYS = {
     "duplicate": (),
     "stale": (),
     "silence": (),
-    "kill": ("restart_s",),
+    "kill": ("restart_at_s",),
 }
 NOT_FOR = {"silence": ("direction",), "kill": ("message", "direction", "p", "end_s", "duration_s")}
 REQUIRED = {"delay": ("delay_ms",), "silence": ("board",), "kill": ("board", "start_s")}
@@ -58,17 +59,24 @@ class FaultRule:
     jitter_ms: float = 0.0
     bits: int = 1
     valid_crc: bool = False
-    restart_s: float | None = None
+    restart_at_s: float | None = None  # kill: when a fresh board starts, after release
 
     @property
     def gilbert_elliott(self) -> bool:
         return self.p_good_bad is not None
 
+    @property
+    def identity(self) -> str:
+        """The whole rule, every key and value (not how it was spelled): what its random
+        stream is drawn from, so that two rules that differ in anything draw independently."""
+        return " ".join(f"{f.name}={getattr(self, f.name)!r}" for f in fields(self) if f.name != "text")
+
     def active(self, now: float, release: float | None) -> bool:
-        """Inside the window at board time ``now`` (release: the plant's, board time)."""
+        """Inside the window at board time ``now`` (release: the plant's, board time). Without
+        start_s the window opens at start-up; without end_s it never closes."""
         if self.start_s is not None and (release is None or now < release + self.start_s - 1e-9):
             return False
-        return self.end_s is None or (release is not None and now < release + self.end_s - 1e-9)
+        return self.end_s is None or release is None or now < release + self.end_s - 1e-9
 
 
 def cli_table(text: str) -> dict:
@@ -124,9 +132,10 @@ def from_values(values: dict, index: int, text: str, where: str) -> FaultRule:
     start, end = values.get("start_s"), values.get("end_s")
     if start is not None and end is not None and end <= start:
         raise ScenarioError(f"{where}: end_s ({end}) must be after start_s ({start})")
-    restart = values.get("restart_s")
+    restart = values.get("restart_at_s")
     if restart is not None and restart <= values["start_s"]:
-        raise ScenarioError(f"{where}: restart_s ({restart}) must be after start_s")
+        raise ScenarioError(f"{where}: restart_at_s ({restart}) must be after start_s "
+                            f"({values['start_s']}): both are times after release")
     known = {f.name for f in fields(FaultRule)}
     return FaultRule(index=index, text=text, **{k: v for k, v in values.items() if k in known})
 
@@ -152,10 +161,18 @@ def resolve(rules, db, boards: dict[str, str]) -> list[Target]:
             continue  # the runner's business, not the bus's
         where = f"fault {rule.index} ({rule.text})"
         direction = "tx" if rule.kind == "silence" else rule.direction
+        crc_must_fail = rule.kind == "corrupt" and not rule.valid_crc
         if rule.message is None:
             msgs = [m for m in db.messages if not can_dbc.is_io(m)]
+            if crc_must_fail:  # the messages a CRC protects: the others' flips go unseen
+                msgs = [m for m in msgs if is_protected(m)]
         else:
             msgs = [_message(db, rule.message, where)]
+            if crc_must_fail and not is_protected(msgs[0]):
+                raise ScenarioError(
+                    f"{where}: {msgs[0].name} has no CRC (no E2E protection), so no flip of its "
+                    "bits can make a CRC fail and every receiver takes it; for a change "
+                    "nothing can detect, give valid_crc=true")
         node = boards[rule.board] if rule.board else None
         placed: dict[str, set[int]] = {}
         for m in msgs:
@@ -164,7 +181,8 @@ def resolve(rules, db, boards: dict[str, str]) -> list[Target]:
                 if node is None or n == node:
                     placed.setdefault(by_node[n], set()).add(m.frame_id)
         if not placed:
-            what = rule.message or "any vehicle message"
+            what = rule.message or ("any vehicle message a CRC protects" if crc_must_fail
+                                    else "any vehicle message")
             role = "send" if direction == "tx" else "receive"
             raise ScenarioError(f"{where}: {rule.board or 'no board'} does not {role} {what} "
                                 f"(see escooter-sil dbc)")
