@@ -276,7 +276,7 @@ class Orchestrator:
         """Why a board's process ended, as the error that stops the run; None when a kill
         fault ended it (its "killed" line may come just after its exit is seen)."""
         rc = child.proc.poll()
-        if rc == -signal.SIGKILL:
+        if rc == -signal.SIGKILL and self._kill_due(child):
             deadline = time.monotonic() + 0.5
             while not child.killed_on_purpose and time.monotonic() < deadline:
                 self._handle_next(0.05)
@@ -296,6 +296,13 @@ class Orchestrator:
         tail = ("; last lines of " + str(child.log_path) + ":\n" + "\n".join(f"    {l}" for l in lines)
                 if lines else f"; {child.log_path} is empty")
         return RunError(f"board {child.name} {how}{tail}")
+
+    def _kill_due(self, child: Child) -> bool:
+        """Whether the kill schedule cuts this process's power by now (give or take 50 ms)."""
+        _, ends = kills.life(self.outages, child.name, child.instance)
+        if ends is None or self.release_time is None or self.epoch is None:
+            return False
+        return time.monotonic() - self.epoch >= self.release_time + ends.down_s - 0.05
 
     def _wait_ready(self) -> None:
         deadline = time.monotonic() + self.ready_timeout_s

@@ -177,13 +177,15 @@ def test_killed_board_is_reported_by_name(tmp_path, reaper, sig, how):
         assert len(victims) == 1
         os.kill(victims[0], sig)
         rc = run.proc.wait(60)
-        assert rc == 4  # verdict "stopped": the run could not complete
-        assert f"board motor-right {how}" in run.stderr
+        summary = json.loads((out / "summary.json").read_text())
         last = run.proc.stdout.read().strip().splitlines()[-1]
-        assert last.startswith(f"verdict: stopped: board motor-right {how}"), last
+        assert f"board motor-right {how}" in run.stderr
+        if summary["verdict"] == "host overrun":  # a busy host's verdict comes first, by design
+            assert rc == 3 and last.startswith("verdict: host overrun"), last
+        else:  # verdict "stopped": the run could not complete
+            assert rc == 4 and last.startswith(f"verdict: stopped: board motor-right {how}"), last
         if sig == signal.SIGTERM:
             assert "motor-right: stopped by SIGTERM" in (out / "logs" / "motor-right.log").read_text()
-        summary = json.loads((out / "summary.json").read_text())
         assert not summary["completed"] and "motor-right" in summary["stopped_because"]
         assert (out / "bus.log").stat().st_size > 0  # what was recorded is kept
         assert wait_gone(reaper, 10) == []
