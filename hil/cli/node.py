@@ -173,6 +173,9 @@ def main(args: argparse.Namespace) -> int:
         for stream in (journal, states, fault_log):
             if stream is not None:
                 stream.flush()
+        # The process's teardown (unmapping ~150 MB) must not run at a real-time priority:
+        # there it would hold off the boards still running, a host overrun of our own making.
+        use_normal_scheduling()
         os.kill(os.getpid(), signal.SIGKILL)
 
     runner = NodeRunner(board, bus, epoch if epoch is not None else time.monotonic(), limit,
