@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 
 from firmware.app.backstepping import BacksteppingGains
 from firmware.app.kalman import FIRMWARE_TUNING, KalmanTuning
+from firmware.app.sensor_loss import SensorLossConfig
 from firmware.app.yaw_pd import YawTuning
 
 CONTROL_RATE_RANGE_HZ = (100.0, 1000.0)
@@ -48,6 +49,7 @@ class MasterConfig:
     accel_comp_filter_s: float = 0.02  # low-pass on the differentiated wheel speed
     handlebar_yaw_gain: float = 1.0  # delta_ref = gain * handlebar angle (the paper: pot -> yaw)
     tilt_cutoff_rad: float = 0.5  # beyond this the scooter is down: torque off (FAULT)
+    sensor_loss: SensorLossConfig = field(default_factory=SensorLossConfig)  # PLANT_SENSORS silent
 
     def __post_init__(self) -> None:
         check_control_rate(self.control_rate_hz)

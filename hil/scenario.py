@@ -21,7 +21,9 @@ from pathlib import Path
 from typing import Any
 
 from firmware.app.backstepping import BacksteppingGains
+from firmware.app import sensor_loss
 from firmware.app.kalman import FIRMWARE_TUNING, PAPER_TUNING, KalmanTuning
+from firmware.app.sensor_loss import SensorLossConfig
 from firmware.app.yaw_pd import YawTuning
 from firmware.config import CONTROL_RATE_RANGE_HZ, MasterConfig
 from firmware.app.motor_control import MotorControlConfig
@@ -143,6 +145,12 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "yaw_omega_n": F("float", 10.0, 0.1, 100, "rad/s", "yaw PD natural frequency"),
         "torque_limit_nm": F("float", 50.0, 1, 100, "N m", "per-wheel command limit"),
         "handlebar_yaw_gain": F("float", 1.0, 0, 10, "", "delta_ref per handlebar angle"),
+        "sensor_loss": F("choice", SensorLossConfig.strategy, choices=sensor_loss.STRATEGIES,
+                         help="reaction to silent sensors past their timeout (firmware.app.sensor_loss)"),
+        "sensor_loss_limit_s": F("float", None, 0.001, sensor_loss.MAX_LIMIT_S, "s",
+                                 "silence that is a permanent loss: FAULT (default: the strategy's)"),
+        "sensor_predict_s": F("float", SensorLossConfig.predict_s, 0, sensor_loss.MAX_LIMIT_S, "s",
+                              "torque_off: prediction before the torque goes off"),
     },
     "plant": {
         "body_mass_kg": F("float", 26.0, 1, 500, "kg", "M_B"),
@@ -272,7 +280,10 @@ class Scenario:
             calibration_s=g("controller", "calibration_s"),
             accel_compensation=g("controller", "accel_compensation"),
             imu_height_m=g("controller", "imu_height_m"),
-            handlebar_yaw_gain=g("controller", "handlebar_yaw_gain"))
+            handlebar_yaw_gain=g("controller", "handlebar_yaw_gain"),
+            sensor_loss=SensorLossConfig(g("controller", "sensor_loss"),
+                                         g("controller", "sensor_loss_limit_s"),
+                                         g("controller", "sensor_predict_s")))
 
     def hub_motor_params(self) -> HubMotorParams:
         """The physical motors and power stages (plant)."""

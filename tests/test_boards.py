@@ -9,7 +9,10 @@ import can_dbc
 from firmware.boards.hmi import HmiBoard
 from firmware.boards.master import FaultCode, MasterBoard, MasterState, MasterWarning
 from firmware.boards.motor import FAULT_COMMAND_TIMEOUT, MotorBoard
+from firmware.app.master_control import MasterControl
+from firmware.app.sensor_loss import SensorLossConfig
 from firmware.config import MasterConfig
+from firmware.hal.calibration import imu_sample
 from firmware.hal.can_port import CanPort
 from firmware.hal.display import LogDisplay, TerminalDisplay
 
@@ -109,23 +112,89 @@ def test_master_state_machine_and_sensor_timeout():
     out = master.tick((k + 1) * T, _master_inputs(plant, ml, mr))
     assert decoded(out, "MASTER_TORQUE_CMD_L")[0]["Enable"] == "ON"
     # Sensors go quiet (motors keep reporting). The DBC's timeout of PLANT_SENSORS is 10
-    # cycles (20 ms): the master keeps balancing on its prediction, torque on, SENSOR_LOSS on
-    # the HMI from the 11th silent period; after 5 timeouts (100 ms) FAULT and EMERGENCY.
+    # cycles (20 ms): SENSOR_LOSS on the HMI from the 11th silent period, torque on (the
+    # default strategy, torque_off, predicts for its first 100 ms).
     last_sensor = (k + 1) * T
     warned_after = None
-    for j in range(k + 2, k + 100):
+    for j in range(k + 2, k + 40):
         out = master.tick(j * T, _master_inputs(plant, ml, mr)[1:])
-        if master.state != MasterState.BALANCE:
-            break
         assert decoded(out, "MASTER_TORQUE_CMD_L")[0]["Enable"] == "ON"
         if master.warnings & MasterWarning.SENSOR_LOSS and warned_after is None:
             warned_after = j * T - last_sensor
     assert warned_after == pytest.approx(0.022, abs=1e-9)  # > 20 ms: the first period after
-    assert master.state == MasterState.FAULT and master.fault == FaultCode.SENSOR_TIMEOUT
-    assert j * T - last_sensor == pytest.approx(0.102, abs=1e-9)  # > 100 ms
-    assert decoded(out, "MASTER_TORQUE_CMD_L")[0]["Enable"] == "OFF"
-    emergency = decoded(out, "EMERGENCY")
+
+
+def _silent_master(strategy: str, silent_periods: int, then_sensors: int = 0):
+    """A master balancing from rest, then ``silent_periods`` without PLANT_SENSORS (motors
+    still reporting), then ``then_sensors`` periods with them: (time since the last sample,
+    Enable, TorqueCmd, state, frames) per tick from the first silent one."""
+    plant, ml, mr = Peer("PLANT"), Peer("MOTOR_L"), Peer("MOTOR_R")
+    config = MasterConfig(calibration_s=0.1, sensor_loss=SensorLossConfig(strategy))
+    master = MasterBoard(DB, config)
+    k = 0
+    while master.state != MasterState.BALANCE:
+        master.tick(k * T, _master_inputs(plant, ml, mr))
+        k += 1
+    master.tick(k * T, _master_inputs(plant, ml, mr, gyro=1700))  # moving at ~0.5 rad/s
+    last = k * T
+    ticks = []
+    for j in range(1, silent_periods + then_sensors + 1):
+        inputs = _master_inputs(plant, ml, mr, gyro=1700)
+        out = master.tick((k + j) * T, inputs if j > silent_periods else inputs[1:])
+        cmd = decoded(out, "MASTER_TORQUE_CMD_L")[0]
+        ticks.append((round(j * T, 9), cmd["Enable"], cmd["TorqueCmd"], master.state, out))
+    return master, ticks
+
+
+@pytest.mark.parametrize("strategy,torque_off_after,fault_after", [
+    ("latch", None, 0.102),  # 5 timeouts of 20 ms, FAULT the first period past them
+    ("predict", None, 0.452),  # the permanent-loss limit, 450 ms
+    ("hold", None, 0.452),
+    ("torque_off", 0.102, 0.452),  # 100 ms of prediction, then torque off until the limit
+])
+def test_each_sensor_loss_strategy_acts_at_its_limits(strategy, torque_off_after, fault_after):
+    master, ticks = _silent_master(strategy, 300)
+    faulted = [t for t, _, _, state, _ in ticks if state == MasterState.FAULT]
+    assert faulted[0] == pytest.approx(fault_after, abs=1e-9) and fault_after < 0.5
+    assert master.fault == FaultCode.SENSOR_TIMEOUT
+    emergency = [decoded(out, "EMERGENCY") for t, *_, out in ticks if t == faulted[0]][0]
     assert emergency and emergency[0]["FaultCode"] == "SENSOR_TIMEOUT"
+    before = [(t, enable) for t, enable, _, state, _ in ticks if state != MasterState.FAULT]
+    off = [t for t, enable in before if enable == "OFF"]
+    if torque_off_after is None:
+        assert off == []
+    else:
+        assert off[0] == pytest.approx(torque_off_after, abs=1e-9) and off[-1] == before[-1][0]
+    assert all(enable == "OFF" for t, enable, *_ in ticks if t >= fault_after - 1e-9)
+
+
+@pytest.mark.parametrize("strategy", ["predict", "hold", "torque_off"])
+def test_sensors_back_within_the_limit_resume_the_balance_without_a_latch(strategy):
+    master, ticks = _silent_master(strategy, 150, then_sensors=5)  # 300 ms silent
+    assert master.state == MasterState.BALANCE and master.fault == FaultCode.NONE
+    assert not master.warnings & MasterWarning.SENSOR_LOSS
+    # The first sample back is rejected by the E2E check (its counter jumped over the 150
+    # lost) and resynchronises it; from the second one the balance goes on.
+    assert [enable for _, enable, *_ in ticks[-4:]] == ["ON"] * 4
+    assert ticks[-1][2] != 0.0  # a torque again
+
+
+def test_hold_balances_on_the_last_estimate_while_the_filter_predicts():
+    """hold: the control law sees the estimate of the last sample, every period; the filter
+    goes on integrating the last rate underneath (predict would hand that to the law)."""
+    seen = []
+    control = MasterControl(MasterConfig())
+    original = control.controller.step
+    control.controller.step = lambda dt, theta, theta_dot, *a: (seen.append((theta, theta_dot)),
+                                                               original(dt, theta, theta_dot, *a))[1]
+    sample = imu_sample(2048, 2420, 1700, 2048)
+    control.step(T, sample, 0.0, 0.0)
+    held = (control.estimator.theta, control.estimator.theta_dot)
+    for _ in range(10):
+        control.hold_step(T, 0.0, 0.0)
+    assert seen[1:] == [held] * 10
+    assert control.estimator.theta == pytest.approx(held[0] - 10 * T * held[1], rel=1e-3) or \
+        control.estimator.theta == pytest.approx(held[0] + 10 * T * held[1], rel=1e-3)
 
 
 def test_master_faults_on_motor_fault_bits_and_motion_during_calibration():

@@ -13,7 +13,9 @@ import pytest
 import can_dbc
 from firmware.boards.master import MasterBoard
 from firmware.hal.can_port import CanPort
+from firmware.app.sensor_loss import STRATEGIES
 from hil import api as sil
+from hil import scenario as scenario_mod
 from hil.errors import ScenarioError
 from hil.faults.bus import FaultBus
 from hil.faults.record import FaultRecord
@@ -64,23 +66,38 @@ def test_fifty_ms_of_total_sensor_loss_while_riding_is_bridged(tmp_path):
     assert r.faults[0]["injected"] == 25
     assert not r.fell and r.master_fault == "NONE"
     log = r.log("master")
-    assert "warning SENSOR_LOSS: no PLANT_SENSORS for 22 ms, limit 20 ms: balancing on prediction" in log
+    assert ("warning SENSOR_LOSS: no PLANT_SENSORS for 22 ms, limit 20 ms: torque_off, "
+            "prediction for 100 ms, then torque off; FAULT after 450 ms") in log
     assert "warning SENSOR_LOSS cleared" in log
+    gap = r.summary["sensor_gap"]
+    assert (gap["start_s"], gap["end_s"]) == (4.5, 4.55)
+    # 50 ms of prediction on the gyro's last rate: off by 0.08 deg at the gap's end (the
+    # estimate's own error is 0.1-0.3 deg at this point of the ride), the pitch never out of
+    # its 0.5 deg band, so back within it at once.
+    assert abs(gap["pitch_error_at_end_deg"]) < 0.2 and gap["back_within_s"] == 0.0
 
 
-def test_permanent_sensor_loss_faults_within_the_prediction_limit(tmp_path):
-    r = sil.run("rest_10s", ["drop message=PLANT_SENSORS start_s=1"], duration_s=3, out=tmp_path / "run")
+@pytest.mark.parametrize("strategy", STRATEGIES)
+def test_permanent_sensor_loss_faults_within_half_a_second_whatever_the_strategy(tmp_path, strategy):
+    path = tmp_path / "standing.toml"  # rest_10s's rider, 3 s, the strategy under test
+    path.write_text(f'duration_s = 3.0\nseed = 18\n[rider]\nmass_kg = 85.0\n'
+                    f'[controller]\nsensor_loss = "{strategy}"\n')
+    sc = scenario_mod.load(path)
+    r = sil.run(path, ["drop message=PLANT_SENSORS start_s=1"], out=tmp_path / "run")
     release = r.summary["release_time_s"]
     fault = re.search(r"\[\s*([\d.]+)\] MASTER BALANCE -> FAULT: SENSOR_TIMEOUT", r.log("master"))
     # The last frame before the window: the plant's at release + 1 s - T, taken by the master
-    # at its tick T/4 later. Its prediction limit is 5 DBC timeouts of 10 cycles, 100 ms: it
-    # faults at the first tick after, one period later.
+    # at its tick T/4 later. The master faults at its first tick past the strategy's limit.
     last_taken = release + 1.0 - T + T / 4
-    assert float(fault.group(1)) - last_taken == pytest.approx(0.1 + T, abs=1e-9)
+    timeout = can_dbc.timeout_s(can_dbc.default_database().get_message_by_name("PLANT_SENSORS"), 500.0)
+    limit = sc.master_config().sensor_loss.limit(timeout)
+    assert float(fault.group(1)) - last_taken == pytest.approx(limit + T, abs=1e-9)
+    assert limit + T < 0.5
     emergencies = r.frames("EMERGENCY")
     assert emergencies[0]["FaultCode"] == "SENSOR_TIMEOUT"
     assert emergencies[0]["t"] == pytest.approx(float(fault.group(1)), abs=1e-9)
-    assert (r.states["C_L"][r.states["t"] > 1.2] == 0).all()  # torque off: the safe state
+    after = r.states["t"] > 1.0 + limit + 2 * T
+    assert (r.states["C_L"][after] == 0).all() and (r.states["C_R"][after] == 0).all()
 
 
 def test_fully_corrupted_status_never_reaches_the_controller(tmp_path, monkeypatch):

@@ -66,6 +66,13 @@ class PitchKalman:
         self._kf.predict(u=self._u)
         return float(self._kf.x[0, 0])
 
+    def reopen_angle(self) -> None:
+        """Forget what the angle was: its variance back to the power-up value, uncorrelated
+        with the bias, so the next measurements set it (after a time the estimate could not
+        follow). The bias and its variance are kept: the gyro did not change."""
+        p = self._kf.P
+        p[0, 0], p[0, 1], p[1, 0] = self.tuning.p0_angle, 0.0, 0.0
+
     def step(self, dt: float, gyro_rate: float, accel_angle: float) -> float:
         self._set_dt(dt)
         self._u[0, 0] = gyro_rate

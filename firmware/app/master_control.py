@@ -21,6 +21,8 @@ class MasterControl:
         self.calibrator = GyroCalibrator()
         self.controller = BalanceController(config)
         self._handlebar = 0.0
+        self._holding = False  # hold_step: the estimate held since the last sample
+        self._held = (0.0, 0.0)
 
     def calibrate(self, dt: float, s: ImuSample) -> None:
         """While held still: average the gyro offset, and let the filter converge."""
@@ -37,6 +39,7 @@ class MasterControl:
         theta, theta_dot = self.estimator.step(dt, s.f_fwd, s.f_up, s.gyro_rate,
                                                0.5 * (wheel_left + wheel_right))
         self._handlebar = s.handlebar
+        self._holding = False
         return self._control(dt, theta, theta_dot, wheel_left, wheel_right)
 
     def predict_step(self, dt: float, wheel_left: float, wheel_right: float) -> TorqueCommand:
@@ -44,6 +47,23 @@ class MasterControl:
         rate held, no accelerometer correction) and the last handlebar reading."""
         theta, theta_dot = self.estimator.predict(dt)
         return self._control(dt, theta, theta_dot, wheel_left, wheel_right)
+
+    def hold_step(self, dt: float, wheel_left: float, wheel_right: float) -> TorqueCommand:
+        """A period without a sensor sample, balancing on the estimate of the last sample held
+        (the filter predicts underneath, to meet the samples when they come back)."""
+        theta, theta_dot = self.estimator.theta, self.estimator.theta_dot
+        if not self._holding:
+            self._held = (theta, theta_dot)
+            self._holding = True
+        self.estimator.predict(dt)
+        return self._control(dt, *self._held, wheel_left, wheel_right)
+
+    def coast_step(self, dt: float, wheel_left: float, wheel_right: float) -> None:
+        """A period with the torque off while the sensors are silent: the estimate predicted
+        (for the HMI), the yaw followed from the wheels, the control law not stepped (its
+        integrator and adaptation would wind up on a torque that is not applied)."""
+        self.estimator.predict(dt)
+        self.odometry.step(dt, wheel_left, wheel_right)
 
     def _control(self, dt, theta, theta_dot, wheel_left, wheel_right) -> TorqueCommand:
         delta, delta_dot = self.odometry.step(dt, wheel_left, wheel_right)

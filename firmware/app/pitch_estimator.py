@@ -41,6 +41,10 @@ class _LowPassDerivative:
         self._prev: float | None = None
         self.value = 0.0
 
+    def restart(self) -> None:
+        self._prev = None
+        self.value = 0.0
+
     def step(self, dt: float, signal: float) -> float:
         if self._prev is not None:
             raw = (signal - self._prev) / dt
@@ -93,6 +97,14 @@ class PitchEstimator:
         self.theta_dot = rate - self.kalman.bias
         self._last_rate = rate
         return self.theta, self.theta_dot
+
+    def restart_derivatives(self) -> None:
+        """After a gap longer than a few lost frames, a derivative taken across it is the mean
+        over a time whose dynamics were different (the torque may have been off): the
+        differentiated signals start again from the next sample, as at power-up."""
+        for derivative in (self._axle_accel, self._pitch_accel):
+            derivative.restart()
+        self._unsampled_s = 0.0
 
     def predict(self, dt: float) -> tuple[float, float]:
         """A period without a sample: the filter's time update on the last gyro rate, held."""

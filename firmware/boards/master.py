@@ -11,9 +11,10 @@ Reactions, with the DBC's timeouts (SilTimeoutCycles) as their clock:
 
 - a period without PLANT_SENSORS: the master balances on the Kalman filter's prediction (the
   last gyro rate held, no accelerometer correction). After the message's timeout (10 cycles)
-  the HMI shows SENSOR_LOSS; after ``SENSOR_PREDICTION_TIMEOUTS`` timeouts the prediction is
-  too far off to trust: FAULT SENSOR_TIMEOUT. Torque off is a fall too, but one at standstill;
-  a controller balancing blind on a drifting estimate drives the wheels away under the rider.
+  the HMI shows SENSOR_LOSS and the configured sensor-loss strategy takes over
+  (``firmware.app.sensor_loss``: predict, hold the last sample, torque off, or latch); a
+  sample back within its limit resumes the balance, and past the limit (at most 0.45 s) the
+  loss is permanent: FAULT SENSOR_TIMEOUT.
 - a rejected frame (wrong DLC, CRC, counter, or a sensor sample no sensor can give) adds to its
   message's bad-frame score (``firmware.hal.e2e.ErrorScore``); at ``BAD_FRAME_WEIGHT`` x its
   timeout cycles: FAULT BAD_FRAMES. All frames bad: detected within the message's timeout.
@@ -34,6 +35,7 @@ import cantools
 
 import can_dbc
 from firmware.app.master_control import MasterControl
+from firmware.app.sensor_loss import Action
 from firmware.boards.base import Board
 from firmware.config import WHEEL_RADIUS_M, MasterConfig
 from firmware.hal.calibration import G_STANDARD, imu_sample
@@ -42,7 +44,6 @@ from firmware.hal.timer import Every, Timeout
 
 MOTOR_FAULT_MASK = 0x03  # over-speed, over-temperature: the motor can no longer hold torque
 CALIBRATION_MAX_RATE = 0.2  # rad/s: a gyro reading above this while "held still" is motion
-SENSOR_PREDICTION_TIMEOUTS = 5  # balance on prediction for 5 sensor timeouts (100 ms at 500 Hz)
 # A sample no part on the board can give: the accelerometer's magnitude far from 1 g (riding
 # moves it by well under 1 g), the gyro at its +/-400 deg/s rail.
 PLAUSIBLE_ACCEL_G = (0.25, 2.5)
@@ -73,7 +74,7 @@ class MasterWarning(IntFlag):
     """What the HMI shows while the master still balances (MASTER_HMI Warnings)."""
 
     NONE = 0
-    SENSOR_LOSS = 0x01  # no PLANT_SENSORS for longer than its timeout: balancing on prediction
+    SENSOR_LOSS = 0x01  # no PLANT_SENSORS for longer than its timeout: the sensor-loss strategy acts
     FRAMES_REJECTED = 0x02  # frames of a supervised message are being rejected (score > 0)
 
 
@@ -93,7 +94,11 @@ class MasterBoard(Board):
         self._warning_bits = 0  # MasterWarning as a plain int: enum flag arithmetic is slow
         period = config.period_s
         self._sensor_watchdog = Timeout(self.port.rx_timeout_s(SENSOR_MESSAGE, period))
-        self.prediction_limit_s = SENSOR_PREDICTION_TIMEOUTS * self._sensor_watchdog.limit_s
+        self.sensor_loss = config.sensor_loss
+        self.sensor_limit_s = self.sensor_loss.limit(self._sensor_watchdog.limit_s)
+        self._loss_action: Action | None = None  # the sensor-loss reaction now; None: no loss
+        self._loss_ended = False  # a loss ended: the next sample restarts the estimate's inputs
+        self._torque_was_off = False  # ...and its angle too, after torque off
         self._motor_watchdogs = {side: Timeout(self.port.rx_timeout_s(name, period))
                                  for side, name in STATUS_MESSAGES.items()}
         self._score_limits = {name: BAD_FRAME_WEIGHT * can_dbc.message_attribute(
@@ -133,10 +138,7 @@ class MasterBoard(Board):
         if self._sample is not None and self.state == MasterState.CALIBRATE and fresh:
             self._calibrate(now, self._sample)
         elif self._sample is not None and self.state == MasterState.BALANCE:
-            w_l, w_r = self._wheel_speed["L"], self._wheel_speed["R"]
-            cmd = (self.control.step(dt, self._sample, w_l, w_r) if fresh
-                   else self.control.predict_step(dt, w_l, w_r))  # no sample this period
-            c_left, c_right = cmd.c_left, cmd.c_right
+            c_left, c_right = self._balance(now, dt, fresh)
             if not (math.isfinite(c_left) and math.isfinite(c_right)):
                 self._enter_fault(now, FaultCode.NON_FINITE,
                                   f"the control law gave C_L = {c_left}, C_R = {c_right} "
@@ -147,7 +149,7 @@ class MasterBoard(Board):
                                   f"pitch estimate {self.control.theta:+.3f} rad beyond "
                                   f"+/-{self.config.tilt_cutoff_rad:g} rad")
                 c_left = c_right = 0.0
-        enable = int(self.state == MasterState.BALANCE)
+        enable = int(self.state == MasterState.BALANCE and self._loss_action is not Action.TORQUE_OFF)
         port = self.port
         out = [
             port.encode("MASTER_TORQUE_CMD_L", {"TorqueCmd": c_left, "Enable": enable}, now),
@@ -167,6 +169,30 @@ class MasterBoard(Board):
             out.append(port.encode("EMERGENCY", {"FaultCode": int(self.fault),
                                                  "MasterState": int(self.state)}, now))
         return out
+
+    def _balance(self, now: float, dt: float, fresh: bool) -> tuple[float, float]:
+        """This period's torques: from the new sample, or as the sensor-loss reaction says."""
+        control, action = self.control, self._loss_action
+        w_l, w_r = self._wheel_speed["L"], self._wheel_speed["R"]
+        if fresh:
+            if self._loss_ended:  # the first sample after a loss: converge again from it
+                self._loss_ended = False
+                control.estimator.restart_derivatives()  # none across the gap
+                if self._torque_was_off:  # the prediction under torque off is worthless
+                    control.estimator.kalman.reopen_angle()
+                    self._torque_was_off = False
+                    self.log(now, "sensor loss over: torque on, the pitch estimate set again "
+                                  "from the samples")
+            cmd = control.step(dt, self._sample, w_l, w_r)
+        elif action is Action.TORQUE_OFF:
+            control.coast_step(dt, w_l, w_r)
+            self._torque_was_off = True
+            return 0.0, 0.0
+        elif action is Action.HOLD:
+            cmd = control.hold_step(dt, w_l, w_r)
+        else:  # a lost frame, or the predict and latch strategies
+            cmd = control.predict_step(dt, w_l, w_r)
+        return cmd.c_left, cmd.c_right
 
     def node_state(self) -> int:
         return int(self.state)
@@ -212,20 +238,27 @@ class MasterBoard(Board):
                 return
 
     def _supervise_sensors(self, now: float) -> bool:
-        """Sensor loss: a warning after the timeout, FAULT after the prediction limit."""
+        """Sensor loss: a warning and the strategy's reaction after the timeout, FAULT after
+        its limit."""
         watchdog = self._sensor_watchdog
         if not watchdog.expired(now):
+            self._loss_ended = self._loss_ended or self._loss_action is not None
+            self._loss_action = None
             self._warn(now, MasterWarning.SENSOR_LOSS, False, "")
             return False
-        silent = now - watchdog.last
-        if silent > self.prediction_limit_s + 1e-9:
+        action = self.sensor_loss.action(now - watchdog.last, watchdog.limit_s)
+        if action is Action.FAULT:
+            self._loss_action = None
             self._enter_fault(now, FaultCode.SENSOR_TIMEOUT,
-                              f"{watchdog.missing(now, SENSOR_MESSAGE)}; balanced on "
-                              f"prediction up to {self.prediction_limit_s * 1e3:.0f} ms")
+                              f"{watchdog.missing(now, SENSOR_MESSAGE)}; sensor-loss strategy "
+                              f"{self.sensor_loss.strategy}, limit {self.sensor_limit_s * 1e3:.0f} ms")
             return True
+        if action is not self._loss_action and self._loss_action is not None:
+            self.log(now, f"sensor loss: {watchdog.missing(now, SENSOR_MESSAGE)}: {action.value}")
+        self._loss_action = action
         self._warn(now, MasterWarning.SENSOR_LOSS, True,
-                   f"{watchdog.missing(now, SENSOR_MESSAGE)}: balancing on prediction for "
-                   f"up to {self.prediction_limit_s * 1e3:.0f} ms")
+                   f"{watchdog.missing(now, SENSOR_MESSAGE)}: {self.sensor_loss.strategy}, "
+                   f"{self.sensor_loss.describe(watchdog.limit_s)}")
         return False
 
     @property
