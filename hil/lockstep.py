@@ -34,7 +34,7 @@ from hil.faults.bus import FaultBus
 from hil.faults.record import FAULTS_LOG, FaultRecord, summary_of
 from hil.faults.rules import resolve
 from hil.outputs import (RunRecorder, first_push, logs_dir, receive_errors, scenario_fields,
-                         summarise, write_summary)
+                         sensor_gap, summarise, write_summary)
 from hil.progress import Progress
 from hil.scenario import Scenario
 from hil.transport.filters import acceptance_filters
@@ -112,7 +112,8 @@ def run_lockstep(scenario: Scenario, out_dir: Path, db, record: Path | None = No
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     logs = logs_dir(out_dir)
-    recorder = RunRecorder(out_dir, db, record, listeners, first_push(scenario.pushes))
+    recorder = RunRecorder(out_dir, db, record, listeners, first_push(scenario.pushes),
+                           sensor_gap(scenario.faults))
     state = _Progress()
     with ExitStack() as stack:
         streams = {n: stack.enter_context(open(logs / f"{n}.log", "w", encoding="utf-8"))

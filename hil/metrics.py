@@ -70,11 +70,46 @@ class Settling:
         return None if self._outside_now else self._back_at
 
 
-class PitchFigures:
-    """The summary's figures of a states trace, row by row (t, theta, C_L, C_R): a run of
-    any length holds none of its rows."""
+class GapFigures:
+    """What a total sensor gap did, from the states rows: the pitch excursion from the gap's
+    start to ``AFTER_GAP_S`` after its end, the estimate's error when the samples return, and
+    how long after the gap the pitch takes to be back within the settling band for good."""
 
-    def __init__(self, push_start: float | None = None):
+    AFTER_GAP_S = 1.0
+
+    def __init__(self, start: float, end: float):
+        self.start, self.end = start, end
+        self.max_abs_pitch = 0.0
+        self.pitch_error_at_end: float | None = None  # theta_hat - theta, last row of the gap
+        self._settling = Settling(from_t=end)
+
+    def add(self, t: float, theta: float, theta_hat: float) -> None:
+        if t < self.start - 1e-9:
+            return
+        if t <= self.end + self.AFTER_GAP_S + 1e-9 and abs(theta) > self.max_abs_pitch:
+            self.max_abs_pitch = abs(theta)
+        if t < self.end - 1e-9:
+            self.pitch_error_at_end = theta_hat - theta
+        self._settling.add(t, theta)
+
+    @property
+    def back_within_s(self) -> float | None:
+        settled = self._settling.time
+        return None if settled is None else max(settled - self.end, 0.0)
+
+    def summary(self) -> dict:
+        err = self.pitch_error_at_end
+        return {"start_s": round(self.start, 9), "end_s": round(self.end, 9),
+                "max_abs_pitch_deg": math.degrees(self.max_abs_pitch),
+                "pitch_error_at_end_deg": math.degrees(err) if err is not None else None,
+                "back_within_s": self.back_within_s}
+
+
+class PitchFigures:
+    """The summary's figures of a states trace, row by row (t, theta, C_L, C_R, theta_hat): a
+    run of any length holds none of its rows."""
+
+    def __init__(self, push_start: float | None = None, gap: tuple[float, float] | None = None):
         self.n = 0
         self.t_last: float | None = None
         self._sum_sq = 0.0
@@ -84,8 +119,10 @@ class PitchFigures:
         self.settling = Settling()
         self.push_start = push_start
         self.after_push = Settling(from_t=push_start) if push_start is not None else None
+        self.gap = GapFigures(*gap) if gap is not None else None
 
-    def add(self, t: float, theta: float, c_left: float, c_right: float) -> None:
+    def add(self, t: float, theta: float, c_left: float, c_right: float,
+            theta_hat: float = math.nan) -> None:
         self.n += 1
         self.t_last = t
         self._sum_sq += theta * theta
@@ -99,6 +136,8 @@ class PitchFigures:
         self.settling.add(t, theta)
         if self.after_push is not None:
             self.after_push.add(t, theta)
+        if self.gap is not None:
+            self.gap.add(t, theta, theta_hat)
 
     @property
     def rms(self) -> float:

@@ -41,7 +41,8 @@ from hil.host import StopSignals
 from hil.journal import JOURNAL_PREFIX, TAP_LOG, MergeCounts, convert, merge
 from hil.lockstep import RELEASE_TIMEOUT_S
 from hil.outputs import (BUS_LOG, STATES_CSV, BusRecorder, figures_of_states, first_push,
-                         frame_counts, logs_dir, scenario_fields, summarise, write_summary)
+                         frame_counts, logs_dir, scenario_fields, sensor_gap, summarise,
+                         write_summary)
 from hil.scenario import Scenario
 from hil.transport.edge import EdgeBus
 from hil.transport.spec import BusSpec, open_bus
@@ -412,7 +413,8 @@ class Orchestrator:
         return counts
 
     def _summary(self, evidence, bus, epoch, wall_start, stop_time, stopped_because) -> dict:
-        figures = figures_of_states(self.out / STATES_CSV, first_push(self.sc.pushes))
+        figures = figures_of_states(self.out / STATES_CSV, first_push(self.sc.pushes),
+                                    sensor_gap(self.sc.faults))
         window = (stop_time - epoch) if (epoch is not None and stop_time is not None) else None
         sim_time = figures.t_last or 0.0
         reports = {n: c.report for n, c in self.children.items()}

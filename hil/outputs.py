@@ -40,6 +40,7 @@ BUS_LOG = "bus.log"
 STATES_CSV = "states.csv"
 SUMMARY_JSON = "summary.json"
 LOGS_DIR = "logs"
+SENSOR_MESSAGE = "PLANT_SENSORS"
 
 
 def logs_dir(out_dir: Path) -> Path:
@@ -133,7 +134,8 @@ def read_states(path: Path) -> list[tuple]:
 
 
 # What PitchFigures.add takes of a states row.
-_figure_values = operator.itemgetter(*(STATE_COLUMNS.index(c) for c in ("t", "theta", "C_L", "C_R")))
+_figure_values = operator.itemgetter(*(STATE_COLUMNS.index(c)
+                                      for c in ("t", "theta", "C_L", "C_R", "theta_hat")))
 
 
 def frame_counts(names: dict[int, str], counts: Counter[int]) -> dict[str, int]:
@@ -190,12 +192,12 @@ class RunRecorder:
     the run."""
 
     def __init__(self, out_dir: Path, db, record: Path | None = None, listeners=(),
-                 push_start: float | None = None):
+                 push_start: float | None = None, gap: tuple[float, float] | None = None):
         self.out_dir = Path(out_dir)
         self.out_dir.mkdir(parents=True, exist_ok=True)
         self.bus = BusRecorder(self.out_dir / BUS_LOG, db, record, listeners)
         self.on_frame = self.bus.on_message_received
-        self.figures = metrics.PitchFigures(push_start)
+        self.figures = metrics.PitchFigures(push_start, gap)
         self._states = StatesWriter(self.out_dir / STATES_CSV)
         self._closed = False
 
@@ -226,13 +228,16 @@ def summarise(figures: metrics.PitchFigures, **extra) -> dict:
         "peak_abs_torque_nm": figures.peak_abs_torque if have else None,
         "push_recovery_s": figures.push_recovery_s,
     }
+    if figures.gap is not None:
+        summary["sensor_gap"] = figures.gap.summary() if have else None
     summary.update(extra)
     return summary
 
 
-def figures_of_states(path: Path, push_start: float | None = None) -> metrics.PitchFigures:
+def figures_of_states(path: Path, push_start: float | None = None,
+                      gap: tuple[float, float] | None = None) -> metrics.PitchFigures:
     """The summary's figures of a states.csv written by another process, read line by line."""
-    figures = metrics.PitchFigures(push_start)
+    figures = metrics.PitchFigures(push_start, gap)
     if Path(path).exists():
         for row in iter_states(path):
             figures.add(*_figure_values(row))
@@ -242,6 +247,17 @@ def figures_of_states(path: Path, push_start: float | None = None) -> metrics.Pi
 def first_push(pushes) -> float | None:
     """When the first push starts: where push recovery counts from."""
     return min((p.t_start for p in pushes), default=None)
+
+
+def sensor_gap(faults) -> tuple[float, float] | None:
+    """The window of the first total PLANT_SENSORS gap among the fault rules (a drop of every
+    frame, start and end given): what the summary's ``sensor_gap`` figures are about."""
+    for rule in faults:
+        if (rule.kind == "drop" and rule.message == SENSOR_MESSAGE and rule.p == 1.0
+                and rule.burst is None and not rule.gilbert_elliott
+                and rule.start_s is not None and rule.end_s is not None):
+            return (rule.start_s, rule.end_s)
+    return None
 
 
 def scenario_fields(scenario) -> dict:

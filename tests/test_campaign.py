@@ -17,6 +17,7 @@ from pathlib import Path
 import can
 import pytest
 
+from firmware.app.sensor_loss import STRATEGIES
 from hil.campaign import driver, engine, job, matrix as matrix_mod, results
 from hil.errors import ScenarioError
 from tests.processes import reap
@@ -85,9 +86,12 @@ def test_every_cell_and_seed_is_one_run_with_the_axes_applied(tmp_path):
 def test_the_shipped_matrices_load():
     drop = matrix_mod.load("drop_sweep")
     assert len(drop.runs) == 6 * 3 * 5 and drop.map_axes == ("fault.p", "fault.message")
-    gap = matrix_mod.load("gap_sweep")
+    gap = matrix_mod.load("sensor_loss")
     windows = {(r.scenario.faults[-1].start_s, r.scenario.faults[-1].end_s) for r in gap.runs}
-    assert (4.5, 4.5 + 0.2) in windows and len(windows) == 7 * 3
+    assert (4.5, 4.5 + 0.6) in windows and len(windows) == 12 * 3
+    strategies = {r.scenario.master_config().sensor_loss.strategy for r in gap.runs}
+    assert strategies == set(STRATEGIES) and {r.scenario.get("rider", "mass_kg") for r in gap.runs} == {0, 75, 120}
+    assert len(gap.runs) == 4 * 3 * 3 * 12 * 3 and gap.map_longest == "fault.duration_s"
 
 
 @pytest.mark.parametrize("text,expect", [
@@ -104,6 +108,11 @@ def test_the_shipped_matrices_load():
     ('scenario = "rest_10s"\n[fault]\nkind = "drop"\nboard = "hmi"\n[axes]\n"fault.message" = ["PLANT_SENSORS"]',
      "hmi does not receive PLANT_SENSORS"),
     ('scenario = "rest_10s"\n[axes]\nduration_s = [1.0]\n[map]\nx = "fault.p"', "[map] 'fault.p' is not one of the axes"),
+    ('scenario = "rest_10s"\n[axes]\nduration_s = [2.0, 1.0]\n[map]\nlongest = "duration_s"',
+     "longest = 'duration_s': its values must be numbers in increasing order"),
+    ('scenario = "rest_10s"\n[axes]\nduration_s = [1.0, 2.0]\n[map]\nx = "duration_s"\nlongest = "duration_s"',
+     "[map] x, y and longest must be different axes"),
+    ('scenario = "rest_10s"\n[axes]\n"controller.sensor_loss" = ["guess"]', "sensor_loss = 'guess' is not allowed"),
     ('scenario = "no_such_scenario"', "cannot read scenario"),
 ])
 def test_a_bad_matrix_is_refused_in_one_line_before_anything_runs(tmp_path, text, expect):
@@ -162,24 +171,26 @@ def test_the_reactions_on_the_debug_ports_are_read_with_their_time(tmp_path):
         (4.6205, "MASTER BALANCE -> FAULT: SENSOR_TIMEOUT")]
 
 
-def test_a_sensor_gap_is_detected_after_the_dbc_timeout_and_faults_after_the_prediction_limit(tmp_path):
+def test_a_sensor_gap_is_detected_after_the_dbc_timeout_and_a_permanent_loss_faults_at_the_limit(tmp_path):
     """Time to detect, end to end: a gap of 50 ms is warned of one PLANT_SENSORS timeout after
-    its first lost frame; one of 300 ms also faults (FAULT from 5 timeouts, master.py)."""
+    its first lost frame; one of 600 ms outlasts the sensor-loss limit (450 ms) and faults."""
     import can_dbc
 
     timeout = can_dbc.timeout_s(can_dbc.default_database().get_message_by_name("PLANT_SENSORS"), 500.0)
     base = matrix_mod.scenario_mod.load("rest_10s").with_overrides(duration_s=1.0)
+    limit = base.master_config().sensor_loss.limit(timeout)
     rows = {}
-    for gap in (0.05, 0.3):
+    for gap in (0.05, 0.6):
         sc = base.with_faults([f"drop message=PLANT_SENSORS start_s=0.2 duration_s={gap}"])
         rows[gap] = job.execute(matrix_mod.Run(0, f"gap={gap}", (), 0, sc), str(tmp_path))
-    short, long = rows[0.05], rows[0.3]
+    short, long = rows[0.05], rows[0.6]
     # the last frame before the gap came one period earlier; the master ticks a quarter period late
     assert timeout <= short["time_to_detect_s"] <= timeout + 2 * 0.002
     assert short["first_reaction"] == "MASTER warning SENSOR_LOSS" and short["time_in_fault_s"] == 0
+    assert short["gap_back_within_s"] == 0.0 and abs(short["gap_pitch_error_deg"]) < 0.2
     assert long["master_fault"] == "SENSOR_TIMEOUT"
-    # in FAULT from 5 timeouts into the gap to the end of the 1 s run, within the same 2 periods
-    assert abs(long["time_in_fault_s"] - (1.0 - 0.2 - 5 * timeout)) <= 2 * 0.002
+    # in FAULT from the limit into the gap to the end of the 1 s run, within the same 2 periods
+    assert abs(long["time_in_fault_s"] - (1.0 - 0.2 - limit)) <= 2 * 0.002
 
 
 # -- whole campaigns ------------------------------------------------------------------------

@@ -85,8 +85,8 @@ def test_a_matrix_names_its_base_scenario_by_name_or_by_a_path_relative_to_itsel
     assert matrix_mod.load(by_path).base.name == "mine"
     assert matrix_mod.load(by_name).base.path == scenario_mod.SHIPPED / "rest_10s.toml"
     # a shipped matrix's base scenario is found the same way, from any folder
-    named = tomllib.loads((matrix_mod.SHIPPED / "gap_sweep.toml").read_text(encoding="utf-8"))
-    assert matrix_mod.load("gap_sweep").base.path == scenario_mod.SHIPPED / f"{named['scenario']}.toml"
+    named = tomllib.loads((matrix_mod.SHIPPED / "sensor_loss.toml").read_text(encoding="utf-8"))
+    assert matrix_mod.load("sensor_loss").base.path == scenario_mod.SHIPPED / f"{named['scenario']}.toml"
 
 
 def _source_tree(folder: str, names: list[str]) -> set[str]:

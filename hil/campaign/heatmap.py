@@ -1,4 +1,5 @@
-"""map.png: the fall rate over the matrix's two map axes, each cell marked falls/runs.
+"""map.png: the fall rate over the matrix's two map axes, each cell marked falls/runs; with
+``[map] longest``, the longest value of that axis survived in every run instead.
 
 Cells of the other axes (if any) are pooled into the map's cells, and the title says so.
 """
@@ -8,7 +9,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from hil.campaign.matrix import Matrix
-from hil.campaign.results import Cell, cell_text
+from hil.campaign.results import Cell, cell_text, longest_survived
 from hil.extras import require
 
 MAP_PNG = "map.png"
@@ -37,23 +38,39 @@ def draw(path: Path, matrix: Matrix, summary: list[Cell]) -> Path:
         runs[i, j] += c.runs
     rate = np.divide(falls, runs, out=np.full_like(falls, np.nan), where=runs > 0)
 
-    fig, ax = plt.subplots(figsize=(1.2 + 1.1 * len(xs), 1.6 + 0.6 * len(ys)), layout="constrained")
-    image = ax.imshow(rate, cmap="Reds", vmin=0.0, vmax=1.0, aspect="auto")
-    for i in range(len(ys)):
-        for j in range(len(xs)):
-            text = f"{int(falls[i, j])}/{int(runs[i, j])}" if runs[i, j] else "-"
-            ax.text(j, i, text, ha="center", va="center",
-                    color="white" if rate[i, j] > 0.6 else "black", fontsize=9)
+    fig, ax = plt.subplots(figsize=(max(4.0, 1.2 + 1.1 * len(xs)), 1.6 + 0.6 * len(ys)),
+                           layout="constrained")
+    pooled = [a for a in matrix.axis_names if a not in (*matrix.map_axes, matrix.map_longest)]
+    if matrix.map_longest is not None:
+        longest = longest_survived(matrix, summary)
+        top = max(float(v) for v in axes[matrix.map_longest])
+        value = np.full((len(ys), len(xs)), np.nan)
+        for i, v in enumerate(ys):
+            for j, u in enumerate(xs):
+                got = longest.get((u, v))
+                value[i, j] = 0.0 if got is None else float(got) if got else np.nan
+                ax.text(j, i, "none" if got is None else got or "-", ha="center", va="center",
+                        color="white" if value[i, j] > 0.6 * top else "black", fontsize=9)
+        image = ax.imshow(value, cmap="Greens", vmin=0.0, vmax=top, aspect="auto")
+        title = f"{matrix.name}: longest {matrix.map_longest}\nsurvived in every run"
+        label = matrix.map_longest
+    else:
+        image = ax.imshow(rate, cmap="Reds", vmin=0.0, vmax=1.0, aspect="auto")
+        for i in range(len(ys)):
+            for j in range(len(xs)):
+                text = f"{int(falls[i, j])}/{int(runs[i, j])}" if runs[i, j] else "-"
+                ax.text(j, i, text, ha="center", va="center",
+                        color="white" if rate[i, j] > 0.6 else "black", fontsize=9)
+        title = f"{matrix.name}: fall rate (falls/runs, {len(matrix.seeds)} seeds per cell)"
+        label = "fall rate"
     ax.set_xticks(range(len(xs)), xs)
     ax.set_yticks(range(len(ys)), ys)
     ax.set_xlabel(x or "")
     ax.set_ylabel(y or "")
-    pooled = [a for a in matrix.axis_names if a not in matrix.map_axes]
-    title = f"{matrix.name}: fall rate (falls/runs, {len(matrix.seeds)} seeds per cell)"
     if pooled:
-        title += f"\npooled over {', '.join(pooled)}"
+        title += f"\npooled over {', '.join(pooled)} and {len(matrix.seeds)} seeds"
     ax.set_title(title, fontsize=10)
-    fig.colorbar(image, ax=ax, label="fall rate")
+    fig.colorbar(image, ax=ax, label=label)
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path

@@ -29,9 +29,11 @@ from hil.campaign.matrix import Run
 from hil.lockstep import run_lockstep
 from hil.outputs import LOGS_DIR
 
+# A total sensor gap's figures (summary.json sensor_gap): empty in a run without one.
+GAP_COLUMNS = ("gap_max_abs_pitch_deg", "gap_pitch_error_deg", "gap_back_within_s")
 COLUMNS = ("run", "cell", "seed", "verdict", "fell", "max_abs_pitch_deg", "fall_time_s",
            "time_to_detect_s", "first_reaction", "time_in_fault_s", "master_fault",
-           "frames_injected", "sim_time_s", "error", "folder")
+           "frames_injected", *GAP_COLUMNS, "sim_time_s", "error", "folder")
 WALL_COLUMNS = ("wall_s", "worker")  # differ between two runs of one campaign; all else must not
 
 
@@ -132,6 +134,7 @@ def outcome(summary: dict, watch: ReactionWatch, logged: list[tuple[float, str]]
         reaction = min(after, default=None)
     fall = summary.get("fall_time_s")
     pitch = summary.get("max_abs_pitch_rad")
+    gap = summary.get("sensor_gap") or {}
     return {
         "verdict": summary["verdict"],
         "fell": summary["fell"],
@@ -142,5 +145,8 @@ def outcome(summary: dict, watch: ReactionWatch, logged: list[tuple[float, str]]
         "time_in_fault_s": round(watch.time_in_fault_s(summary["total_sim_time_s"]), 6),
         "master_fault": summary.get("master_fault") or "",
         "frames_injected": injected,
+        "gap_max_abs_pitch_deg": gap.get("max_abs_pitch_deg"),
+        "gap_pitch_error_deg": gap.get("pitch_error_at_end_deg"),
+        "gap_back_within_s": gap.get("back_within_s"),
         "sim_time_s": summary["sim_time_s"],
     }

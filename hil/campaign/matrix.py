@@ -15,6 +15,8 @@
     [map]                         # the heat map's two axes (default: the first two)
     x = "fault.p"
     y = "fault.message"
+    # longest = "fault.duration_s"  # instead of the fall rate: per map cell, the longest value
+                                    # of this axis survived in every run up to it
 
 Every cell is built and checked when the matrix loads (the scenario schema, the fault grammar,
 the DBC), so a bad value is refused before any run starts. A run's index in matrix order,
@@ -72,6 +74,7 @@ class Matrix:
     axes: tuple[tuple[str, tuple[Any, ...]], ...]
     seeds: tuple[int, ...]
     map_axes: tuple[str, ...]  # up to two axis names: x, then y
+    map_longest: str | None  # the axis whose longest value survived the map shows, if any
     fingerprint: str  # of the matrix and its base scenario: a resumed campaign must match
 
     @property
@@ -126,13 +129,13 @@ def parse(data: dict, path: Path | Traversable, raw: bytes = b"") -> Matrix:
         raise ScenarioError(f"{where}: [fault] must be a table with at least kind "
                             "(the keys of a scenario's [[fault]])")
     axes = _axes(data.get("axes", {}), fault, where)
-    map_axes = _map_axes(data.get("map"), [a for a, _ in axes], where)
+    map_axes, map_longest = _map_axes(data.get("map"), axes, where)
     n_runs = len(seeds) * math.prod(len(v) for _, v in axes)
     if n_runs > MAX_RUNS:
         raise ScenarioError(f"{where}: {n_runs} runs; at most {MAX_RUNS} in one campaign")
     digest = hashlib.sha256(raw + b"\0" + base_path.read_bytes()).hexdigest()[:16]
     matrix = Matrix(path, data.get("name", Path(path.name).stem), data.get("description", ""), base,
-                    fault, tuple(axes), seeds, map_axes, digest)
+                    fault, tuple(axes), seeds, map_axes, map_longest, digest)
     matrix.runs  # every cell built and checked now, before any run starts
     return matrix
 
@@ -187,18 +190,27 @@ def _axes(table, fault, where: str) -> list[tuple[str, tuple]]:
     return out
 
 
-def _map_axes(table, axes: list[str], where: str) -> tuple[str, ...]:
+def _map_axes(table, axes: list[tuple[str, tuple]], where: str) -> tuple[tuple[str, ...], str | None]:
+    names = [a for a, _ in axes]
     if table is None:
-        return tuple(axes[:2])
-    if not isinstance(table, dict) or set(table) - {"x", "y"}:
-        raise ScenarioError(f"{where}: [map] takes x and y, each the name of an axis")
-    chosen = tuple(table[k] for k in ("x", "y") if k in table)
+        return tuple(names[:2]), None
+    if not isinstance(table, dict) or set(table) - {"x", "y", "longest"}:
+        raise ScenarioError(f"{where}: [map] takes x and y, each the name of an axis, and "
+                            "optionally longest")
+    chosen = tuple(table[k] for k in ("x", "y", "longest") if k in table)
     for name in chosen:
-        if name not in axes:
-            raise ScenarioError(f"{where}: [map] {name!r} is not one of the axes: {', '.join(axes)}")
+        if name not in names:
+            raise ScenarioError(f"{where}: [map] {name!r} is not one of the axes: {', '.join(names)}")
     if len(set(chosen)) != len(chosen):
-        raise ScenarioError(f"{where}: [map] x and y must be two different axes")
-    return chosen
+        raise ScenarioError(f"{where}: [map] x, y and longest must be different axes")
+    longest = table.get("longest")
+    if longest is not None:
+        values = dict(axes)[longest]
+        if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values) \
+                or list(values) != sorted(values):
+            raise ScenarioError(f"{where}: [map] longest = {longest!r}: its values must be "
+                                "numbers in increasing order")
+    return tuple(table[k] for k in ("x", "y") if k in table), longest
 
 
 def _build_runs(matrix: Matrix) -> list[Run]:

@@ -26,7 +26,9 @@ SUMMARY_CSV = "summary.csv"
 Z_95 = 1.959963984540054  # two-sided 95 % normal quantile
 SUMMARY_COLUMNS = ("runs", "falls", "fall_rate", "fall_rate_low", "fall_rate_high",
                    "median_max_abs_pitch_deg", "worst_max_abs_pitch_deg",
-                   "median_time_to_detect_s", "stopped", "errors")
+                   "median_time_to_detect_s", "median_gap_max_abs_pitch_deg",
+                   "worst_gap_max_abs_pitch_deg", "median_abs_gap_pitch_error_deg",
+                   "median_gap_back_within_s", "stopped", "errors")
 
 
 def columns(matrix: Matrix) -> list[str]:
@@ -99,6 +101,11 @@ class Cell:
     errors: int
     pitches: tuple[float, ...]
     detects: tuple[float, ...]
+    # A sensor gap's figures, of the runs that have them: pitch from the gap's start to 1 s
+    # after it, |estimate error| at its end, time back within the settling band (None: never).
+    gap_pitches: tuple[float, ...] = ()
+    gap_errors: tuple[float, ...] = ()
+    gap_backs: tuple[float | None, ...] = ()
 
     @property
     def fall_rate(self) -> float:
@@ -120,6 +127,16 @@ class Cell:
     def median_detect(self) -> float | None:
         return statistics.median(self.detects) if self.detects else None
 
+    @property
+    def median_gap_back(self) -> float | None:
+        """Median time back within the band; a run never back counts as longer than any."""
+        if not self.gap_backs:
+            return None
+        ranked = sorted(self.gap_backs, key=lambda v: math.inf if v is None else v)
+        n = len(ranked)
+        middle = ranked[(n - 1) // 2: n // 2 + 1]
+        return None if None in middle else statistics.fmean(middle)
+
     def row(self) -> dict[str, str]:
         low, high = self.interval
         figures = {
@@ -127,9 +144,26 @@ class Cell:
             "fall_rate_low": low, "fall_rate_high": high,
             "median_max_abs_pitch_deg": self.median_pitch, "worst_max_abs_pitch_deg": self.worst_pitch,
             "median_time_to_detect_s": self.median_detect,
+            "median_gap_max_abs_pitch_deg": _median(self.gap_pitches),
+            "worst_gap_max_abs_pitch_deg": max(self.gap_pitches, default=None),
+            "median_abs_gap_pitch_error_deg": _median(self.gap_errors),
+            "median_gap_back_within_s": self.median_gap_back,
             "stopped": self.stopped, "errors": self.errors,
         }
         return {**dict(self.values), **{k: cell_text(v) for k, v in figures.items()}}
+
+
+def _median(values) -> float | None:
+    return statistics.median(values) if values else None
+
+
+def _gap_figures(ok: list[dict[str, str]]) -> dict:
+    gap = [r for r in ok if r.get("gap_max_abs_pitch_deg")]
+    return {"gap_pitches": tuple(float(r["gap_max_abs_pitch_deg"]) for r in gap),
+            "gap_errors": tuple(abs(float(r["gap_pitch_error_deg"])) for r in gap
+                                if r["gap_pitch_error_deg"]),
+            "gap_backs": tuple(float(r["gap_back_within_s"]) if r["gap_back_within_s"] else None
+                               for r in gap)}
 
 
 def cells(matrix: Matrix, rows: list[dict[str, str]]) -> list[Cell]:
@@ -149,7 +183,8 @@ def cells(matrix: Matrix, rows: list[dict[str, str]]) -> list[Cell]:
                         sum(r["fell"] == "true" for r in ok), len(finished) - len(ok),
                         len(done) - len(finished),
                         tuple(float(r["max_abs_pitch_deg"]) for r in ok if r["max_abs_pitch_deg"]),
-                        tuple(float(r["time_to_detect_s"]) for r in ok if r["time_to_detect_s"])))
+                        tuple(float(r["time_to_detect_s"]) for r in ok if r["time_to_detect_s"]),
+                        **_gap_figures(ok)))
     return out
 
 
@@ -161,30 +196,99 @@ def write_summary(path: Path, matrix: Matrix, summary: list[Cell]) -> None:
 
 
 def format_table(matrix: Matrix, summary: list[Cell]) -> str:
-    """The per-cell table for the terminal."""
+    """The per-cell table for the terminal; with a sensor gap, its figures too."""
+    gaps = any(c.gap_pitches for c in summary)
     head = [*matrix.axis_names, "runs", "falls", "fall rate [95 % CI]", "max|theta| med/worst deg",
-            "detect med s", "stopped", "errors"]
+            "detect med s"]
+    if gaps:
+        head += ["gap max|theta| med/worst deg", "gap |error| med deg", "back med s"]
+    head += ["stopped", "errors"]
     body = []
     for c in summary:
         low, high = c.interval
         rate = (f"{c.fall_rate:4.0%} [{low:.0%}-{high:.0%}]" if c.runs else "-")
-        pitch = f"{c.median_pitch:.2f} / {c.worst_pitch:.2f}" if c.pitches else "-"
-        detect = f"{c.median_detect:.3f}" if c.detects else "-"
-        body.append([v for _, v in c.values] + [str(c.runs), str(c.falls), rate, pitch, detect,
-                                                str(c.stopped), str(c.errors)])
+        row = [v for _, v in c.values] + [str(c.runs), str(c.falls), rate,
+                                          _pair(c.median_pitch, c.worst_pitch), _num(c.median_detect, 3)]
+        if gaps:
+            back = c.median_gap_back
+            row += [_pair(_median(c.gap_pitches), max(c.gap_pitches, default=None)),
+                    _num(_median(c.gap_errors), 2),
+                    _num(back, 3) if back is not None else ("never" if c.gap_backs else "-")]
+        body.append(row + [str(c.stopped), str(c.errors)])
+    return _table(head, body)
+
+
+def _num(value: float | None, places: int) -> str:
+    return "-" if value is None else f"{value:.{places}f}"
+
+
+def _pair(median: float | None, worst: float | None) -> str:
+    return "-" if median is None else f"{median:.2f} / {worst:.2f}"
+
+
+def _table(head: list[str], body: list[list[str]]) -> str:
     widths = [max(len(r[i]) for r in [head, *body]) for i in range(len(head))]
     lines = ["  ".join(v.ljust(w) for v, w in zip(r, widths)).rstrip() for r in [head, *body]]
     lines.insert(1, "  ".join("-" * w for w in widths))
     return "\n".join(lines)
 
 
+def longest_survived(matrix: Matrix, summary: list[Cell]) -> dict[tuple[str, str], str | None]:
+    """With ``[map] longest``: per map cell (x value, y value), the longest value of that axis
+    up to which every run stayed up, the other axes and the seeds pooled; None if even the
+    shortest fell, "" if a value up to it has no finished run."""
+    axis = matrix.map_longest
+    if axis is None:
+        return {}
+    lengths = [cell_text(v) for v in dict(matrix.axes)[axis]]
+    x, y = (list(matrix.map_axes) + [None, None])[:2]
+    pooled: dict[tuple[str, str], dict[str, list[Cell]]] = {}
+    for c in summary:
+        values = dict(c.values)
+        key = (values.get(x, ""), values.get(y, ""))
+        pooled.setdefault(key, {}).setdefault(values[axis], []).append(c)
+    out = {}
+    for key, by_length in pooled.items():
+        best = None
+        for length in lengths:
+            group = by_length.get(length, [])
+            if not group or not all(c.runs for c in group):
+                best = best if best is not None else ""
+                break
+            if any(c.falls for c in group):
+                break
+            best = length
+        out[key] = best
+    return out
+
+
+def format_longest(matrix: Matrix, summary: list[Cell]) -> str:
+    """``longest_survived`` as a table: the map's y axis down, its x axis across."""
+    table = longest_survived(matrix, summary)
+    if not table:
+        return ""
+    x, y = (list(matrix.map_axes) + [None, None])[:2]
+    xs = [cell_text(v) for v in dict(matrix.axes)[x]] if x else [""]
+    ys = [cell_text(v) for v in dict(matrix.axes)[y]] if y else [""]
+    pooled = [a for a in matrix.axis_names if a not in (*matrix.map_axes, matrix.map_longest)]
+    head = [f"{y or ''} \\ {x or ''}".strip(), *xs]
+    body = [[v, *[_longest_text(table.get((u, v))) for u in xs]] for v in ys]
+    return (f"longest {matrix.map_longest} survived in every run"
+            + (f" (pooled over {', '.join(pooled)} and seeds)" if pooled else " (all seeds)")
+            + ":\n" + _table(head, body))
+
+
+def _longest_text(value: str | None) -> str:
+    return "none" if value is None else value or "-"
+
+
 def onsets(matrix: Matrix, summary: list[Cell]) -> list[str]:
-    """Per combination of the other axes, the lowest value of the map's x axis at which the
-    scooter falls (``MASTER_TORQUE_CMD_L: falls from fault.p = 0.3 (2 of 5 runs)``), or that it
-    never does up to the largest value tried. Empty without an x axis."""
-    if not matrix.map_axes:
+    """Per combination of the other axes, the lowest value of the map's longest axis (else its
+    x axis) at which the scooter falls (``MASTER_TORQUE_CMD_L: falls from fault.p = 0.3 (2 of
+    5 runs)``), or that it never does up to the largest value tried. Empty without an x axis."""
+    if not matrix.map_axes and matrix.map_longest is None:
         return []
-    x = matrix.map_axes[0]
+    x = matrix.map_longest or matrix.map_axes[0]
     xs = [cell_text(v) for v in dict(matrix.axes)[x]]
     groups: dict[tuple, dict[str, Cell]] = {}
     for c in summary:

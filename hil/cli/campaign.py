@@ -32,7 +32,7 @@ EXIT_RUNS_FAILED = 4
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("matrix", metavar="MATRIX", help="campaign matrix TOML, or the name of a "
-                   "shipped one (drop_sweep, gap_sweep)")
+                   "shipped one (drop_sweep, sensor_loss)")
     p.add_argument("--out", metavar="DIR", default=None,
                    help="output folder; the same folder again resumes (default: "
                         "campaigns/<matrix name>)")
@@ -80,6 +80,9 @@ def main(args: argparse.Namespace) -> int:
     print(results.format_table(matrix, outcome.cells))
     for line in results.onsets(matrix, outcome.cells):
         print(line)
+    longest = results.format_longest(matrix, outcome.cells)
+    if longest:
+        print(longest)
     map_note = ""
     try:
         heatmap.draw(out / heatmap.MAP_PNG, matrix, outcome.cells)
