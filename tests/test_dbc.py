@@ -1,5 +1,7 @@
 """The CAN matrix: strict load, senders and cycle times, ranges, bus load, E2E rejection."""
 
+from pathlib import Path
+
 import cantools
 import can
 import pytest
@@ -167,3 +169,28 @@ def test_dbc_path_names_the_file_the_boards_load(tmp_path):
     (tmp_path / "junk.dbc").write_bytes(bytes(range(256)))
     res = subprocess.run(cmd + ["--dbc", "junk.dbc"], cwd=tmp_path, capture_output=True, text=True, timeout=60)
     assert res.returncode == 2 and res.stdout == "" and "not a DBC" in res.stderr
+
+
+def test_the_board_contract_in_docs_is_what_the_dbc_and_the_firmware_say():
+    """docs/board-contract.md is generated (escooter-sil dbc --contract): a DBC or firmware
+    change that alters it without regenerating the file fails here."""
+    from hil.contract import render
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "board-contract.md").read_text(encoding="utf-8")
+    assert text == render(DB)
+
+
+def test_the_contract_worked_example_is_a_frame_our_receivers_accept():
+    """The example's bytes, read back by the master's CAN port: a wrong CRC or byte order in
+    the contract would be rejected here."""
+    import re
+
+    from hil.contract import render
+
+    frame_text = re.search(r"on the bus \(candump\): `([0-9A-F]{3})#([0-9A-F]+)`", render(DB))
+    port = CanPort(DB, "MASTER")
+    msg = can.Message(arbitration_id=int(frame_text.group(1), 16),
+                      data=bytes.fromhex(frame_text.group(2)), is_extended_id=False)
+    name, signals = port.decode(msg)
+    assert name == "PLANT_SENSORS" and signals["Gyro"] == 1525 and signals["Counter"] == 5
+    assert port.stats.crc_errors == 0

@@ -30,6 +30,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="bus bitrate in bit/s (default: the DBC's Baudrate attribute)")
     p.add_argument("--max-load", type=float, default=50.0, metavar="PERCENT",
                    help="vehicle-frame load above which the command exits 1 (default: 50)")
+    p.add_argument("--contract", action="store_true",
+                   help="print the board contract (Markdown: every board's frames, timing, the "
+                        "E2E scheme; docs/board-contract.md is this at the default rate) "
+                        "instead of the matrix")
     p.add_argument("--path", action="store_true",
                    help="only print where the DBC file is (the shipped one lives in the "
                         "installed package), e.g. for cantools decode (default: the matrix)")
@@ -48,6 +52,11 @@ def main(args: argparse.Namespace) -> int:
     if args.bitrate is not None and not 1_000 <= args.bitrate <= 20_000_000:
         raise EscooterError(f"--bitrate {args.bitrate}: give a bus bitrate in 1000 .. 20000000 bit/s")
     db = load_dbc(args.dbc, for_boards=False)
+    if args.contract:
+        from hil.contract import render
+
+        print(render(db, args.rate), end="")
+        return 0
     bitrate = args.bitrate or can_dbc.bitrate(db)
     rows, vehicle_load, total_load = bus_load(db, args.rate, bitrate)
     print(f"{'ID':>5}  {'message':<20} {'role':<7} {'sender':<8} {'receivers':<20} {'DLC':>3} "
