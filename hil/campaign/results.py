@@ -117,7 +117,7 @@ class Cell:
 
     @property
     def median_pitch(self) -> float | None:
-        return statistics.median(self.pitches) if self.pitches else None
+        return _median(self.pitches)
 
     @property
     def worst_pitch(self) -> float | None:
@@ -125,7 +125,19 @@ class Cell:
 
     @property
     def median_detect(self) -> float | None:
-        return statistics.median(self.detects) if self.detects else None
+        return _median(self.detects)
+
+    @property
+    def median_gap_pitch(self) -> float | None:
+        return _median(self.gap_pitches)
+
+    @property
+    def worst_gap_pitch(self) -> float | None:
+        return max(self.gap_pitches, default=None)
+
+    @property
+    def median_gap_error(self) -> float | None:
+        return _median(self.gap_errors)
 
     @property
     def median_gap_back(self) -> float | None:
@@ -144,9 +156,9 @@ class Cell:
             "fall_rate_low": low, "fall_rate_high": high,
             "median_max_abs_pitch_deg": self.median_pitch, "worst_max_abs_pitch_deg": self.worst_pitch,
             "median_time_to_detect_s": self.median_detect,
-            "median_gap_max_abs_pitch_deg": _median(self.gap_pitches),
-            "worst_gap_max_abs_pitch_deg": max(self.gap_pitches, default=None),
-            "median_abs_gap_pitch_error_deg": _median(self.gap_errors),
+            "median_gap_max_abs_pitch_deg": self.median_gap_pitch,
+            "worst_gap_max_abs_pitch_deg": self.worst_gap_pitch,
+            "median_abs_gap_pitch_error_deg": self.median_gap_error,
             "median_gap_back_within_s": self.median_gap_back,
             "stopped": self.stopped, "errors": self.errors,
         }
@@ -211,8 +223,7 @@ def format_table(matrix: Matrix, summary: list[Cell]) -> str:
                                           _pair(c.median_pitch, c.worst_pitch), _num(c.median_detect, 3)]
         if gaps:
             back = c.median_gap_back
-            row += [_pair(_median(c.gap_pitches), max(c.gap_pitches, default=None)),
-                    _num(_median(c.gap_errors), 2),
+            row += [_pair(c.median_gap_pitch, c.worst_gap_pitch), _num(c.median_gap_error, 2),
                     _num(back, 3) if back is not None else ("never" if c.gap_backs else "-")]
         body.append(row + [str(c.stopped), str(c.errors)])
     return _table(head, body)
