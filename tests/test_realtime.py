@@ -212,9 +212,14 @@ def test_ctrl_c_or_sigterm_stops_everything_and_keeps_the_recording(tmp_path, re
         assert run.proc.wait(60) == status
         summary = json.loads((out / "summary.json").read_text())
         assert summary["stopped_because"] == because and not summary["completed"]
-        assert summary["verdict"] == "stopped"
         out_text, _ = run.proc.communicate(timeout=10)
-        assert out_text.strip().splitlines()[-1] == f"verdict: stopped: {because}"
+        last_line = out_text.strip().splitlines()[-1]
+        if summary["verdict"] == "host overrun":  # a busy host's verdict comes first, by design
+            check_host_overruns_are_real(summary, node_reports(out))
+            assert last_line.startswith("verdict: host overrun"), last_line
+        else:
+            assert summary["verdict"] == "stopped"
+            assert last_line == f"verdict: stopped: {because}"
         assert sum(summary["frames_by_message"].values()) > 100
         assert len((out / "bus.log").read_text().splitlines()) == sum(summary["frames_by_message"].values())
         assert len(read_states(out / "states.csv")) > 10  # the plant flushed its rows
