@@ -73,6 +73,11 @@ def is_control_loop(msg) -> bool:
     return bool(message_attribute(msg, "SilControlLoop"))
 
 
+def only_when_active(msg) -> bool:
+    """Sent only while its condition holds (``GenMsgSendType`` CyclicIfActive: EMERGENCY)."""
+    return message_attribute(msg, "GenMsgSendType") == "CyclicIfActive"
+
+
 def role(msg) -> str:
     """``vehicle`` (the scooter's own CAN) or ``io`` (bench wiring carried on the bus)."""
     return message_attribute(msg, "SilRole") or ROLE_VEHICLE

@@ -13,6 +13,10 @@
    elsewhere (``hil.journal``): a frame a node sent that bus.log lacks makes it "evidence
    incomplete". Ctrl-C or SIGTERM at any point keeps what was recorded. Nodes also stop by
    themselves if this process dies.
+
+With ``--external BOARD`` that board's seat is left empty for the user's own (``hil.external``):
+the run prints what it must do, starts the others, waits for its first valid frame, then runs
+as above; its frames are the tap's, and a silence of it stops the run, named as its doing.
 """
 
 from __future__ import annotations
@@ -35,6 +39,7 @@ from hil.boards import BOARD_NAMES
 from hil.candump import iface_label
 from hil.dashboard import BusMonitor, Dashboard
 from hil.errors import RunError, Terminated
+from hil.external import DEFAULT_TIMEOUT_S, ExternalBoard, ExternalWatch, instructions
 from hil.faults import kills
 from hil.faults.record import FAULTS_LOG, add_counts, merge_logs, summary_of
 from hil.host import StopSignals
@@ -123,7 +128,8 @@ def _reader(child: Child, events: queue.Queue) -> None:
 class Orchestrator:
     def __init__(self, scenario: Scenario, scenario_args: list[str], out_dir: Path, spec: BusSpec,
                  db, record: Path | None = None, ready_timeout_s: float = 120.0,
-                 stream=None):
+                 stream=None, external: dict[str, ExternalBoard] | None = None,
+                 external_timeout_s: float = DEFAULT_TIMEOUT_S):
         self.sc = scenario
         self.scenario_args = scenario_args
         self.out = Path(out_dir)
@@ -142,6 +148,12 @@ class Orchestrator:
         self.epoch: float | None = None
         self.release_time: float | None = None  # board time, from the plant
         self.stop_signals = StopSignals()
+        self.external = external or {}
+        self.external_timeout_s = external_timeout_s
+        self.watch: ExternalWatch | None = None
+        self.wall_start: float | None = None
+        self.joined_at: float | None = None  # monotonic: every external board sent a valid frame
+        self.external_missing: list[str] = []
 
     # -- life cycle ---------------------------------------------------------------------------
     def run(self) -> dict:
@@ -167,13 +179,18 @@ class Orchestrator:
             bus = EdgeBus(open_bus(self.spec))
             recorder = BusRecorder(logs_dir(self.out) / TAP_LOG, self.db, channel=iface_label(self.spec))
             monitor = BusMonitor(self.db)
-            notifier = BatchingNotifier(bus, [recorder, monitor])
+            self.watch = ExternalWatch(self.external, "plant" in self.external, self.db)
+            notifier = BatchingNotifier(bus, [recorder, monitor, self.watch])
             self._say(f"all boards ready on {self.spec}; watch it from another terminal with:\n"
                       f"  escooter-sil dump {' '.join(self.spec.cli_args)} --decode")
+            if self.external:
+                self._say(instructions(self.external, self.spec, self.sc.control_rate_hz,
+                                       self.external_timeout_s))
             epoch = self.epoch = time.monotonic() + START_DELAY_S
-            wall_start = time.time() + START_DELAY_S
+            wall_start = self.wall_start = time.time() + START_DELAY_S
             for child in self._all():
                 self._tell(child, f"start {epoch!r}")
+            self._wait_external()
             stopped_because = self._supervise(epoch, monitor)
             stop_time = time.monotonic()
         except KeyboardInterrupt as exc:
@@ -213,7 +230,8 @@ class Orchestrator:
         """Every board, and a replacement for every kill with a restart: started now, so that
         it is imported and waiting when its time comes."""
         for name in BOARD_NAMES:
-            self.children[name] = self._spawn_one(name, 0)
+            if name not in self.external:
+                self.children[name] = self._spawn_one(name, 0)
         for name, instance in kills.restarts(self.outages):
             self.replacements.append(self._spawn_one(name, instance))
 
@@ -317,9 +335,61 @@ class Orchestrator:
                 late = [c.name for c in self._all() if not c.ready]
                 raise RunError(f"boards not ready after {self.ready_timeout_s:g} s: {', '.join(late)}")
 
+    def _wait_external(self) -> None:
+        """Until every external board's first valid frame (the others are running: a board
+        may wait for their frames before it sends); past the timeout, the run stops."""
+        if not self.external:
+            return
+        deadline = time.monotonic() + self.external_timeout_s
+        while self.watch.missing():
+            self.stop_signals.raise_if_stopped()
+            self._handle_next(0.05)
+            self._check_alive()
+            if time.monotonic() > deadline:
+                self.external_missing = self.watch.missing()
+                raise RunError(self.watch.never_came(self.external_timeout_s))
+        self.joined_at = time.monotonic()
+        self._say(f"external {', '.join(self.external)} joined; the run goes on")
+
+    def _check_alive(self) -> None:
+        for child in self._all():
+            if child.proc.poll() is not None and not child.killed_on_purpose:
+                error = self._died(child)
+                if error is not None:
+                    raise error
+
+    def _check_external(self, epoch: float) -> str | None:
+        """The release, when the plant is external (its first gates-on drive frame, board
+        time); a silent external board stops the run. Returns "scenario complete" once an
+        external plant's scenario time is over."""
+        if "plant" in self.external and self.release_time is None and self.watch.release_at:
+            self.release_time = round(self.watch.release_at - self.wall_start, 6)
+            for other in self._all():
+                self._tell(other, f"release {self.release_time!r}")
+        silent = self.watch.silent()
+        if silent is not None:
+            board, last = silent
+            limit = self.external[board].silence_s
+            raise RunError(f"the external {board} went silent at t = {self._after_release(last)}: "
+                           f"no valid frame for over {limit * 1e3:g} ms, the longest timeout on its "
+                           "frames (its doing, not the emulator's)")
+        if ("plant" in self.external and self.release_time is not None
+                and time.monotonic() > epoch + self.release_time + self.sc.duration_s):
+            return "scenario complete"
+        return None
+
+    def _after_release(self, wall: float) -> str:
+        """A wall time as the summary's t (after release), or before release."""
+        board_time = wall - self.wall_start
+        if self.release_time is None or board_time < self.release_time:
+            return f"{board_time:.3f} s after the start (before release)"
+        return f"{board_time - self.release_time:.3f} s"
+
     def _supervise(self, epoch: float, monitor: BusMonitor) -> str:
         dashboard = Dashboard(monitor, self.stream)
-        hold_limit = epoch + self.sc.master_config().calibration_s + RELEASE_TIMEOUT_S
+        # An external board may calibrate from when it joined, not from our start.
+        held_from = self.joined_at if self.joined_at is not None else epoch
+        hold_limit = held_from + self.sc.master_config().calibration_s + RELEASE_TIMEOUT_S
         run_limit = None
         next_draw = 0.0
         while True:
@@ -333,19 +403,22 @@ class Orchestrator:
             release = self.release_time
             if release is not None and run_limit is None:
                 run_limit = epoch + release + self.sc.duration_s + 10.0
-            if self.finished is not None:
+            if self.external:
+                ended = self._check_external(epoch)
+                if ended is not None:
+                    return ended
+            # A fall while an external board is quiet waits for its silence limit to tell.
+            if self.finished is not None and not (self.external and self.watch.quiet()):
                 return "fell" if self.finished.get("fell") else "scenario complete"
-            plant = self.children["plant"]
-            if plant.killed_on_purpose and plant.proc.poll() is not None:
+            plant = self.children.get("plant")
+            if plant is not None and plant.killed_on_purpose and plant.proc.poll() is not None:
                 return "plant killed (injected fault)"  # the world stopped: nothing more to see
-            for child in self._all():
-                if child.proc.poll() is not None and not child.killed_on_purpose:
-                    error = self._died(child)
-                    if error is not None:
-                        raise error
+            self._check_alive()
             if release is None and now > hold_limit:
+                where = ("the external master's own log" if "master" in self.external
+                         else self.out / "logs" / "master.log")
                 raise RunError("the master never started balancing (plant still held after "
-                               f"{hold_limit - epoch:g} s); see {self.out / 'logs' / 'master.log'}")
+                               f"{hold_limit - epoch:g} s); see {where}")
             if run_limit is not None and now > run_limit:
                 raise RunError("the plant did not finish its scenario in time; "
                                f"see {self.out / 'logs' / 'plant.log'}")
@@ -419,9 +492,14 @@ class Orchestrator:
         sim_time = figures.t_last or 0.0
         reports = {n: c.report for n, c in self.children.items()}
         plant, master = reports.get("plant", {}), reports.get("master", {})
-        fell = bool(self.finished.get("fell")) if self.finished else bool(plant.get("fell"))
+        if "plant" in self.external:  # the physics is the user's: a fall is what our master saw
+            fell = master.get("fault") == "TILT_LIMIT"
+            release_time_s = self.release_time
+        else:
+            fell = bool(self.finished.get("fell")) if self.finished else bool(plant.get("fell"))
+            release_time_s = plant.get("release_time_s")
         completed = stopped_because in ("scenario complete", "fell")
-        overruns = host_overruns(reports, plant.get("release_time_s"), self.sc.duration_s)
+        overruns = host_overruns(reports, release_time_s, self.sc.duration_s)
         receive = {n: r.get("receive_errors") for n, r in reports.items()}
         if bus is not None:  # what the recorder's own handle could not decode
             receive["recorder"] = {"undecodable": bus.errors["undecodable"]}
@@ -438,9 +516,15 @@ class Orchestrator:
         # What a board says it put on the wire and bus.log lacks: never silently.
         not_recorded, foreign = merged.account(
             {n: r["sent"] for n, r in reports.items() if r.get("sent") is not None}, names)
+        theirs = {m.name for b in self.external.values() for m in b.sends}
+        from_external = {m: n for m, n in foreign.items() if m in theirs}
+        foreign = {m: n for m, n in foreign.items() if m not in theirs}
         summary = summarise(
             figures,
-            verdict=decide(completed, fell, overruns, evidence_complete=not not_recorded
+            # An external board that never came: no firmware was asked anything, a host stall
+            # meanwhile judges nothing.
+            verdict=decide(completed, fell, [] if self.external_missing else overruns,
+                           evidence_complete=not not_recorded
                            and isinstance(evidence, MergeCounts)),
             fell=fell,
             completed=completed,
@@ -448,7 +532,7 @@ class Orchestrator:
             fall_time_s=plant.get("fall_time_s"),
             host_overruns=overruns,
             sim_time_s=round(sim_time, 6),
-            release_time_s=plant.get("release_time_s"),
+            release_time_s=release_time_s,
             wall_time_s=round(window, 3) if window else None,
             # simulated time the plant advanced (periods it ran) per wall second: 1.0 unless the
             # plant process skipped periods
@@ -481,8 +565,18 @@ class Orchestrator:
             mode="realtime",
             bus=str(self.spec),
             **scenario_fields(self.sc),
+            **self._external_fields(wall_start, from_external),
         )
         return summary
+
+    def _external_fields(self, wall_start: float | None, frames: dict[str, int]) -> dict:
+        if not self.external:
+            return {}
+        return {"external": list(self.external),
+                "external_boards": self.watch.report(wall_start) if self.watch else {},
+                "external_missing": self.external_missing,  # past --external-timeout
+                "frames_from_external": frames}
+
 
 def host_overruns(reports: dict[str, dict], release_time_s: float | None,
                   duration_s: float) -> list[dict]:

@@ -20,8 +20,9 @@ import sys
 from pathlib import Path
 
 from hil import scenario as scenario_mod
+from hil.boards import BOARD_NAMES
 from hil.cli.common import add_dbc_argument, load_dbc
-from hil.errors import BusError, Terminated
+from hil.errors import BusError, EscooterError, Terminated
 from hil.extras import require
 from hil import run_folder
 from hil.outputs import (SUMMARY_JSON, check_record, check_record_outside, format_table,
@@ -29,6 +30,7 @@ from hil.outputs import (SUMMARY_JSON, check_record, check_record_outside, forma
 from hil.progress import Progress
 from hil.verdict import EXIT_SIGINT, EXIT_SIGTERM, EXIT_STATUS, STOPPED, describe, worst
 
+EXTERNAL_TIMEOUT_S = 30.0  # hil.external.DEFAULT_TIMEOUT_S, without importing it for --help
 NAME = "run"
 HELP = "run a scenario (real time, or --lockstep on a simulated clock)"
 
@@ -68,6 +70,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="also record the bus to FILE, a new file (in --out, or a sweep's: in each "
                         "variant's folder); its suffix picks python-can's writer: "
                         f"{record_suffixes()}; .log is candump (default: only bus.log)")
+    p.add_argument("--external", action="append", default=[], metavar="BOARD",
+                   choices=list(BOARD_NAMES),
+                   help="leave this board's seat to the user's own (a real ECU, or another "
+                        "program) on the same bus: the run prints what it must send and "
+                        f"receive, and waits for its first valid frame; repeatable; BOARD: "
+                        f"{', '.join(BOARD_NAMES)} (default: every board emulated)")
+    p.add_argument("--external-timeout", type=float, default=EXTERNAL_TIMEOUT_S, metavar="S",
+                   help="how long to wait for the external boards' first valid frame, s "
+                        f"(default: {EXTERNAL_TIMEOUT_S:g})")
     add_dbc_argument(p)
     from hil.host import add_scheduling_argument
     from hil.transport.spec import add_bus_arguments
@@ -113,11 +124,23 @@ def main(args: argparse.Namespace) -> int:
     # Validate everything before anything runs or any folder is made.
     sc = load_scenario(args)
     db = load_dbc(args.dbc)
-    from hil.boards import BOARD_NAMES
+    from hil.external import boards_of, refuse_control
     from hil.faults.rules import resolve
 
+    external = set(args.external)
     for v in sc.variants():
         resolve(v.faults, db, BOARD_NAMES)  # every rule fits this DBC
+        refuse_control(v.faults, db, external)
+    if external and args.lockstep:
+        raise EscooterError("--external needs a real-time run: lockstep's in-process bus has no "
+                            "seat another process can take")
+    if len(external) == len(BOARD_NAMES):
+        raise EscooterError("--external names every board: nothing is left to emulate")
+    if args.plot and "plant" in external:
+        raise EscooterError("--plot draws the plant's states.csv, which an external plant "
+                            "does not write to this run")
+    if not args.external_timeout > 0:
+        raise EscooterError(f"--external-timeout {args.external_timeout:g}: give a time > 0 s")
     from hil.transport import spec as bus_spec
 
     spec = None
@@ -156,23 +179,27 @@ def main(args: argparse.Namespace) -> int:
                 from hil.orchestrator import Orchestrator
 
                 print(f"{label}: real time on {spec}, output in {vdir}", file=sys.stderr)
-                summary = Orchestrator(v, _scenario_args(args, i), vdir, spec, db, record).run()
+                summary = Orchestrator(v, _scenario_args(args, i), vdir, spec, db, record,
+                                       external=boards_of(args.external, db, v.control_rate_hz),
+                                       external_timeout_s=args.external_timeout).run()
         except KeyboardInterrupt as exc:  # Ctrl-C or SIGTERM: the runner wrote the summary
             if not (vdir / SUMMARY_JSON).exists():
                 raise
             interrupted = exc
             summary = json.loads((vdir / SUMMARY_JSON).read_text(encoding="utf-8"))
+        summaries.append(summary)
+        if summary.get("external_missing"):  # nothing ran: the verdict's line says it all
+            break
         if summary["verdict"] == STOPPED and interrupted is None:
             print(f"escooter-sil run: {summary['stopped_because']}", file=sys.stderr)
         print(f"\n{label}: {vdir}")
         print(format_table(summary))
-        summaries.append(summary)
         if interrupted is not None:
             break
     if len(variants) > 1:
         (out / SUMMARY_JSON).write_text(json.dumps({"scenario": sc.name, "variants": summaries},
                                                    indent=2) + "\n", encoding="utf-8")
-    if args.plot and interrupted is None:
+    if args.plot and interrupted is None and not summaries[-1].get("external_missing"):
         from hil.cli import plot
 
         plot.main(argparse.Namespace(run=out, output=None))
