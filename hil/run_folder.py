@@ -21,6 +21,7 @@ import json
 import os
 import shlex
 import sys
+import time
 from pathlib import Path
 
 from hil.errors import OutputError
@@ -79,17 +80,31 @@ def claim(path: str | Path, kind: str = RUN, overwrite: bool = False, *, resume:
     return folder
 
 
+JOIN_ATTEMPTS = 10  # x 20 ms: far longer than writing a marker takes
+
+
 def join(path: str | Path, option: str = "--out", command: str | None = None) -> Path:
     """A run's folder that several processes write (a node's ``--out``: the supervisor claimed
     it, or the nodes were started by hand): a run's already, or new or empty (made and marked)."""
     folder = _checked_path(path, option)
+    # Nodes started together race to make the folder: the one that lost finds the winner's
+    # marker (resume keeps it), or for a moment the marker half written: it looks again.
+    for _ in range(JOIN_ATTEMPTS - 1):
+        try:
+            return _join_once(folder, option, command)
+        except OutputError:
+            time.sleep(0.02)
+    return _join_once(folder, option, command)
+
+
+def _join_once(folder: Path, option: str, command: str | None) -> Path:
     if folder.is_dir() and any(folder.iterdir()):
         marker = read_marker(folder)
         if marker is None or marker.get("kind") != RUN:
             raise OutputError(f"{option} {folder}: holds files that are not an escooter-sil "
                               f"run's (first: {_first_entry(folder)}); give a new or empty folder")
         return folder
-    return claim(folder, RUN, option=option, command=command)
+    return claim(folder, RUN, resume=True, option=option, command=command)
 
 
 def _checked_path(path: str | Path, option: str) -> Path:

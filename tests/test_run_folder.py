@@ -230,3 +230,33 @@ def test_a_node_joins_a_runs_folder_but_not_a_users(tmp_path):
         campaign = run_folder.claim(tmp_path / "c", run_folder.CAMPAIGN)
         (campaign / "campaign.json").write_text("{}")
         run_folder.claim(campaign, run_folder.RUN)
+
+
+def test_nodes_started_together_all_join_the_new_folder(tmp_path, monkeypatch):
+    # Five hand-started nodes given one new --out race to make it: each must join, none be
+    # told the folder "holds a run already" (the loser of the race used to be).
+    import threading
+
+    real_claim = run_folder.claim
+    barrier, one_at_a_time = threading.Barrier(5), threading.Lock()
+
+    def claim_after_all_looked(*args, **kwargs):  # every node found it empty; then one by one
+        barrier.wait(5)
+        with one_at_a_time:
+            return real_claim(*args, **kwargs)
+
+    monkeypatch.setattr(run_folder, "claim", claim_after_all_looked)
+    errors, folder = [], tmp_path / "hand"
+
+    def node():
+        try:
+            run_folder.join(folder, command="escooter-sil node ...")
+        except OutputError as exc:
+            errors.append(str(exc))
+
+    threads = [threading.Thread(target=node) for _ in range(5)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(10)
+    assert errors == [] and run_folder.read_marker(folder)["kind"] == run_folder.RUN
