@@ -15,10 +15,14 @@ import can_dbc
 from firmware.boards.hmi import HmiBoard
 from firmware.boards.master import MasterBoard
 from firmware.boards.motor import MotorBoard
-from firmware.config import DEFAULT_CONTROL_RATE_HZ
+from firmware.app.sensor_loss import MAX_LIMIT_S
+from firmware.config import DEFAULT_CONTROL_RATE_HZ, MasterConfig
+from firmware.hal import calibration
 from firmware.hal import e2e
 from hil.boards import BOARD_NAMES
 from plant.board import PlantBoard
+from plant.params import ScooterParams
+from plant.sensors import SensorConfig
 
 
 
@@ -62,6 +66,49 @@ BEHAVIOUR = """\
 - **The master's reactions** to missing or bad frames are in the README ("What the firmware
   does about it"); a replacement master should react at least as safely.
 """
+
+
+def _signs() -> list[str]:
+    """Signs, axes and conversions: what the DBC's layouts do not say."""
+    p, mount = ScooterParams(), SensorConfig().mount_height_m
+    cfg = MasterConfig()
+    lsb_mv = calibration.ADC_LSB_V * 1e3
+    return [
+        "## Signs, axes and conversions",
+        "",
+        f"- **ADC counts**: 12-bit, one count = {calibration.ADC_VREF_V:g} V / "
+        f"{1 << calibration.ADC_BITS} = {lsb_mv:.4f} mV; the converter rounds to the nearest "
+        "count and saturates at 0 and 4095. SI = (counts x LSB - zero) / sensitivity, with the "
+        "zero and sensitivity of each channel in its message's comment (below).",
+        "- **Pitch** theta > 0: the body leans forward. The gyro reads +theta' plus a zero-rate "
+        "offset (calibrate it while the scooter is held still).",
+        "- **Accelerometer**: `AccelFwd` and `AccelUp` are the specific force along the body's "
+        "forward and up axes, so at rest the tilt is atan2(-f_fwd, f_up). It is mounted "
+        f"{mount:g} m above the axle: riding, it also feels the axle's acceleration and its own "
+        "h x theta'' and h x theta'^2, which a filter must take out or trust the gyro over.",
+        "- **Torque** `TorqueCmd` > 0 on both wheels (C_theta = C_L + C_R > 0) pushes the body "
+        "back and drives the scooter forward: a forward lean needs positive torque. Yaw delta "
+        "> 0 turns right (the left wheel runs ahead), driven by C_delta = C_L - C_R.",
+        f"- **Wheel speed** `WheelSpeed` is the rotor's speed relative to the body (the hall "
+        f"sensor's); the axle moves at R x (WheelSpeed + theta'), R = {p.wheel_radius:g} m; the wheels are "
+        f"D = {p.track_width:g} m apart, so the yaw rate is R x (w_L - w_R) / D.",
+        "- **Handlebar** > 0 asks for a right turn; our master takes its angle as the yaw "
+        "reference.",
+        "",
+        "## Deadlines and the master's limits",
+        "",
+        "- A frame is used at the receiver's next tick (table above): a torque command must be "
+        f"on the bus before the motor slaves' tick at {PHASES['MOTOR_L']:g} T to act in the "
+        "period of the sample it answers; later, it acts one period later.",
+        f"- Our master's limits, which a replacement should meet: FAULT TILT_LIMIT beyond "
+        f"|theta| = {cfg.tilt_cutoff_rad:g} rad; FAULT SENSOR_TIMEOUT within {MAX_LIMIT_S:g} s "
+        "of the last PLANT_SENSORS (plus a period); FAULT MOTOR_TIMEOUT on a status's timeout; "
+        "FAULT MOTOR_FAULT on its over-speed or over-temperature bit; FAULT CALIBRATION_MOVED "
+        f"when the scooter moves during the {cfg.calibration_s:g} s calibration. "
+        "`MASTER_TELEMETRY` G1Hat and TauHat are the adaptive law's estimates: a law without "
+        "them sends 0.",
+        "",
+    ]
 
 
 def _protected(msg) -> bool:
@@ -212,7 +259,9 @@ def render(db, rate_hz: float = DEFAULT_CONTROL_RATE_HZ) -> str:
         lines += [f"### 0x{m.frame_id:03X} {m.name} ({m.length} bytes, from "
                   f"{', '.join(m.senders)})", "", comment.strip() or "-", "", *_signals_table(m), ""]
         notes = [f"- {s.name}: {s.comment}" for s in m.signals if s.comment]
+        notes += [f"- {s.name} values: " + ", ".join(f"{k} {v}" for k, v in sorted(s.choices.items()))
+                  for s in m.signals if s.choices]
         if notes:
             lines += [*notes, ""]
-    lines += [BEHAVIOUR]
+    lines += [*_signs(), BEHAVIOUR]
     return "\n".join(lines)

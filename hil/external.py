@@ -27,6 +27,7 @@ from firmware.hal.can_port import is_protected
 from hil.boards import BOARD_NAMES
 from hil.errors import ScenarioError
 from hil.faults.rules import resolve
+from hil.host import RT_PRIORITY
 
 DEFAULT_TIMEOUT_S = 30.0  # for the first valid frame: time to start a program or power an ECU
 CONTRACT = "docs/board-contract.md (or: escooter-sil dbc --contract)"
@@ -95,8 +96,11 @@ def _frame_line(msg, rate_hz: float, peers: str) -> str:
             f"{'timeout ' + format(timeout * 1e3, 'g') + ' ms' if timeout else 'no timeout':<16} {peers}")
 
 
-def instructions(boards: dict[str, ExternalBoard], spec, rate_hz: float, timeout_s: float) -> str:
-    """The block printed for the user before the run waits for their board(s)."""
+def instructions(boards: dict[str, ExternalBoard], spec, rate_hz: float, timeout_s: float,
+                 fifo: bool = False) -> str:
+    """The block printed for the user before the run waits for their board(s); ``fifo``: the
+    emulated boards run under SCHED_FIFO, which starves a program of this host at normal
+    priority."""
     lines = []
     channel = f"interface={spec.interface!r}" + (f", channel={spec.channel!r}" if spec.channel else "")
     channel += "".join(f", {k}={v!r}" for k, v in spec.kwargs)
@@ -108,6 +112,9 @@ def instructions(boards: dict[str, ExternalBoard], spec, rate_hz: float, timeout
         lines.append("  it receives:")
         lines += [_frame_line(m, rate_hz, "from " + ", ".join(m.senders)) for m in b.receives]
     lines.append(f"  the contract: {CONTRACT}")
+    if fifo:
+        lines.append(f"  the emulated boards run under SCHED_FIFO (priority {RT_PRIORITY}): a program on "
+                     f"this host should too (chrt -f {RT_PRIORITY} ...), or they starve it")
     names = ", ".join(boards)
     lines.append(f"waiting up to {timeout_s:g} s for the first valid frame of {names} ...")
     return "\n".join(lines)

@@ -184,8 +184,10 @@ class Orchestrator:
             self._say(f"all boards ready on {self.spec}; watch it from another terminal with:\n"
                       f"  escooter-sil dump {' '.join(self.spec.cli_args)} --decode")
             if self.external:
+                fifo = any(str(c.report_ready.get("scheduling")).startswith("SCHED_FIFO")
+                           for c in self.children.values())
                 self._say(instructions(self.external, self.spec, self.sc.control_rate_hz,
-                                       self.external_timeout_s))
+                                       self.external_timeout_s, fifo))
             epoch = self.epoch = time.monotonic() + START_DELAY_S
             wall_start = self.wall_start = time.time() + START_DELAY_S
             for child in self._all():

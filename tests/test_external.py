@@ -8,6 +8,7 @@ project), each on its own udp_multicast group in ff01::/16.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import signal
@@ -168,11 +169,24 @@ def test_without_its_external_board_the_run_ends_in_one_line_within_the_timeout(
     assert wait_gone(reaper, 10) == []
 
 
-def start_run_with_external_master(out, bus, *extra) -> Proc:
+@contextlib.contextmanager
+def seat_taken_by(tmp_path, start_master):
+    """A rest_10s run with the master's seat left empty and ``start_master(bus)`` joined in it;
+    both processes are ended whatever happens."""
+    out, bus = tmp_path / "run", udp_bus()
     run = Proc(run_cmd(out, bus, "--external", "master", "--external-timeout", str(READY_WAIT_S),
-                   "--scenario", "rest_10s", *extra))
-    assert run.wait_for("waiting up to", READY_WAIT_S), run.stderr
-    return run
+                       "--scenario", "rest_10s"))
+    master = None
+    try:
+        assert run.wait_for("waiting up to", READY_WAIT_S), run.stderr
+        master = start_master(bus)
+        assert run.wait_for("external master joined", READY_WAIT_S + 30), run.stderr
+        yield run, master, out
+    finally:
+        if master is not None:
+            master.kill()
+            master.wait()
+        run.proc.kill()
 
 
 def our_master_by_hand(bus: str) -> subprocess.Popen:
@@ -194,39 +208,26 @@ def check_external_master_ride(out, rc: int, last: str) -> dict:
         return summary
     assert rc == 0 and last.startswith("verdict: stayed up"), (last, summary["stopped_because"])
     assert summary["completed"] and not summary["fell"]
+    assert math.degrees(summary["max_abs_pitch_rad"]) < REST_MAX_PITCH_DEG
     # Its frames are the tap's and named as the external board's, not "another sender".
     assert summary["frames_from_elsewhere"] == {}
     ext = summary["frames_from_external"]
     assert ext["MASTER_TORQUE_CMD_L"] > 0.9 * 10.0 * RATE  # one per period of the 10 s ride
     assert summary["frames_by_message"]["MASTER_TORQUE_CMD_L"] == ext["MASTER_TORQUE_CMD_L"]
-    # The motor slaves took its commands: none rejected, the balance held.
+    # The motor slaves took its commands: none rejected.
     assert summary["rejected_frames"]["motor-left"] == 0 == summary["rejected_frames"]["motor-right"]
     assert summary["external_boards"]["master"]["invalid_frames"] == {}
     return summary
 
 
 def test_our_own_master_started_by_hand_takes_the_seat(tmp_path, reaper):
-    out, bus = tmp_path / "run", udp_bus()
-    run = start_run_with_external_master(out, bus)
-    master = our_master_by_hand(bus)
-    try:
-        assert run.wait_for("external master joined", READY_WAIT_S + 30), run.stderr
-        summary = check_external_master_ride(out, *finish(run))
-        if summary["verdict"] == "stayed up":
-            assert math.degrees(summary["max_abs_pitch_rad"]) < REST_MAX_PITCH_DEG
-    finally:
-        master.kill()
-        master.wait()
-        run.proc.kill()
+    with seat_taken_by(tmp_path, our_master_by_hand) as (run, _, out):
+        check_external_master_ride(out, *finish(run))
     assert wait_gone(reaper, 10) == []
 
 
 def test_an_external_board_that_goes_silent_is_named_in_the_verdict(tmp_path, reaper):
-    out, bus = tmp_path / "run", udp_bus()
-    run = start_run_with_external_master(out, bus)
-    master = our_master_by_hand(bus)
-    try:
-        assert run.wait_for("external master joined", READY_WAIT_S + 30), run.stderr
+    with seat_taken_by(tmp_path, our_master_by_hand) as (run, master, out):
         assert run.wait_for("plant RELEASED", 30), run.stderr
         time.sleep(1.0)
         master.send_signal(signal.SIGKILL)  # the user's board crashes mid-ride
@@ -239,8 +240,67 @@ def test_an_external_board_that_goes_silent_is_named_in_the_verdict(tmp_path, re
             assert last.startswith("verdict: stopped: the external master went silent at t = "), last
             assert "no valid frame for over 300 ms" in last and "its doing, not the emulator's" in last
         assert summary["external_boards"]["master"]["frames"] > 100
-    finally:
-        master.kill()
-        master.wait()
-        run.proc.kill()
     assert wait_gone(reaper, 10) == []
+
+
+# -- examples/external_master.py: a master of one's own, python-can and cantools alone ----------
+
+def test_the_example_master_imports_nothing_of_this_project():
+    import ast
+
+    tree = ast.parse(EXAMPLE.read_text())
+    top = {alias.name.split(".")[0] for node in ast.walk(tree) if isinstance(node, ast.Import)
+           for alias in node.names}
+    top |= {node.module.split(".")[0] for node in ast.walk(tree)
+            if isinstance(node, ast.ImportFrom) and node.module and node.level == 0}
+    ours = {"can_dbc", "firmware", "hil", "plant", "tests"}
+    assert top & ours == set()
+    assert top - set(sys.stdlib_module_names) - {"__future__"} <= {"can", "cantools", "numpy"}
+
+
+def example_master(bus: str) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, str(EXAMPLE), "--bus", bus], cwd=ROOT,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+
+
+def test_the_example_master_balances_in_the_supervised_run(tmp_path, reaper):
+    with seat_taken_by(tmp_path, example_master) as (run, master, out):
+        check_external_master_ride(out, *finish(run))
+        master.send_signal(signal.SIGTERM)  # stops cleanly: zero torque, bus closed, exit 0
+        assert master.wait(30) == 0
+        log = master.stderr.read()
+        assert "CALIBRATE -> BALANCE" in log and "stopped" in log.splitlines()[-1]
+    assert wait_gone(reaper, 10) == []
+
+
+@vcan_up
+def test_the_example_master_takes_the_seat_on_vcan0(tmp_path, reaper):
+    # Inside ../shared/bin/vcan-vm five real-time processes cannot keep even 100 Hz (see
+    # test_realtime's vcan0 test): this checks the chain over the kernel's CAN stack - the
+    # example joins on socketcan, its frames reach the emulated receivers and pass their E2E
+    # checks - and, outside the VM, the balance.
+    out = tmp_path / "run"
+    slow = ("--rate", "100", "--scheduling", "normal") if IN_VM else ()
+    run = Proc(run_cmd(out, "socketcan:vcan0", "--external", "master", "--external-timeout",
+                       str(READY_WAIT_S), "--scenario", "rest_10s", "--duration", "3", *slow))
+    master = None
+    try:
+        assert run.wait_for("waiting up to", READY_WAIT_S), run.stderr
+        master = subprocess.Popen([sys.executable, str(EXAMPLE), "--bus", "socketcan:vcan0",
+                                   "--rate", "100" if IN_VM else "500"], cwd=ROOT,
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        assert run.wait_for("external master joined", READY_WAIT_S + 30), run.stderr
+        rc, last = finish(run, READY_WAIT_S + 300)
+        summary = json.loads((out / "summary.json").read_text())
+        assert summary["frames_from_external"]["MASTER_TORQUE_CMD_L"] > 0
+        assert summary["frames_from_elsewhere"] == {}
+        motor = json.loads((out / "node-motor-left.json").read_text())
+        assert motor["rejected_frames"] == 0 and motor["frames_received"] > 0
+        if not IN_VM:
+            assert rc in (0, 3), last
+    finally:
+        if master is not None:
+            master.kill()
+            master.wait()
+        run.proc.kill()
+    assert wait_gone(reaper, 60) == []
