@@ -494,13 +494,18 @@ def test_a_stalled_master_is_a_host_overrun_not_a_firmware_fault(tmp_path, reape
     assert res.returncode == 3, res.stderr[-3000:]
     s = json.loads((out / "summary.json").read_text())
     assert s["verdict"] == "host overrun"
+    # The stall we made is among the overruns; a busy host may have stalled a board longer
+    # (then that one, the worst, is what the last line names).
+    ours = [o for o in s["host_overruns"] if o["board"] == "master" and o["gap_ms"] >= 40.0]
+    assert ours, s["host_overruns"]
+    assert ours[0]["message"] in ("PLANT_SENSORS", "MASTER_TORQUE_CMD_L", "MASTER_TORQUE_CMD_R")
+    assert ours[0]["t_s"] == pytest.approx(1.5 - s["release_time_s"], abs=0.01)
     worst = s["host_overruns"][0]
-    assert worst["board"] == "master" and worst["gap_ms"] >= 40.0
-    assert worst["message"] in ("PLANT_SENSORS", "MASTER_TORQUE_CMD_L", "MASTER_TORQUE_CMD_R")
-    assert worst["t_s"] == pytest.approx(1.5 - s["release_time_s"], abs=0.01)
     last = res.stdout.strip().splitlines()[-1]
-    assert last.startswith("verdict: host overrun: master not scheduled for 4"), last
-    assert "times out after 20 ms" in last
+    assert last.startswith(f"verdict: host overrun: {worst['board']} not scheduled for "
+                           f"{worst['gap_ms']:.0f} ms"), last
+    if worst is ours[0]:
+        assert "times out after 20 ms" in last  # MASTER's tightest timeout, at 500 Hz
     log = (out / "logs" / "master.log").read_text()
     assert "host overrun: this process ran no period for 4" in log and "not the firmware's doing" in log
     assert wait_gone(reaper, 10) == []
