@@ -16,6 +16,7 @@ EXTRAS = {
     "campaign": ("distributed", "fault campaigns on Dask"),
     "plot": ("matplotlib", "plots"),
     "mf4": ("asammdf", "ASAM MDF4 (.mf4) logs"),
+    "watch": ("bokeh", "the live dashboard"),
 }
 
 

@@ -1,0 +1,172 @@
+"""The dashboard's Bokeh server on 127.0.0.1, and what feeds its LiveView: a bus or a log.
+
+The server is Bokeh's own machinery (``BaseServer`` around a ``BokehTornado`` application and
+a tornado ``HTTPServer``), assembled here rather than through ``bokeh.server.server.Server``
+because of the websocket origins: ``Server`` fixes its allow-list in its constructor, before a
+port 0 has become a real port, and without one it allows only ``localhost:PORT``, so the page
+at ``http://127.0.0.1:PORT/`` would load but its websocket be refused (403) and no plot ever
+move. Binding first (``bokeh.server.util.bind_sockets``, what ``Server`` itself calls) gives
+the port, then the allow-list is exactly ``127.0.0.1:PORT`` and ``localhost:PORT``.
+
+The IOLoop runs in the calling thread (``asyncio.run``: tornado's IOLoop is asyncio's loop).
+Frames come from another thread: ``BusFeed`` (the bus in an ``EdgeBus``, drained by the
+orchestrator's ``BatchingNotifier``) or ``LogFeed`` (a recorded log, paced by
+``can.MessageSync``). ``serve`` returns on a signal (``hil.host.StopSignals``: its flag is
+looked at every ``POLL_S``), after ``duration_s``, or raises what stopped the feed.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import sys
+import threading
+import time
+from collections.abc import Iterable
+from typing import NamedTuple
+
+import can
+from bokeh.server.server import BaseServer
+from bokeh.server.tornado import BokehTornado
+from bokeh.server.util import bind_sockets
+from tornado.httpserver import HTTPServer
+from tornado.ioloop import IOLoop
+
+from hil.errors import EscooterError
+from hil.orchestrator import BatchingNotifier
+from hil.transport.edge import EdgeBus
+from hil.transport.spec import BusSpec, open_bus
+
+ADDRESS = "127.0.0.1"  # never another: the page is for this machine only
+POLL_S = 0.1  # how often the loop looks at the stop flag, the duration and the feed
+# A log's silences longer than this are shortened to it (can.MessageSync's skip), so that a
+# stop never waits long on a sleeping feed.
+MAX_GAP_S = 1.0
+CLOSE_TIMEOUT_S = 2.0
+
+
+class Paced(NamedTuple):
+    """A logged frame with the time MessageSync paces it by (its timestamp / speed)."""
+
+    timestamp: float
+    message: can.Message
+
+
+class LogFeed:
+    """Replays recorded frames into ``listener`` from a thread: at the recorded pace times
+    ``speed``, or as fast as possible with ``speed`` 0. The frames keep their own timestamps."""
+
+    def __init__(self, frames: Iterable[can.Message], listener: can.Listener, speed: float = 1.0):
+        self.frames = frames
+        self.listener = listener
+        self.speed = speed
+        self.fed = 0
+        self.error: BaseException | None = None  # what ended the replay early (a garbled log)
+        self.finished = threading.Event()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="log-feed", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def _run(self) -> None:
+        speed = self.speed
+        paced = (Paced(m.timestamp / speed if speed else 0.0, m) for m in self.frames)
+        try:
+            for item in can.MessageSync(paced, timestamps=speed > 0, gap=0.0, skip=MAX_GAP_S):
+                if self._stop.is_set():
+                    break
+                self.listener.on_message_received(item.message)
+                self.fed += 1
+        except Exception as exc:  # LogReadError, or a bug: reported by serve, not lost in a thread
+            self.error = exc
+        finally:
+            self.finished.set()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join()
+
+
+class BusFeed:
+    """Every frame on a live bus into ``listener``. The bus opens at construction (a bus that
+    cannot be opened is refused before anything is served); frames flow from ``start``."""
+
+    error = None  # a transport failure ends the notifier's thread; the view then stands still
+
+    def __init__(self, spec: BusSpec, listener: can.Listener):
+        self.spec = spec
+        self.listener = listener
+        # No known_ids: a frame the DBC does not know reaches the view, which counts it.
+        self.bus = EdgeBus(open_bus(spec))
+        self.notifier: BatchingNotifier | None = None
+        self.finished = threading.Event()  # a bus never finishes
+
+    def start(self) -> None:
+        self.notifier = BatchingNotifier(self.bus, [self.listener])
+
+    def stop(self) -> None:
+        if self.notifier is not None:
+            self.notifier.stop()
+        self.bus.shutdown()
+
+
+class DashboardServer:
+    """A Bokeh server for ``application`` at / on 127.0.0.1:``port`` (0: a free port; ``port``
+    is then the real one). Construct it inside the running event loop."""
+
+    def __init__(self, application, port: int):
+        try:
+            sockets, self.port = bind_sockets(ADDRESS, port)
+        except OSError as exc:
+            raise EscooterError(f"--port {port}: cannot listen on {ADDRESS}:{port} "
+                                f"({exc.strerror or exc}); --port 0 picks a free one") from None
+        self.url = f"http://{ADDRESS}:{self.port}/"
+        origins = [f"{ADDRESS}:{self.port}", f"localhost:{self.port}"]
+        self.tornado_app = BokehTornado({"/": application}, extra_websocket_origins=origins,
+                                        absolute_url=self.url)
+        self.http_server = HTTPServer(self.tornado_app)
+        self.http_server.add_sockets(sockets)
+        self.server = BaseServer(IOLoop.current(), self.tornado_app, self.http_server)
+        self.server.start()
+
+    async def stop(self) -> None:
+        self.server.stop()  # its periodic jobs, then the HTTP server stops accepting
+        try:  # what the pages still have open; a connection that will not close cannot hold us
+            await asyncio.wait_for(self.http_server.close_all_connections(), CLOSE_TIMEOUT_S)
+        except asyncio.TimeoutError:
+            pass
+
+
+def serve(application, feed, port: int, duration_s: float | None, stop, stream=sys.stderr,
+          done_line=None) -> None:
+    """Serve the page, feed it, print the URL on ``stream`` once serving; return on a stop
+    signal (``stop.stopped``) or after ``duration_s``; raise what broke the feed.
+    ``done_line(feed)``, when the feed finishes (a log's end), is a line to print."""
+    asyncio.run(_serve(application, feed, port, duration_s, stop, stream, done_line))
+
+
+async def _serve(application, feed, port, duration_s, stop, stream, done_line) -> None:
+    try:
+        server = DashboardServer(application, port)
+    except BaseException:
+        feed.stop()
+        raise
+    try:
+        print(server.url, file=stream, flush=True)
+        feed.start()
+        deadline = None if duration_s is None else time.monotonic() + duration_s
+        said_done = False
+        while not stop.stopped and feed.error is None:
+            if deadline is not None and time.monotonic() >= deadline:
+                break
+            if feed.finished.is_set() and not said_done and done_line is not None:
+                said_done = True
+                if feed.error is None:
+                    print(done_line(feed), file=stream, flush=True)
+            await asyncio.sleep(POLL_S)
+    finally:
+        feed.stop()
+        await server.stop()
+    if feed.error is not None:
+        raise feed.error
