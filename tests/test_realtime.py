@@ -320,6 +320,27 @@ MULTI_KILL = ("kill board=hmi start_s=0.5 restart_at_s=1.0",
               "kill board=motor-right start_s=3.0")
 
 
+KILLED_BOARD_FRAME = {"hmi": "HMI_HEARTBEAT", "motor-right": "MOTOR_R_STATUS"}  # one per tick
+
+
+def host_stalled(out: Path, s: dict, kill: dict) -> bool:
+    """Whether the killed board sent nothing, in the 300 ms before its power cut came, for
+    longer than 1.5 of its frame's cycles and than the cut's delay: a stall that explains it.
+    A cut left to the board's next tick would not pass (its frames came every cycle until
+    then). Board time = the frame's wall time - the recording's start."""
+    import can
+
+    msg = DB.get_message_by_name(KILLED_BOARD_FRAME[kill["kill"]])
+    due = s["release_time_s"] + kill["t_s"]
+    with can.LogReader(str(out / "bus.log")) as reader:
+        times = [m.timestamp - s["recording_started_unix"] for m in reader
+                 if m.arbitration_id == msg.frame_id]
+    window = [t for t in times if due - 0.3 <= t <= kill["at_s"]]
+    gaps = [b - a for a, b in zip(window, window[1:])]
+    late = kill["at_s"] - due
+    return bool(gaps) and max(gaps) > max(1.5 * can_dbc.cycle_s(msg, 500.0), late)
+
+
 def test_one_kill_schedule_in_lockstep_and_in_real_time(tmp_path, reaper):
     """Every kill and restart of one schedule happens in both modes: a board killed twice, one
     for good. Real time: each power cut at its time (a timer in the node, not the supervisor's
@@ -349,7 +370,10 @@ def test_one_kill_schedule_in_lockstep_and_in_real_time(tmp_path, reaper):
                 # close to its time it comes is a figure of hil.bench.kill_timing (0.1 ms median),
                 # not asserted here: beside a CPU hog this host stalled every board at once for
                 # 14 ms, and the HMI's cut for 18 ms, in the same run.
-                assert 0.0 <= late < 0.02, (k, s["scheduling"], s["longest_gap_ms"])
+                # The killed instance reports nothing (no exit report): a host that stalled it
+                # shows as a hole in its own frames before the cut, and then excuses the delay.
+                assert 0.0 <= late < 0.02 or host_stalled(tmp_path / mode, s, k), \
+                    (k, s["scheduling"], s["longest_gap_ms"])
             if k["restart_at_s"] is not None:  # the HMI's first 100 ms period from then
                 back = k["restarted_at_s"] - (release + k["restart_at_s"])
                 assert 0.0 <= back < 0.1 + 1e-9, (mode, k)
