@@ -129,7 +129,7 @@ class Orchestrator:
     def __init__(self, scenario: Scenario, scenario_args: list[str], out_dir: Path, spec: BusSpec,
                  db, record: Path | None = None, ready_timeout_s: float = 120.0,
                  stream=None, external: dict[str, ExternalBoard] | None = None,
-                 external_timeout_s: float = DEFAULT_TIMEOUT_S):
+                 external_timeout_s: float = DEFAULT_TIMEOUT_S, listeners=()):
         self.sc = scenario
         self.scenario_args = scenario_args
         self.out = Path(out_dir)
@@ -154,6 +154,7 @@ class Orchestrator:
         self.wall_start: float | None = None
         self.joined_at: float | None = None  # monotonic: every external board sent a valid frame
         self.external_missing: list[str] = []
+        self.listeners = tuple(listeners)  # more of the tap's listeners (run --watch's page)
 
     # -- life cycle ---------------------------------------------------------------------------
     def run(self) -> dict:
@@ -180,7 +181,7 @@ class Orchestrator:
             recorder = BusRecorder(logs_dir(self.out) / TAP_LOG, self.db, channel=iface_label(self.spec))
             monitor = BusMonitor(self.db)
             self.watch = ExternalWatch(self.external, "plant" in self.external, self.db)
-            notifier = BatchingNotifier(bus, [recorder, monitor, self.watch])
+            notifier = BatchingNotifier(bus, [recorder, monitor, self.watch, *self.listeners])
             self._say(f"all boards ready on {self.spec}; watch it from another terminal with:\n"
                       f"  escooter-sil dump {' '.join(self.spec.cli_args)} --decode")
             if self.external:

@@ -356,3 +356,31 @@ def test_watch_without_bokeh_names_the_extra(bus_log):
 def test_watch_refuses_bad_input_in_one_line(bus_log, args, expect):
     pytest.importorskip("bokeh")
     refused(escooter("watch", *(a.format(log=bus_log) for a in args), "--duration", "1"), expect)
+
+
+def test_run_watch_serves_the_page_while_the_run_goes(tmp_path):
+    """run --watch: the page is served on 127.0.0.1 while the run goes, and ends with it (that
+    its plots move is the browser test's to show)."""
+    pytest.importorskip("bokeh")
+    from tests.test_realtime import READY_WAIT_S, Proc, run_cmd, udp_bus
+
+    run = Proc(run_cmd(tmp_path / "run", udp_bus(), "--scenario", "rest_10s", "--duration", "4",
+                       "--watch"))
+    try:
+        assert run.wait_for("live view: http://127.0.0.1:", 60), run.stderr
+        url = re.search(r"live view: (http://127\.0\.0\.1:\d+/)", run.stderr).group(1)
+        assert run.wait_for("plant RELEASED", READY_WAIT_S), run.stderr
+        with urllib.request.urlopen(url, timeout=10) as response:
+            assert response.status == 200 and "bokeh" in response.read().decode().lower()
+        assert run.proc.wait(120) in (0, 3), run.stderr[-2000:]  # stayed up, or host overrun
+        with pytest.raises(OSError):  # the page ends with the run
+            urllib.request.urlopen(url, timeout=5)
+    finally:
+        run.proc.kill()
+    assert pids_with(str(tmp_path)) == []
+
+
+def test_run_watch_is_for_real_time_runs(tmp_path):
+    refused(escooter("run", "--lockstep", "--watch", "--out", tmp_path / "r"),
+            "--watch shows a real-time run as it goes")
+    assert not (tmp_path / "r").exists()

@@ -70,6 +70,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="also record the bus to FILE, a new file (in --out, or a sweep's: in each "
                         "variant's folder); its suffix picks python-can's writer: "
                         f"{record_suffixes()}; .log is candump (default: only bus.log)")
+    p.add_argument("--watch", action="store_true",
+                   help="serve the live dashboard (escooter-sil watch) beside the run, fed by its "
+                        "own tap, on 127.0.0.1 at a free port; its URL is printed (default: off; "
+                        "needs the [watch] extra)")
     p.add_argument("--external", action="append", default=[], metavar="BOARD",
                    choices=list(BOARD_NAMES),
                    help="leave this board's seat to the user's own (a real ECU, or another "
@@ -120,6 +124,20 @@ def _scenario_args(args: argparse.Namespace, variant: int) -> list[str]:
     return out + ["--scheduling", args.scheduling, "--variant", str(variant)]
 
 
+def _served_page(sc, db, spec):
+    """run --watch: the dashboard served beside the run and its LiveView, which the run makes
+    one of its tap's listeners; one page for the whole invocation (a sweep's variants follow
+    on)."""
+    from hil.watch.live import LiveView
+    from hil.watch.page import make_application
+    from hil.watch.server import ServedBeside
+
+    live = LiveView(db)
+    page = ServedBeside(make_application(live, f"{sc.name}, real time on {spec}"))
+    print(f"live view: {page.start()}", file=sys.stderr, flush=True)
+    return page, live
+
+
 def main(args: argparse.Namespace) -> int:
     # Validate everything before anything runs or any folder is made.
     sc = load_scenario(args)
@@ -136,6 +154,11 @@ def main(args: argparse.Namespace) -> int:
                             "seat another process can take")
     if len(external) == len(BOARD_NAMES):
         raise EscooterError("--external names every board: nothing is left to emulate")
+    if args.watch and args.lockstep:
+        raise EscooterError("--watch shows a real-time run as it goes; a lockstep run is over in "
+                            "moments: replay it with escooter-sil watch --log RUN/bus.log")
+    if args.watch:
+        require("watch", "--watch")
     if args.plot and "plant" in external:
         raise EscooterError("--plot draws the plant's states.csv, which an external plant "
                             "does not write to this run")
@@ -165,37 +188,43 @@ def main(args: argparse.Namespace) -> int:
         out = run_folder.claim(out_path, run_folder.SWEEP, args.overwrite, command=made_by)
     summaries = []
     interrupted = None
-    for i, v in enumerate(variants):
-        vdir = out if len(variants) == 1 else run_folder.claim(
-            out / v.label.replace(",", "_"), run_folder.RUN, also=also, command=made_by)
-        record = vdir / record_name if record_name else args.record
-        label = v.title
-        try:
-            if args.lockstep:
-                from hil.lockstep import run_lockstep
+    page, live = _served_page(sc, db, spec) if args.watch else (None, None)
+    try:
+        for i, v in enumerate(variants):
+            vdir = out if len(variants) == 1 else run_folder.claim(
+                out / v.label.replace(",", "_"), run_folder.RUN, also=also, command=made_by)
+            record = vdir / record_name if record_name else args.record
+            label = v.title
+            try:
+                if args.lockstep:
+                    from hil.lockstep import run_lockstep
 
-                summary = run_lockstep(v, vdir, db, record, Progress(v.duration_s, label))
-            else:
-                from hil.orchestrator import Orchestrator
+                    summary = run_lockstep(v, vdir, db, record, Progress(v.duration_s, label))
+                else:
+                    from hil.orchestrator import Orchestrator
 
-                print(f"{label}: real time on {spec}, output in {vdir}", file=sys.stderr)
-                summary = Orchestrator(v, _scenario_args(args, i), vdir, spec, db, record,
-                                       external=boards_of(args.external, db, v.control_rate_hz),
-                                       external_timeout_s=args.external_timeout).run()
-        except KeyboardInterrupt as exc:  # Ctrl-C or SIGTERM: the runner wrote the summary
-            if not (vdir / SUMMARY_JSON).exists():
-                raise
-            interrupted = exc
-            summary = json.loads((vdir / SUMMARY_JSON).read_text(encoding="utf-8"))
-        summaries.append(summary)
-        if summary.get("external_missing"):  # nothing ran: the verdict's line says it all
-            break
-        if summary["verdict"] == STOPPED and interrupted is None:
-            print(f"escooter-sil run: {summary['stopped_because']}", file=sys.stderr)
-        print(f"\n{label}: {vdir}")
-        print(format_table(summary))
-        if interrupted is not None:
-            break
+                    print(f"{label}: real time on {spec}, output in {vdir}", file=sys.stderr)
+                    summary = Orchestrator(v, _scenario_args(args, i), vdir, spec, db, record,
+                                           external=boards_of(args.external, db, v.control_rate_hz),
+                                           external_timeout_s=args.external_timeout,
+                                           listeners=[live] if live else ()).run()
+            except KeyboardInterrupt as exc:  # Ctrl-C or SIGTERM: the runner wrote the summary
+                if not (vdir / SUMMARY_JSON).exists():
+                    raise
+                interrupted = exc
+                summary = json.loads((vdir / SUMMARY_JSON).read_text(encoding="utf-8"))
+            summaries.append(summary)
+            if summary.get("external_missing"):  # nothing ran: the verdict's line says it all
+                break
+            if summary["verdict"] == STOPPED and interrupted is None:
+                print(f"escooter-sil run: {summary['stopped_because']}", file=sys.stderr)
+            print(f"\n{label}: {vdir}")
+            print(format_table(summary))
+            if interrupted is not None:
+                break
+    finally:
+        if page is not None:
+            page.stop()
     if len(variants) > 1:
         (out / SUMMARY_JSON).write_text(json.dumps({"scenario": sc.name, "variants": summaries},
                                                    indent=2) + "\n", encoding="utf-8")

@@ -138,6 +138,48 @@ class DashboardServer:
             pass
 
 
+class ServedBeside:
+    """The page served from a thread of its own while someone else feeds its LiveView (`run
+    --watch`: the run's tap is one of its listeners). ``start`` returns once the URL is known
+    (``url``); ``stop`` ends it."""
+
+    def __init__(self, application, port: int = 0):
+        self.application = application
+        self.port = port
+        self.url: str | None = None
+        self._error: BaseException | None = None
+        self._ready = threading.Event()
+        self._done = threading.Event()
+        self._thread = threading.Thread(target=lambda: asyncio.run(self._serve()), name="watch",
+                                        daemon=True)
+
+    def start(self) -> str:
+        self._thread.start()
+        self._ready.wait()
+        if self._error is not None:
+            raise self._error
+        return self.url
+
+    async def _serve(self) -> None:
+        try:
+            server = DashboardServer(self.application, self.port)
+        except BaseException as exc:  # raised in the caller's thread by start
+            self._error = exc
+            self._ready.set()
+            return
+        self.url = server.url
+        self._ready.set()
+        try:
+            while not self._done.is_set():
+                await asyncio.sleep(POLL_S)
+        finally:
+            await server.stop()
+
+    def stop(self) -> None:
+        self._done.set()
+        self._thread.join(CLOSE_TIMEOUT_S + 1.0)
+
+
 def serve(application, feed, port: int, duration_s: float | None, stop, stream=sys.stderr,
           done_line=None) -> None:
     """Serve the page, feed it, print the URL on ``stream`` once serving; return on a stop
