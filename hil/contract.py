@@ -19,6 +19,7 @@ from firmware.app.sensor_loss import MAX_LIMIT_S
 from firmware.config import DEFAULT_CONTROL_RATE_HZ, MasterConfig
 from firmware.hal import calibration
 from firmware.hal import e2e
+from firmware.hal.can_port import is_protected
 from hil.boards import BOARD_NAMES
 from plant.board import PlantBoard
 from plant.params import ScooterParams
@@ -111,10 +112,6 @@ def _signs() -> list[str]:
     ]
 
 
-def _protected(msg) -> bool:
-    return {"Counter", "CRC"} <= {s.name for s in msg.signals}
-
-
 def _ms(seconds: float | None) -> str:
     return "-" if seconds is None else f"{seconds * 1e3:g} ms"
 
@@ -130,7 +127,7 @@ def _frames_table(msgs, rate: float, sent: bool) -> list[str]:
     for m in msgs:
         peers = ", ".join(sorted(m.receivers)) if sent else ", ".join(m.senders)
         rows.append(f"| 0x{m.frame_id:03X} | {m.name} | {m.length} | {_cycle(m, rate)} | "
-                    f"{_ms(can_dbc.timeout_s(m, rate))} | {'yes' if _protected(m) else '-'} | {peers} |")
+                    f"{_ms(can_dbc.timeout_s(m, rate))} | {'yes' if is_protected(m) else '-'} | {peers} |")
     return rows
 
 
