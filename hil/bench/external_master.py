@@ -1,5 +1,5 @@
-"""A foreign master beside ours: `run --external master` with examples/external_master.py (python-can,
-cantools and numpy only, a PD law on a complementary-filtered pitch) against the same scenario
+"""A foreign master beside ours: `run --external master` with examples/external_master.py (python-can
+and cantools only, a PD law on a complementary-filtered pitch) against the same scenario
 with our own master (Kalman filter, adaptive backstepping), in real time on udp_multicast.
 
     python -m hil.bench.external_master [--runs 5] [--scenario default]
