@@ -268,8 +268,13 @@ def test_dump_of_a_live_run_decodes_every_message(tmp_path, reaper):
         out = tmp_path / "run"
         res = subprocess.run(run_cmd(out, bus, "--scenario", str(scenario)), cwd=ROOT,
                              capture_output=True, text=True, timeout=READY_WAIT_S + 60)
-        assert res.returncode == 1, res.stderr[-3000:]  # verdict "fell"
         s = json.loads((out / "summary.json").read_text())
+        if s["verdict"] == "host overrun":  # a busy host's verdict comes first, by design
+            check_host_overruns_are_real(s, {o["board"]: json.loads(
+                (out / f"node-{o['board']}.json").read_text()) for o in s["host_overruns"]})
+            assert res.returncode == 3, res.stderr[-3000:]
+        else:
+            assert res.returncode == 1, res.stderr[-3000:]  # verdict "fell"
         assert [(k["kill"], k["t_s"]) for k in s["injected_faults"]] == [("motor-left", 1.0)]
         assert s["fell"] and s["frames_by_message"]["EMERGENCY"] > 0
         check_killed_motor_coasts(out, s)
