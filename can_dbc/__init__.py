@@ -17,6 +17,7 @@ DBC_PATH = resources.files(__name__) / "escooter.dbc"  # package data, wherever 
 ROLE_VEHICLE = "vehicle"
 ROLE_IO = "io"
 DEFAULT_BITRATE = 1_000_000  # classic CAN's highest, when a DBC does not say
+NO_RECEIVER = "no board (watched and recorded only)"
 
 
 def load(path: str | Path | None = None, strict: bool = True):
@@ -60,6 +61,12 @@ def frame_names(db) -> dict[int, str]:
 def frame_label(names: dict[int, str], frame_id: int) -> str:
     """A frame's message name, or its ID in hex when the DBC does not know it."""
     return names.get(frame_id) or f"0x{frame_id:03X}"
+
+
+def receivers_label(msg) -> str:
+    """Who receives ``msg``, for a table: its receivers, or that no board does (telemetry and the
+    bench's instruments, sent to be watched)."""
+    return ", ".join(sorted(msg.receivers)) or NO_RECEIVER
 
 
 def bitrate(db) -> int:

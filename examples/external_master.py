@@ -239,6 +239,9 @@ class Master:
         if self.ticks % max(1, round(self.cycle("MASTER_TELEMETRY") / self.dt)) == 0:
             self.send("MASTER_TELEMETRY", ThetaHat=self.theta, ThetaDotHat=self.rate, G1Hat=0.0,
                       TauHat=0.0)  # no adaptive estimates in this law
+        if self.ticks % max(1, round(self.cycle("MASTER_YAW_TELEMETRY") / self.dt)) == 0:
+            self.send("MASTER_YAW_TELEMETRY", Yaw=self.delta, YawRef=self.handlebar,
+                      YawRate=self.yaw_rate)
 
     def calibrate(self):
         f_fwd, f_up, gyro, _ = self.sample

@@ -125,7 +125,7 @@ def _frames_table(msgs, rate: float, sent: bool) -> list[str]:
     who = "receivers" if sent else "sender"
     rows = [f"| ID | message | DLC | cycle | timeout | E2E | {who} |", "|---|---|---|---|---|---|---|"]
     for m in msgs:
-        peers = ", ".join(sorted(m.receivers)) if sent else ", ".join(m.senders)
+        peers = can_dbc.receivers_label(m) if sent else ", ".join(m.senders)
         rows.append(f"| 0x{m.frame_id:03X} | {m.name} | {m.length} | {_cycle(m, rate)} | "
                     f"{_ms(can_dbc.timeout_s(m, rate))} | {'yes' if is_protected(m) else '-'} | {peers} |")
     return rows

@@ -108,7 +108,7 @@ def instructions(boards: dict[str, ExternalBoard], spec, rate_hz: float, timeout
         lines += [f"external board {b.name} (DBC node {b.node}): join {spec} "
                   f"(python-can: can.Bus({channel})), control rate {rate_hz:g} Hz",
                   "  it must send:"]
-        lines += [_frame_line(m, rate_hz, "to " + ", ".join(sorted(m.receivers))) for m in b.sends]
+        lines += [_frame_line(m, rate_hz, "to " + can_dbc.receivers_label(m)) for m in b.sends]
         lines.append("  it receives:")
         lines += [_frame_line(m, rate_hz, "from " + ", ".join(m.senders)) for m in b.receives]
     lines.append(f"  the contract: {CONTRACT}")

@@ -6,7 +6,8 @@ sent half-way through a period acts from half-way through it, in lockstep and in
 alike. Each period the plant integrates the scooter up to now with what the motors produced
 (``plant.drivetrain``), samples the sensors into ADC counts and sends PLANT_SENSORS (the
 master's analog inputs) and PLANT_MOTOR_x_SENSE (each slave's hall, current and temperature
-inputs). It never reads what a board reports about itself: a board that is dead or silent
+inputs); at its DBC cycle, PLANT_TRUTH (the true pitch and yaw, the bench's instruments, which
+no board receives: it is there to be watched beside the master's estimates). It never reads what a board reports about itself: a board that is dead or silent
 drives no current once its power stage's watchdog has run out.
 
 It holds the scooter still (a stand) until a power stage first switches its gates on, then lets
@@ -66,6 +67,7 @@ class PlantBoard(Board):
         self._started = False
         self._events_logged = 0
         self._fall_logged = False
+        self._truth = self.cycle_timer("PLANT_TRUTH")
 
     # -- inputs -------------------------------------------------------------------------------
     def on_frame(self, name: str, signals: dict, now: float, stamp: float) -> None:
@@ -105,6 +107,10 @@ class PlantBoard(Board):
             out.append(port.encode(f"PLANT_MOTOR_{side}_SENSE", {
                 "HallSpeed": sample.hall_speed, "PhaseCurrent": sample.phase_current,
                 "WindingTemp": sample.winding_temp}, now))
+        if self._truth.due(now):
+            theta, theta_dot, _, _, delta, delta_dot = x
+            out.append(port.encode("PLANT_TRUTH", {"Theta": theta, "ThetaDot": theta_dot,
+                                                   "Yaw": delta, "YawRate": delta_dot}, now))
         if self.release_time is not None and self.on_state is not None:
             self.on_state((t_rel, *x, u[0], u[1], *self.estimates))
         return out

@@ -25,11 +25,18 @@ def test_nodes_bitrate_and_classic_11_bit_ids():
         assert not m.is_fd
 
 
+# Sent to be watched and recorded (escooter-sil watch, dump, bus.log), received by no board.
+WATCHED_ONLY = {"MASTER_YAW_TELEMETRY", "PLANT_TRUTH"}
+
+
 def test_every_message_has_one_sender_a_cycle_time_and_receivers():
     for m in DB.messages:
         assert len(m.senders) == 1 and m.senders[0] in NODES, m.name
         assert m.cycle_time and m.cycle_time > 0, m.name
-        assert m.receivers and m.receivers <= NODES, m.name
+        if m.name in WATCHED_ONLY:
+            assert not m.receivers, m.name
+        else:
+            assert m.receivers and m.receivers <= NODES, m.name
 
 
 def test_every_signal_has_scale_offset_unit_and_range():
@@ -87,10 +94,11 @@ def test_bus_load_at_default_rates_at_most_half():
 
 def test_bench_io_is_marked_apart_from_the_vehicle_can():
     # The frames that stand for wiring: the plant's sensor samples, each slave's analog inputs,
-    # each power stage's drive, the plant's own heartbeat. Everything else is the scooter's CAN.
+    # each power stage's drive, the plant's own heartbeat; and the bench's instruments (the true
+    # pitch and yaw). Everything else is the scooter's CAN.
     io = {m.name for m in DB.messages if can_dbc.is_io(m)}
     assert io == {"PLANT_SENSORS", "PLANT_MOTOR_L_SENSE", "PLANT_MOTOR_R_SENSE", "MOTOR_L_DRIVE",
-                  "MOTOR_R_DRIVE", "PLANT_HEARTBEAT"}
+                  "MOTOR_R_DRIVE", "PLANT_HEARTBEAT", "PLANT_TRUTH"}
     assert {can_dbc.role(m) for m in DB.messages} == {"vehicle", "io"}
     # The plant neither reads what a board reports about itself nor a vehicle frame that
     # could change the physics: its inputs are the drive frames (and telemetry to record).

@@ -154,7 +154,7 @@ def test_without_its_external_board_the_run_ends_in_one_line_within_the_timeout(
     assert res.stdout.strip().splitlines() == [
         "verdict: stopped: no valid frame from the external master within 3 s (expected any of "
         "MASTER_TORQUE_CMD_L (0x100), MASTER_TORQUE_CMD_R (0x101), MASTER_TELEMETRY (0x120), "
-        "MASTER_HMI (0x130), MASTER_HEARTBEAT (0x701))"]
+        "MASTER_YAW_TELEMETRY (0x121), MASTER_HMI (0x130), MASTER_HEARTBEAT (0x701))"]
     # What it was told: where to join, what to send, the contract.
     assert "external board master (DBC node MASTER): join udp_multicast:[ff01::" in res.stderr
     assert "0x100 MASTER_TORQUE_CMD_L  4 bytes  every 2 ms" in res.stderr

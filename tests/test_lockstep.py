@@ -166,18 +166,18 @@ def test_cli_run_lockstep_writes_outputs_and_record(tmp_path):
 def test_cli_dbc_prints_matrix_and_load():
     # Vehicle frames at 500 Hz, by hand (worst-case stuffing, 1 Mbit/s): 2 torque commands
     # 4 bytes (95 bits) + 2 statuses 8 bytes (135 bits) at 500/s = 230 kbit/s; telemetry 100/s
-    # x 135 = 13.5 kbit/s; MASTER_HMI (7 bytes) 10/s x 125 = 1.25 kbit/s; EMERGENCY at its
-    # 100 ms cycle (counted, though only sent in FAULT) and 4 heartbeats, 10/s x 75 = 3.75
-    # kbit/s: 248.5 kbit/s, 24.9 %. The I/O frames add the sensors (8 bytes), 2 motor senses
-    # (6 bytes), 2 drive frames (4 bytes) at 500/s and the plant heartbeat: 278 kbit/s more,
-    # 52.7 % in all.
+    # x 135 = 13.5 kbit/s; yaw telemetry (6 bytes) 100/s x 115 = 11.5 kbit/s; MASTER_HMI (7
+    # bytes) 10/s x 125 = 1.25 kbit/s; EMERGENCY at its 100 ms cycle (counted, though only sent
+    # in FAULT) and 4 heartbeats, 10/s x 75 = 3.75 kbit/s: 260.0 kbit/s, 26.0 %. The I/O frames
+    # add the sensors (8 bytes), 2 motor senses (6 bytes), 2 drive frames (4 bytes) at 500/s,
+    # the plant heartbeat and PLANT_TRUTH (8 bytes, 100/s): 291.5 kbit/s more, 55.2 % in all.
     res = _cli("dbc")
     assert res.returncode == 0
     assert "PLANT_SENSORS        io" in res.stdout and "MOTOR_L_STATUS       vehicle" in res.stdout
-    assert "bus load 24.9 % (the real scooter's bus" in res.stdout
-    assert "bus load 52.7 % (the emulator's bus" in res.stdout
-    res = _cli("dbc", "--rate", "1000", "--max-load", "40")  # vehicle frames: 47.9 %
-    assert res.returncode == 1 and "bus load 47.9 %" in res.stdout and "ABOVE LIMIT" in res.stdout
+    assert "bus load 26.0 % (the real scooter's bus" in res.stdout
+    assert "bus load 55.2 % (the emulator's bus" in res.stdout
+    res = _cli("dbc", "--rate", "1000", "--max-load", "40")  # vehicle frames: 49.0 %
+    assert res.returncode == 1 and "bus load 49.0 %" in res.stdout and "ABOVE LIMIT" in res.stdout
 
 
 def test_cli_bad_dbc(tmp_path):

@@ -67,9 +67,13 @@ class MasterControl:
 
     def _control(self, dt, theta, theta_dot, wheel_left, wheel_right) -> TorqueCommand:
         delta, delta_dot = self.odometry.step(dt, wheel_left, wheel_right)
-        delta_ref = self.config.handlebar_yaw_gain * self._handlebar
-        return self.controller.step(dt, theta, theta_dot, delta, delta_dot, delta_ref)
+        return self.controller.step(dt, theta, theta_dot, delta, delta_dot, self.delta_ref)
 
     @property
     def theta(self) -> float:
         return self.estimator.theta
+
+    @property
+    def delta_ref(self) -> float:
+        """The yaw reference: the handlebar's angle times the yaw gain."""
+        return self.config.handlebar_yaw_gain * self._handlebar

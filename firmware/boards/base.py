@@ -24,6 +24,7 @@ from typing import TextIO
 import can
 import cantools
 
+import can_dbc
 from firmware.hal.can_port import CanPort
 from firmware.hal.timer import Every
 
@@ -83,6 +84,11 @@ class Board(ABC):
     @property
     def rx_ids(self) -> frozenset[int]:
         return self.port.rx_ids
+
+    def cycle_timer(self, name: str) -> Every:
+        """A timer due once per the GenMsgCycleTime of message ``name`` (for the frames that
+        do not go once per control period)."""
+        return Every(can_dbc.cycle_s(self.port.db.get_message_by_name(name)))
 
     # -- hooks ------------------------------------------------------------------------------
     @abstractmethod

@@ -40,7 +40,7 @@ from firmware.boards.base import Board
 from firmware.config import WHEEL_RADIUS_M, MasterConfig
 from firmware.hal.calibration import G_STANDARD, imu_sample
 from firmware.hal.e2e import BAD_FRAME_WEIGHT
-from firmware.hal.timer import Every, Timeout
+from firmware.hal.timer import Timeout
 
 MOTOR_FAULT_MASK = 0x03  # over-speed, over-temperature: the motor can no longer hold torque
 CALIBRATION_MAX_RATE = 0.2  # rad/s: a gyro reading above this while "held still" is motion
@@ -106,9 +106,10 @@ class MasterBoard(Board):
             for name in (SENSOR_MESSAGE, *STATUS_MESSAGES.values())}
         self._wheel_speed = {"L": 0.0, "R": 0.0}
         self._motor_faults = {"L": 0, "R": 0}
-        self._telemetry = Every(0.01)
-        self._hmi = Every(0.1)
-        self._emergency = Every(0.1)
+        self._telemetry = self.cycle_timer("MASTER_TELEMETRY")
+        self._yaw_telemetry = self.cycle_timer("MASTER_YAW_TELEMETRY")
+        self._hmi = self.cycle_timer("MASTER_HMI")
+        self._emergency = self.cycle_timer("EMERGENCY")
 
     # -- inputs -------------------------------------------------------------------------------
     def on_frame(self, name: str, signals: dict, now: float, stamp: float) -> None:
@@ -160,6 +161,11 @@ class MasterBoard(Board):
             out.append(port.encode("MASTER_TELEMETRY", {
                 "ThetaHat": est.theta, "ThetaDotHat": est.theta_dot,
                 "G1Hat": adapt.g1_hat, "TauHat": adapt.tau_hat}, now))
+        if self._yaw_telemetry.due(now):
+            control = self.control
+            out.append(port.encode("MASTER_YAW_TELEMETRY", {
+                "Yaw": control.odometry.delta, "YawRef": control.delta_ref,
+                "YawRate": control.odometry.delta_dot}, now))
         if self._hmi.due(now):
             out.append(port.encode("MASTER_HMI", {
                 "Speed": self.speed_m_s, "Pitch": math.degrees(self.control.theta),
