@@ -25,7 +25,7 @@ from hil.cli.common import add_dbc_argument, load_dbc
 from hil.errors import BusError, EscooterError, Terminated
 from hil.extras import require
 from hil import run_folder
-from hil.outputs import (SUMMARY_JSON, check_record, check_record_outside, format_table,
+from hil.outputs import (SUMMARY_JSON, check_record, check_record_outside, format_table, logs_dir,
                          new_run_dir, record_suffixes)
 from hil.progress import Progress
 from hil.verdict import EXIT_SIGINT, EXIT_SIGTERM, EXIT_STATUS, STOPPED, describe, worst
@@ -125,17 +125,19 @@ def _scenario_args(args: argparse.Namespace, variant: int) -> list[str]:
 
 
 def _served_page(sc, db, spec):
-    """run --watch: the dashboard served beside the run and its LiveView, which the run makes
-    one of its tap's listeners; one page for the whole invocation (a sweep's variants follow
-    on)."""
+    """run --watch: the dashboard served beside the run, its LiveView (which the run makes one
+    of its tap's listeners: one receiver for both, which on two cores beside five real-time
+    boards and a browser is what keeps the page in time) and its LiveFaults (pointed at each
+    variant's logs in turn); one page for the whole invocation (a sweep's variants follow)."""
+    from hil.watch.faults import LiveFaults
     from hil.watch.live import LiveView
     from hil.watch.page import make_application
     from hil.watch.server import ServedBeside
 
-    live = LiveView(db)
-    page = ServedBeside(make_application(live, f"{sc.name}, real time on {spec}"))
+    live, faults = LiveView(db), LiveFaults()
+    page = ServedBeside(make_application(live, f"{sc.name}, real time on {spec}", faults=faults))
     print(f"live view: {page.start()}", file=sys.stderr, flush=True)
-    return page, live
+    return page, live, faults
 
 
 def main(args: argparse.Namespace) -> int:
@@ -188,7 +190,7 @@ def main(args: argparse.Namespace) -> int:
         out = run_folder.claim(out_path, run_folder.SWEEP, args.overwrite, command=made_by)
     summaries = []
     interrupted = None
-    page, live = _served_page(sc, db, spec) if args.watch else (None, None)
+    page, live, faults = _served_page(sc, db, spec) if args.watch else (None, None, None)
     try:
         for i, v in enumerate(variants):
             vdir = out if len(variants) == 1 else run_folder.claim(
@@ -204,10 +206,13 @@ def main(args: argparse.Namespace) -> int:
                     from hil.orchestrator import Orchestrator
 
                     print(f"{label}: real time on {spec}, output in {vdir}", file=sys.stderr)
-                    summary = Orchestrator(v, _scenario_args(args, i), vdir, spec, db, record,
-                                           external=boards_of(args.external, db, v.control_rate_hz),
-                                           external_timeout_s=args.external_timeout,
-                                           listeners=[live] if live else ()).run()
+                    orchestrator = Orchestrator(
+                        v, _scenario_args(args, i), vdir, spec, db, record,
+                        external=boards_of(args.external, db, v.control_rate_hz),
+                        external_timeout_s=args.external_timeout, listeners=[live] if live else ())
+                    if faults is not None:
+                        faults.follow(v.faults, logs_dir(vdir), lambda: orchestrator.injected)
+                    summary = orchestrator.run()
             except KeyboardInterrupt as exc:  # Ctrl-C or SIGTERM: the runner wrote the summary
                 if not (vdir / SUMMARY_JSON).exists():
                     raise

@@ -9,7 +9,8 @@ DBC (nothing else is needed, so it works on a real scooter's CAN too).
 
 The page is served on 127.0.0.1 only; its URL is printed on stderr, one line
 (http://127.0.0.1:PORT/). --log reads any format python-can reads, picked by the suffix
-(bus.log is candump -L); silences longer than a second are shortened to one. Ctrl-C or SIGTERM
+(bus.log is candump -L); silences longer than a second are shortened to one. A log in a run's
+folder shows the run's fault rules too, with what each did over the whole run (summary.json). Ctrl-C or SIGTERM
 stop cleanly (exit 0). Needs the [watch] extra (Bokeh).
 """
 
@@ -25,7 +26,7 @@ from hil.cli.common import add_dbc_argument, load_dbc
 from hil.errors import EscooterError
 from hil.extras import require
 from hil.host import StopSignals
-from hil.outputs import record_suffixes
+from hil.outputs import SUMMARY_JSON, record_suffixes
 from hil.replay import read_log
 from hil.transport.spec import add_bus_arguments, spec_from_args
 
@@ -73,12 +74,16 @@ def main(args: argparse.Namespace) -> int:
         # The first frame now: an empty or garbled log is refused before the page is served.
         frames = itertools.chain([next(frames)], frames)
 
+    from hil.watch.faults import RecordedFaults
     from hil.watch.live import LiveView  # Bokeh only now that the input is known to be good
     from hil.watch.page import make_application
     from hil.watch.server import BusFeed, LogFeed, serve
 
     live = LiveView(db)
+    faults = None
+    done_line = None
     if frames is not None:
+        faults = RecordedFaults(args.log.parent / SUMMARY_JSON)  # a run folder's, if it is one
         title = f"replay of {args.log}" + (f" at {args.speed:g}x" if args.speed else ", fast")
 
         def done_line(feed) -> str:
@@ -86,9 +91,8 @@ def main(args: argparse.Namespace) -> int:
     else:
         spec = spec_from_args(args)
         title = f"bus {spec}"
-        done_line = None
     with StopSignals() as stop:  # before the bus opens: a signal from now on ends cleanly
         feed = LogFeed(frames, live, args.speed) if frames is not None else BusFeed(spec, live)
-        serve(make_application(live, title), feed, args.port, args.duration, stop,
-              stream=sys.stderr, done_line=done_line)
+        serve(make_application(live, title, faults=faults), feed, args.port, args.duration,
+              stop, stream=sys.stderr, done_line=done_line)
     return 0
