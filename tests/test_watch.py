@@ -4,6 +4,8 @@ server as a user starts it (127.0.0.1 only, the URL on stderr, a clean exit), an
 from __future__ import annotations
 
 import asyncio
+import bisect
+import csv
 import math
 import os
 import re
@@ -19,6 +21,7 @@ from collections import Counter
 from pathlib import Path
 
 import can
+import numpy as np
 import pytest
 
 import can_dbc
@@ -92,6 +95,47 @@ def test_counts_series_and_states_are_those_of_bus_log(bus_log):
     assert state.boards["MOTOR_L"].state == state.boards["MOTOR_R"].state == "RUNNING"
     assert state.master_fault == "NONE" and state.master_warnings == 0
     assert state.emergencies == 0 and state.emergency_fault is None
+
+
+def test_the_truth_frame_is_the_plant_and_the_yaw_frame_follows_the_handlebar(tmp_path):
+    """What the page plots beside the estimates: PLANT_TRUTH is the plant's own state (states.csv
+    at the same instant), MASTER_YAW_TELEMETRY the master's yaw and its reference."""
+    out = tmp_path / "run"
+    summary = run_lockstep(scenario_mod.load("default"), out, DB)  # turns 15 deg from 4.5 s
+    assert summary["verdict"] == "stayed up", summary
+    release = summary["release_time_s"]
+    with open(out / "states.csv", newline="") as f:
+        states = {round(float(r["t"]), 6): r for r in csv.DictReader(f)}
+    frames = read_frames(out / "bus.log")
+    truth = of(frames, "PLANT_TRUTH")
+    period = DB.get_message_by_name("PLANT_TRUTH").cycle_time / 1e3
+    assert len(truth) == pytest.approx((frames[-1].timestamp - frames[0].timestamp) / period, abs=2)
+    compared = 0
+    for m in truth:
+        row = states.get(round(m.timestamp - release, 6))
+        if row is None:  # held on the stand, before t = 0: states.csv starts at release
+            continue
+        values = decoded(m)
+        # Within half the signal's LSB (0.0001 rad, 0.001 rad): the encoding's rounding only.
+        assert values["Theta"] == pytest.approx(float(row["theta"]), abs=0.5e-4 + 1e-9)
+        assert values["Yaw"] == pytest.approx(float(row["delta"]), abs=0.5e-3 + 1e-9)
+        assert values["ThetaDot"] == pytest.approx(float(row["theta_dot"]), abs=0.5e-3 + 1e-9)
+        compared += 1
+    assert compared == pytest.approx(summary["sim_time_s"] / period, abs=2)
+
+    yaw = [(m.timestamp - release, decoded(m)) for m in of(frames, "MASTER_YAW_TELEMETRY")]
+    held = [v["YawRef"] for t, v in yaw if 5.0 <= t <= 6.5]  # the handlebar at 15 deg
+    # The pot's ADC step is 0.08 deg (0.8 mV at 10 mV/deg), its noise a few of them: over 150
+    # samples the mean is within one step of the handlebar's angle (measured: 0.005 deg off).
+    assert sum(held) / len(held) == pytest.approx(math.radians(15.0), abs=math.radians(0.08))
+    truth_t = [m.timestamp - release for m in truth]
+    # Odometry from the hall speeds against the truth the plant sent last before (the master
+    # ticks later in the period): measured within 2 LSB (0.002 rad) over the ride, the turn
+    # included; 0.004 rad allows for the integrated hall quantisation.
+    errors = [abs(v["Yaw"] - decoded(truth[bisect.bisect_right(truth_t, t) - 1])["Yaw"])
+              for t, v in yaw if t > truth_t[0]]
+    assert len(errors) > 0.9 * len(yaw) and max(errors) <= 0.004
+    assert max(v["Yaw"] for _, v in yaw) > math.radians(10)  # it did turn
 
 
 def test_bus_load_is_the_last_second_of_frames(bus_log):
@@ -214,47 +258,168 @@ def test_a_bus_feed_hands_the_view_every_frame_on_the_bus(bus_log):
 
 
 # -- the page -------------------------------------------------------------------------------------
-def test_page_streams_only_new_points_and_shows_the_states(bus_log):
+def test_the_grid_keeps_each_bucket_s_extremes_and_breaks_a_line_that_stopped(bus_log):
+    pytest.importorskip("bokeh")
+    from hil.watch.page import BUCKET_S, HOLD_CYCLES, Grid
+
+    frames = read_frames(bus_log)
+    view = fed(frames)
+    grid = Grid(view, max_rows=100_000)
+    state = grid.update()
+    t0 = frames[0].timestamp
+    n_buckets = math.floor(state.t_s / BUCKET_S) - math.floor(0.0)  # the last is not complete
+    assert grid.total == len(grid.t) == 2 * n_buckets
+    t = list(grid.t)
+    assert t[:2] == pytest.approx([0.25 * BUCKET_S, 0.75 * BUCKET_S])
+
+    # A 500 Hz series: each bucket's lowest and highest torque, in time order.
+    torque = [(m.timestamp - t0, decoded(m)["TorqueCmd"]) for m in of(frames, "MASTER_TORQUE_CMD_L")]
+    column = list(grid.columns["MASTER_TORQUE_CMD_L.TorqueCmd"])
+    checked = 0
+    for b in range(n_buckets):
+        inside = [(tt, v) for tt, v in torque if math.floor(tt / BUCKET_S) == b]
+        if not inside:
+            continue
+        low, high = min(inside, key=lambda p: p[1]), max(inside, key=lambda p: p[1])
+        first, last = sorted((low, high))
+        assert column[2 * b:2 * b + 2] == [first[1], last[1]], b
+        checked += 1
+    assert checked > 0.9 * n_buckets  # every bucket with a frame (the motors start late)
+    assert len(torque) > 3 * checked  # and it did decimate: 10 frames a bucket into 2 rows
+
+    # A 10 Hz series holds its value between frames (its cycle is under HOLD_CYCLES cycles).
+    hmi = [(m.timestamp - t0, decoded(m)["Pitch"]) for m in of(frames, "MASTER_HMI")]
+    pitch = list(grid.columns["MASTER_HMI.Pitch"])
+    first_b = math.floor(hmi[0][0] / BUCKET_S)
+    assert all(math.isnan(v) for v in pitch[:2 * first_b])  # nothing before its first frame
+    assert not any(math.isnan(v) for v in pitch[2 * first_b:])
+    assert set(pitch[2 * first_b:]) == {v for _, v in hmi if _ < n_buckets * BUCKET_S}
+
+    assert grid.update() == grid.live.snapshot() and grid.total == 2 * n_buckets  # nothing new
+    tt, columns, seen = grid.since(0)  # what a session opened now gets: every row kept
+    assert list(tt) == t and seen == grid.total and list(columns["MASTER_HMI.Pitch"]) == pitch
+    tt, columns, seen = grid.since(seen)
+    assert len(tt) == 0 and seen == grid.total
+
+    # Only MASTER_TELEMETRY from now on, a second later: the motors' lines break once
+    # HOLD_CYCLES of their cycle (or of a bucket) have passed without a frame.
+    later = [can.Message(timestamp=frames[-1].timestamp + 1.0 + 0.01 * i,
+                         arbitration_id=m.arbitration_id, data=m.data, is_extended_id=False)
+             for i, m in enumerate(of(frames, "MASTER_TELEMETRY")[:20])]
+    for m in later:
+        view.on_message_received(m)
+    before = grid.total
+    grid.update()
+    tt, columns, _ = grid.since(before)
+    hold = HOLD_CYCLES * max(BUCKET_S, DB.get_message_by_name("MOTOR_L_STATUS").cycle_time / 1e3)
+    gone = tt > state.t_s + hold + BUCKET_S
+    assert gone.any() and np.isnan(columns["MOTOR_L_STATUS.WheelSpeed"][gone]).all()
+    assert not np.isnan(columns["MASTER_TELEMETRY.ThetaHat"][tt > later[0].timestamp - t0 + BUCKET_S]).any()
+
+
+def test_page_streams_only_new_rows_and_shows_the_states(bus_log):
     pytest.importorskip("bokeh")
     from bokeh.document import Document
     from bokeh.models import ColumnDataSource, Div
 
-    from hil.watch.page import PLOTS, Recent, build_document
+    from hil.watch.page import CLOCK_SOURCE, PLOTS, UPDATE_MS, Grid, build_document
 
     frames = read_frames(bus_log)
     view = fed(frames)
-    recent = Recent(view, view.max_points)  # what the server's sessions share
+    grid = Grid(view, max_rows=10_000)  # what the server's sessions share
     doc = Document()
-    build_document(doc, recent, "test")
+    build_document(doc, grid, "test")
     (update,) = doc.session_callbacks
-    assert update.period == 100
+    assert update.period == UPDATE_MS <= 100  # at least ten updates a second
     update.callback()
-    sources = list(doc.select({"type": ColumnDataSource}))
-    lengths = sorted(len(s.data["t"]) for s in sources)
-    counts = Counter(NAMES[m.arbitration_id] for m in frames)
-    plotted = [line.series for plot in PLOTS for line in plot.lines]
-    assert lengths == sorted(counts[series.split(".")[0]] for series in plotted)
-    telemetry = of(frames, "MASTER_TELEMETRY")
-    pitch_deg = [math.degrees(decoded(m)["ThetaHat"]) for m in telemetry]
-    assert any(s.data["y"] == pytest.approx(pitch_deg) for s in sources)
+    (source,) = [s for s in doc.select({"type": ColumnDataSource}) if s.name != CLOCK_SOURCE]
+    (clock,) = doc.select({"name": CLOCK_SOURCE})
+    assert clock.data["t"].tolist() == [view.snapshot().t_s]
+    lines = [line for plot in PLOTS for line in plot.lines]
+    assert len(source.data) == 1 + len(lines) and len(source.data["t"]) == grid.total > 0
+    # Pitch in degrees: ThetaHat's column, scaled, is the grid's radians.
+    pitch = next(c for c, line in zip(sorted(set(source.data) - {"t"}, key=lambda c: int(c[1:])),
+                                      lines) if line.series == "MASTER_TELEMETRY.ThetaHat")
+    assert np.allclose(source.data[pitch], np.degrees(np.array(grid.columns["MASTER_TELEMETRY.ThetaHat"])),
+                       equal_nan=True)
     (status,) = [d for d in doc.select({"type": Div}) if "Boards" in d.text]
     assert "BALANCE" in status.text and "MASTER_TORQUE_CMD_L" in status.text
 
+    rows = len(source.data["t"])
     update.callback()  # nothing new on the bus: nothing streamed again
-    assert sorted(len(s.data["t"]) for s in sources) == lengths
+    assert len(source.data["t"]) == rows
 
-    # A second tab opened now starts with the same recent points; then both get what is new.
+    # A second tab opened now starts with the same rows; then both get what is new.
     late = Document()
-    build_document(late, recent, "test")
+    build_document(late, grid, "test")
     (late_update,) = late.session_callbacks
     late_update.callback()
-    late_sources = list(late.select({"type": ColumnDataSource}))
-    assert sorted(len(s.data["t"]) for s in late_sources) == lengths
+    (late_source,) = [s for s in late.select({"type": ColumnDataSource}) if s.name != CLOCK_SOURCE]
+    assert len(late_source.data["t"]) == rows
     hmi_length = DB.get_message_by_name("MASTER_HMI").length
-    view.on_message_received(frame("MASTER_HMI", bytes(hmi_length), frames[-1].timestamp + 0.01))
-    for callback, srcs in ((update, sources), (late_update, late_sources)):
+    view.on_message_received(frame("MASTER_HMI", bytes(hmi_length), frames[-1].timestamp + 0.1))
+    for callback, src in ((update, source), (late_update, late_source)):
         callback.callback()
-        assert sum(len(s.data["t"]) for s in srcs) == sum(lengths) + 2  # Pitch and Speed
+        assert len(src.data["t"]) > rows  # the buckets up to the new frame
+
+
+# -- the fault rules' table ----------------------------------------------------------------------
+def test_live_faults_count_each_rule_from_the_nodes_logs_as_they_grow(tmp_path):
+    from hil.watch.faults import LiveFaults
+
+    rules = scenario_mod.load("rest_10s").with_faults(
+        ["drop message=PLANT_SENSORS p=0.5", "corrupt message=MOTOR_L_STATUS",
+         "kill board=hmi start_s=1"]).faults
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    kills: list[dict] = []
+    faults = LiveFaults()
+    faults.follow(rules, logs, lambda: kills)
+    assert [(r.rule, r.fault, r.injected, r.seen_at_s) for r in faults.rows(0.5)] == [
+        (1, "drop message=PLANT_SENSORS p=0.5", 0, None),
+        (2, "corrupt message=MOTOR_L_STATUS", 0, None), (3, "kill board=hmi start_s=1", 0, None)]
+    line = "{t:.6f} rule {rule} master rx {action} (0000000001.004000) sil0 080#4A0C27F5E88B0A3C\n"
+    with open(logs / "faults-master.log", "a") as master:
+        master.write(line.format(t=1.0, rule=1, action="drop") * 3)
+        master.write(line.format(t=1.1, rule=1, action="drop")[:20])  # still being written
+        master.flush()
+        rows = faults.rows(1.25)
+        assert [r.injected for r in rows] == [3, 0, 0] and rows[0].seen_at_s == 1.25
+        master.write(line.format(t=1.1, rule=1, action="drop")[20:])
+        master.flush()
+        (logs / "faults-master-left.log").write_text(line.format(t=1.2, rule=2, action="corrupt"))
+        kills.append({"kill": "hmi", "rule": 3, "t_s": 1.0, "at_s": 1.5, "restart_at_s": None})
+        rows = faults.rows(1.5)
+    assert [r.injected for r in rows] == [4, 1, 1]  # the half line counted once it was whole
+    assert [r.seen_at_s for r in rows] == [1.25, 1.5, 1.5]  # the first sighting stays
+    (logs / "faults-master.log").unlink()  # merged into faults.log as the run ends
+    assert [r.injected for r in faults.rows(2.0)] == [4, 1, 1]
+
+    faults.follow(rules[:1], tmp_path / "next" / "logs")  # a sweep's next variant starts at 0
+    assert [(r.rule, r.injected) for r in faults.rows(0.1)] == [(1, 0)]
+
+
+def test_a_recorded_run_shows_its_rules_and_what_each_did(tmp_path):
+    pytest.importorskip("bokeh")
+    from hil.watch.faults import RecordedFaults
+    from hil.watch.page import status_html
+
+    sc = scenario_mod.load("rest_10s").with_overrides(duration_s=1.0).with_faults(
+        ["drop message=PLANT_SENSORS p=0.2 start_s=0", "delay message=MOTOR_R_STATUS delay_ms=1"])
+    summary = run_lockstep(sc, tmp_path / "run", DB)
+    faults = RecordedFaults(tmp_path / "run" / "summary.json")
+    rows = faults.rows()
+    assert [(r.rule, r.fault, r.injected) for r in rows] == [
+        (f["rule"], f["fault"], f["injected"]) for f in summary["faults"]]
+    drops = sum(1 for line in (tmp_path / "run" / "faults.log").read_text().splitlines()
+                if " rule 1 " in line)
+    assert rows[0].injected == drops > 0 and rows[1].injected > 0
+    view = fed(read_frames(tmp_path / "run" / "bus.log"))
+    page = status_html(view.snapshot(), view, rows, faults.heading)
+    assert "the whole run" in page and "drop message=PLANT_SENSORS p=0.2 start_s=0" in page
+    assert f"<td style='padding:0 1em 0 0'>{drops}</td>" in page
+    assert RecordedFaults(tmp_path / "no-such" / "summary.json").rows() == []  # a bare log
+    assert "Fault rules" not in status_html(view.snapshot(), view)
 
 
 # -- the command ----------------------------------------------------------------------------------
@@ -384,3 +549,54 @@ def test_run_watch_is_for_real_time_runs(tmp_path):
     refused(escooter("run", "--lockstep", "--watch", "--out", tmp_path / "r"),
             "--watch shows a real-time run as it goes")
     assert not (tmp_path / "r").exists()
+
+
+def test_run_watch_in_headless_chromium_the_plots_grow_while_the_run_goes(tmp_path):
+    """The page as a user sees it: run --watch opened in a real browser (Debian's Chromium,
+    headless, through selenium). Every line fills in while the run goes and keeps growing; the
+    tables show the boards and the fault rule's count; a screenshot is saved."""
+    pytest.importorskip("bokeh")
+    from hil.bench import browser as chromium
+    from hil.watch.page import PLOTS
+    from tests.test_realtime import READY_WAIT_S, Proc, run_cmd, udp_bus
+
+    if (reason := chromium.missing()) is not None:
+        pytest.skip(reason)
+    rule = "drop message=MOTOR_L_STATUS p=0.05 start_s=0"
+    # 15 s: a browser beside five real-time boards on two cores answers slowly; the checks
+    # below need three looks at the page while the run still goes.
+    run = Proc(run_cmd(tmp_path / "run", udp_bus(), "--scenario", "default", "--duration", "15",
+                       "--watch", "--fault", rule))
+    shot = tmp_path / "watch.png"
+    try:
+        assert run.wait_for("live view: http://127.0.0.1:", 60), run.stderr
+        url = re.search(r"live view: (http://127\.0\.0\.1:\d+/)", run.stderr).group(1)
+        with chromium.HeadlessChromium() as browser:
+            assert browser.open(url) == sum(len(plot.lines) for plot in PLOTS)
+            assert run.wait_for("plant RELEASED", READY_WAIT_S), run.stderr
+
+            def wait_until(ok, what: str, timeout: float = 30.0):
+                deadline = time.monotonic() + timeout
+                while not ok(value := browser.line_lengths()):
+                    assert time.monotonic() < deadline and run.proc.poll() is None, \
+                        f"{what}: {value}; {run.stderr[-1500:]}"
+                    time.sleep(0.1)
+                return value
+
+            first = wait_until(lambda n: all(n), "not every line has points")
+            # Grows while the run goes: every line, twice over, by at least half a second of
+            # points each time (a 20 ms bucket makes two), so not one late batch.
+            later = wait_until(lambda n: all(b >= a + 50 for a, b in zip(first, n)), "stopped")
+            wait_until(lambda n: all(c >= b + 50 for b, c in zip(later, n)), "stopped growing")
+            text = browser.text()
+            injected = re.search(re.escape(rule) + r" (\d+)", text)
+            browser.screenshot(shot)
+        rc = run.proc.wait(120)
+    finally:
+        run.proc.kill()
+        run.proc.wait()
+    assert rc in (0, 3), run.stderr[-2000:]  # stayed up, or the host could not keep real time
+    assert "BALANCE" in text and "MOTOR_L_STATUS" in text and "Fault rules (so far)" in text
+    assert injected and int(injected.group(1)) > 0, text
+    assert shot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and shot.stat().st_size > 50_000
+    assert pids_with(str(tmp_path)) == []

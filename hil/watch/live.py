@@ -35,10 +35,14 @@ from hil.busload import frame_bits
 
 # (message, signal) of every time series kept; a series is named "MESSAGE.Signal".
 SERIES = (
+    ("PLANT_TRUTH", "Theta"),  # the bench's instruments: absent from a real scooter's CAN
+    ("PLANT_TRUTH", "Yaw"),
     ("MASTER_TELEMETRY", "ThetaHat"),
     ("MASTER_TELEMETRY", "ThetaDotHat"),
     ("MASTER_TELEMETRY", "G1Hat"),
     ("MASTER_TELEMETRY", "TauHat"),
+    ("MASTER_YAW_TELEMETRY", "Yaw"),
+    ("MASTER_YAW_TELEMETRY", "YawRef"),
     ("MASTER_HMI", "Pitch"),
     ("MASTER_HMI", "Speed"),
     ("MASTER_TORQUE_CMD_L", "TorqueCmd"),
@@ -81,6 +85,7 @@ class LiveState:
     """A copy of everything but the series, taken at one instant (``LiveView.snapshot``)."""
 
     t_s: float | None  # the newest frame's t
+    t0: float | None  # the first frame's timestamp: t = 0 (epoch seconds on a live bus)
     frames: dict[str, int]  # per message name (an ID not in the DBC: by its hex label)
     load: dict[str, float]  # fraction of the bitrate over the last second, same keys
     bus_load: float
@@ -141,6 +146,9 @@ class LiveView(can.Listener):
             self._tracks[(m.frame_id, bool(m.is_extended_frame))] = track
         #: the series this DBC carries, in ``series`` order (a signal it lacks has none)
         self.series = tuple(series_name(m, s) for m, s in series if series_name(m, s) in names)
+        #: each series' GenMsgCycleTime in s (None: the DBC gives its message none)
+        self.series_cycle_s = {name: (db.get_message_by_name(name.split(".")[0]).cycle_time or 0)
+                               / 1000 or None for name in self.series}
         self._new = {name: _Points(max_points) for name in self.series}
         self._t0: float | None = None
         self._last_ts: float | None = None
@@ -252,6 +260,7 @@ class LiveView(can.Listener):
                     for label, bits in self._load_bits.items()}
             return LiveState(
                 t_s=None if now is None else now - self._t0,
+                t0=self._t0,
                 frames=dict(self._frames),
                 load=load,
                 bus_load=sum(load.values()),

@@ -1,11 +1,14 @@
 """The dashboard's Bokeh document: line plots of the signals and a table of states and counts.
 
 Each browser tab is one Bokeh session with a document of its own, built by ``build_document``.
-Every ``UPDATE_MS`` a session's periodic callback asks the shared ``Recent`` for the points it
-has not streamed yet (``Recent`` first takes what is new from ``LiveView.take_new``), streams
-them into one ColumnDataSource per line (``stream(..., rollover=...)``: the browser keeps the
-last window only) and rewrites the table. The x axis is t in seconds; each plot's x range is
-shared and follows the newest point, ``window_s`` wide.
+Every ``UPDATE_MS`` a session's periodic callback asks the shared ``Grid`` for the rows it has
+not streamed yet (``Grid`` first takes what is new from ``LiveView.take_new`` and puts every
+series on one 20 ms grid, keeping each bucket's lowest and highest point), streams them into
+the page's one ColumnDataSource (``stream(..., rollover=...)``: the browser keeps the last
+window only), moves the shared x range to the newest frame, ``window_s`` wide, and every
+``STATUS_EVERY`` updates rewrites the tables. The page is drawn to be cheap to repaint ten
+times a second beside a real-time run on two cores: the browser gets a fifth of a 500 Hz
+line's points, one message per update, and no canvas legend.
 """
 
 from __future__ import annotations
@@ -18,15 +21,20 @@ from typing import NamedTuple
 
 from bokeh.application import Application
 from bokeh.application.handlers.function import FunctionHandler
-from bokeh.layouts import column, gridplot
-from bokeh.models import ColumnDataSource, DataRange1d, Div
+from bokeh.layouts import column, row
+from bokeh.models import ColumnDataSource, Div, Range1d, Spacer
 from bokeh.palettes import Category10_10
 from bokeh.plotting import figure
+import numpy as np
 
 from hil.watch.live import LiveState, LiveView
 
-UPDATE_MS = 100
+UPDATE_MS = 80  # 12.5 updates/s: at least 10 in every second, whatever the jitter
 DEFAULT_WINDOW_S = 20.0
+BUCKET_S = 0.02  # min/max decimation: at most 100 points/s per line reach the browser
+CLOCK_SOURCE = "page-clock"
+HOLD_CYCLES = 3  # a line without a new point holds its last value this many cycles, then breaks
+STATUS_EVERY = 5  # the tables are rewritten every fifth update (2 Hz), the plots at every one
 RAD_TO_DEG = 180.0 / math.pi
 
 
@@ -46,8 +54,13 @@ class Plot(NamedTuple):
 
 PLOTS = (
     Plot("Pitch", "deg", (
+        Line("PLANT_TRUTH.Theta", "true (PLANT_TRUTH)", RAD_TO_DEG),
         Line("MASTER_TELEMETRY.ThetaHat", "ThetaHat (Kalman estimate)", RAD_TO_DEG),
-        Line("MASTER_HMI.Pitch", "MASTER_HMI Pitch"))),
+        Line("MASTER_HMI.Pitch", "MASTER_HMI Pitch", dashed=True))),
+    Plot("Yaw", "deg", (
+        Line("PLANT_TRUTH.Yaw", "true (PLANT_TRUTH)", RAD_TO_DEG),
+        Line("MASTER_YAW_TELEMETRY.Yaw", "odometry (master)", RAD_TO_DEG),
+        Line("MASTER_YAW_TELEMETRY.YawRef", "reference (handlebar)", RAD_TO_DEG, dashed=True))),
     Plot("Wheel torque", "N·m", (  # measured dashed, in its side's colour
         Line("MASTER_TORQUE_CMD_L.TorqueCmd", "L commanded"),
         Line("MASTER_TORQUE_CMD_R.TorqueCmd", "R commanded"),
@@ -61,86 +74,190 @@ PLOTS = (
 )
 
 
-class Recent:
-    """The last ``max_points`` points of every series, shared by all sessions: a tab opened late
-    shows the last window at once, and two tabs do not split ``take_new``'s points between
-    them. Only the server's IOLoop thread uses it (sessions' callbacks all run there)."""
+class _Bucket:
+    """A series' points in one bucket: its lowest and its highest, in time order."""
 
-    def __init__(self, live: LiveView, max_points: int):
+    __slots__ = ("low", "high")
+
+    def __init__(self, t: float, v: float):
+        self.low = self.high = (t, v)
+
+    def add(self, t: float, v: float) -> None:
+        if v < self.low[1]:
+            self.low = (t, v)
+        elif v > self.high[1]:
+            self.high = (t, v)
+
+    def pair(self) -> tuple[float, float]:
+        first, last = sorted((self.low, self.high))
+        return first[1], last[1]
+
+
+class Grid:
+    """Every series on one time grid, the rows kept for all sessions: one ColumnDataSource, so
+    that an update is one stream and one websocket message, not one per line (with fifteen
+    lines the server spent a third of a core on Bokeh's per-stream machinery, the browser as
+    much again on the messages).
+
+    Time is cut into buckets of ``bucket_s`` (20 ms); each bucket becomes two rows, at a quarter
+    and three quarters of it. A series with points in the bucket gives its lowest and its
+    highest, in time order (min/max decimation: a 500 Hz line keeps its spikes at 100 points/s);
+    one without holds its last value for ``HOLD_CYCLES`` of its message's cycle (a 10 Hz
+    message draws a step), then NaN: the line breaks where its frames stopped. A bucket is
+    complete once a frame newer than it has come. Only the server's IOLoop thread uses it."""
+
+    def __init__(self, live: LiveView, max_rows: int, bucket_s: float = BUCKET_S):
         self.live = live
-        self.max_points = max_points
-        self._t = {name: deque(maxlen=max_points) for name in live.series}
-        self._v = {name: deque(maxlen=max_points) for name in live.series}
-        self._total = dict.fromkeys(live.series, 0)  # points ever added, per series
+        self.series = live.series
+        self.bucket_s = bucket_s
+        self.max_rows = max_rows
+        self._hold_s = {name: max(HOLD_CYCLES * (live.series_cycle_s[name] or 0.0),
+                                  HOLD_CYCLES * bucket_s) for name in self.series}
+        self._pending: dict[str, dict[int, _Bucket]] = {name: {} for name in self.series}
+        self._last: dict[str, tuple[float, float] | None] = dict.fromkeys(self.series)
+        self._next: int | None = None  # the first bucket not yet made rows
+        self.t: deque[float] = deque(maxlen=max_rows)
+        self.columns = {name: deque(maxlen=max_rows) for name in self.series}
+        self.total = 0  # rows ever made
 
     def update(self) -> LiveState:
-        """Take what LiveView has new; returns its snapshot of the rest."""
+        """Take what LiveView has new, make the complete buckets rows; returns the snapshot."""
+        state = self.live.snapshot()  # first: every point up to its t is in take_new below
         for name, (ts, vs) in self.live.take_new().items():
-            self._t[name].extend(ts)
-            self._v[name].extend(vs)
-            self._total[name] += len(ts)
-        return self.live.snapshot()
+            pending = self._pending[name]
+            for t, v in zip(ts, vs):
+                bucket = math.floor(t / self.bucket_s)
+                if self._next is None:
+                    self._next = bucket
+                if bucket < self._next:  # a straggler for rows already made: not redrawn
+                    continue
+                if (b := pending.get(bucket)) is None:
+                    pending[bucket] = _Bucket(t, v)
+                else:
+                    b.add(t, v)
+        if state.t_s is not None and self._next is not None:
+            for bucket in range(self._next, math.floor(state.t_s / self.bucket_s)):
+                self._make_rows(bucket)
+            self._next = max(self._next, math.floor(state.t_s / self.bucket_s))
+        return state
 
-    def since(self, name: str, seen: int) -> tuple[list[float], list[float], int]:
-        """The points of ``name`` after the first ``seen`` ever added (as many as are kept),
-        and how many were ever added: the caller's next ``seen``."""
-        if name not in self._t:  # a series this DBC does not carry
-            return [], [], 0
-        kept_t, kept_v, total = self._t[name], self._v[name], self._total[name]
-        n = min(total - seen, len(kept_t))
-        # From the newest end: the few new points of a deque of thousands, without a full walk.
-        return (list(islice(reversed(kept_t), n))[::-1], list(islice(reversed(kept_v), n))[::-1],
-                total)
+    def _make_rows(self, bucket: int) -> None:
+        t_a, t_b = (bucket + 0.25) * self.bucket_s, (bucket + 0.75) * self.bucket_s
+        self.t.extend((t_a, t_b))
+        for name in self.series:
+            b = self._pending[name].pop(bucket, None)
+            if b is not None:
+                a, z = b.pair()
+                self._last[name] = (max(b.low[0], b.high[0]), z)
+            elif (last := self._last[name]) is not None and t_b - last[0] <= self._hold_s[name]:
+                a = z = last[1]
+            else:
+                a = z = math.nan
+            self.columns[name].extend((a, z))
+        self.total += 2
+
+    def since(self, seen: int) -> tuple[np.ndarray, dict[str, np.ndarray], int]:
+        """The rows after the first ``seen`` ever made (as many as are kept): t, the columns,
+        and how many rows were ever made (the caller's next ``seen``)."""
+        n = min(self.total - seen, len(self.t))
+        if n <= 0:
+            return np.empty(0), {}, self.total
+        start = len(self.t) - n
+        return (np.fromiter(islice(self.t, start, None), float, n),
+                {name: np.fromiter(islice(col, start, None), float, n)
+                 for name, col in self.columns.items()}, self.total)
 
 
-class LineStream(NamedTuple):
-    line: Line
-    source: ColumnDataSource
-
-
-def build_document(doc, recent: Recent, title: str, window_s: float = DEFAULT_WINDOW_S) -> None:
+def build_document(doc, grid: Grid, title: str, window_s: float = DEFAULT_WINDOW_S,
+                   faults=None) -> None:
     """Fill one session's document: the plots, the table, the periodic update."""
-    x_range = DataRange1d(follow="end", follow_interval=window_s, range_padding=0.0)
-    streams: list[LineStream] = []
-    seen: list[int] = []  # per line, how many of its series' points this session has streamed
-    figures = []
-    for plot in PLOTS:
-        fig = figure(title=f"{plot.title} ({plot.unit})", x_range=x_range, height=230,
-                     sizing_mode="stretch_width", x_axis_label="t (s)", y_axis_label=plot.unit,
-                     tools="pan,xwheel_zoom,box_zoom,reset,save")
+    # The x range is set here, once per update: a DataRange1d following the data would be
+    # recomputed, and every plot repainted, at each change of the data.
+    x_range = Range1d(0.0, window_s)
+    lines = [line for plot in PLOTS for line in plot.lines if line.series in grid.columns]
+    column_of = {line: f"y{i}" for i, line in enumerate(lines)}
+    source = ColumnDataSource(data={"t": np.empty(0), **{c: np.empty(0) for c in column_of.values()}})
+    cells = []
+    for n, plot in enumerate(PLOTS):
+        # No Legend and few axes drawn on the canvas: BokehJS lays both out again at every paint,
+        # twelve times a second, and they cost more than the lines. The legend is HTML above the
+        # plot (with the unit); the shared x axis is drawn under each column's last plot only.
+        fig = figure(x_range=x_range, height=210, sizing_mode="stretch_width",
+                     tools="pan,xwheel_zoom,box_zoom,reset,save", toolbar_location="right",
+                     min_border_left=60)
+        legend = []
         for i, line in enumerate(plot.lines):
-            source = ColumnDataSource(data={"t": [], "y": []})
-            fig.line("t", "y", source=source, legend_label=line.label, line_width=1.5,
-                     color=Category10_10[i if line.color is None else line.color],
+            if line not in column_of:  # a signal this DBC does not carry
+                continue
+            color = Category10_10[i if line.color is None else line.color]
+            fig.line("t", column_of[line], source=source, line_width=1.5, color=color,
                      line_dash="dashed" if line.dashed else "solid")
-            streams.append(LineStream(line, source))
-            seen.append(0)
-        fig.legend.location = "top_left"
-        fig.legend.click_policy = "hide"
-        figures.append(fig)
-    status = Div(text=status_html(recent.live.snapshot(), recent.live), sizing_mode="stretch_width")
+            legend.append(_swatch(color, line.dashed, line.label))
+        if n >= len(PLOTS) - 2:  # the bottom of each column: the x axis is shared
+            fig.xaxis.axis_label = "t (s)"
+        else:
+            fig.xaxis.visible = False
+        fig.yaxis.ticker.desired_num_ticks = 4
+        heading = Div(text=f"<b>{html.escape(plot.title)}</b> ({html.escape(plot.unit)}) "
+                           + " ".join(legend), sizing_mode="stretch_width")
+        cells.append(column(heading, fig, sizing_mode="stretch_width"))
+
+    def status_text(state: LiveState) -> str:
+        if faults is None:
+            return status_html(state, grid.live)
+        return status_html(state, grid.live, faults.rows(state.t_s), faults.heading)
+
+    status = Div(text=status_text(grid.live.snapshot()), sizing_mode="stretch_width")
     header = Div(text=f"<h2>escooter-sil watch</h2><p>{html.escape(title)}</p>")
-    doc.add_root(column(header, gridplot(figures, ncols=2, sizing_mode="stretch_width"), status,
-                        sizing_mode="stretch_width"))
+    if len(cells) % 2:  # the last plot as wide as the others, its x axis theirs
+        cells.append(Spacer(sizing_mode="stretch_width"))
+    rows = [row(cells[i:i + 2], sizing_mode="stretch_width") for i in range(0, len(cells), 2)]
+    doc.add_root(column(header, *rows, status, sizing_mode="stretch_width"))
     doc.title = f"escooter-sil watch: {title}"
 
+    # The newest frame's t at each update, last in it: the browser can tell when an update has
+    # landed and how far behind the bus it is (the benchmark reads it). Drawn by nothing.
+    clock = ColumnDataSource(data={"t": np.empty(0)}, name=CLOCK_SOURCE)
+    doc.add_root(clock)
+    seen = 0  # rows of the grid this session has streamed
+    updates = 0
+
     def update() -> None:
-        state = recent.update()
-        for i, (line, source) in enumerate(streams):
-            ts, vs, seen[i] = recent.since(line.series, seen[i])
-            if ts:
-                ys = vs if line.scale == 1.0 else [v * line.scale for v in vs]
-                source.stream({"t": ts, "y": ys}, rollover=recent.max_points)
-        text = status_html(state, recent.live)
-        if text != status.text:
-            status.text = text
+        nonlocal seen, updates
+        state = grid.update()
+        t, columns, seen = grid.since(seen)
+        if len(t):  # numpy arrays go to the browser as binary buffers, not JSON lists
+            source.stream({"t": t, **{c: columns[line.series] * line.scale
+                                      for line, c in column_of.items()}},
+                          rollover=grid.max_rows)
+        if state.t_s is not None:
+            if state.t_s > x_range.end:
+                x_range.update(start=state.t_s - window_s, end=state.t_s)
+            clock.stream({"t": np.array([state.t_s])}, rollover=1)
+        updates += 1
+        if updates % STATUS_EVERY == 0:  # the tables re-lay the page out: twice a second
+            text = status_text(state)
+            if text != status.text:
+                status.text = text
 
     doc.add_periodic_callback(update, UPDATE_MS)
 
 
-def make_application(live: LiveView, title: str, window_s: float = DEFAULT_WINDOW_S) -> Application:
-    recent = Recent(live, live.max_points)
-    return Application(FunctionHandler(lambda doc: build_document(doc, recent, title, window_s)))
+def _swatch(color: str, dashed: bool, label: str) -> str:
+    """A legend entry in HTML: a short line in the line's colour and style, then its label."""
+    style = "dashed" if dashed else "solid"
+    return (f"<span style='white-space:nowrap;margin-left:1em'><span style='display:inline-block;"
+            f"width:2em;vertical-align:middle;border-top:2px {style} {color}'></span> "
+            f"{html.escape(label)}</span>")
+
+
+def make_application(live: LiveView, title: str, window_s: float = DEFAULT_WINDOW_S,
+                     faults=None) -> Application:
+    """``faults``: where the fault rules' counts come from (``hil.watch.faults``), or None."""
+    # What the browser keeps: the window's rows, and a quarter more.
+    grid = Grid(live, math.ceil(1.25 * window_s * 2 / BUCKET_S))
+    return Application(FunctionHandler(
+        lambda doc: build_document(doc, grid, title, window_s, faults)))
 
 
 # -- the table --------------------------------------------------------------------------------
@@ -159,9 +276,12 @@ def rejections(state: LiveState, label: str) -> str:
     return "unknown ID" if label in state.unknown_ids else "-"
 
 
-def status_html(state: LiveState, live: LiveView) -> str:
-    """Boards, faults, EMERGENCY, then frames, load and rejections per message."""
-    t = "-" if state.t_s is None else f"{state.t_s:.2f} s"
+def status_html(state: LiveState, live: LiveView, fault_rows=(),
+                faults_heading: str = "Fault rules") -> str:
+    """Boards, faults, EMERGENCY, then frames, load and rejections per message, then the fault
+    rules (``hil.watch.faults.FaultRow``) when the run has any."""
+    t = "-" if state.t_s is None else (f"{state.t_s:.2f} s (t = 0: the first frame, timestamp "
+                                       f"{state.t0:.6f})")
     boards = [(name, b.state, f"{b.heard_s:.2f}") for name, b in sorted(state.boards.items())]
     warnings = "-" if state.master_warnings is None else f"0x{state.master_warnings:02X}"
     faults = [("master FaultCode", state.master_fault or "-"),
@@ -179,4 +299,14 @@ def status_html(state: LiveState, live: LiveView) -> str:
             f"<div><h3>Boards</h3>{_table(('board', 'state', 'last heard (t, s)'), boards)}</div>"
             f"<div><h3>Faults</h3>{_table(('', ''), faults)}</div>"
             f"<div><h3>Messages</h3>"
-            f"{_table(('message', 'frames', 'load', 'rejected'), messages)}</div></div>")
+            f"{_table(('message', 'frames', 'load', 'rejected'), messages)}</div>"
+            f"{_rules_table(fault_rows, faults_heading)}</div>")
+
+
+def _rules_table(rows, heading: str) -> str:
+    if not rows:
+        return ""
+    table = [(r.rule, r.fault, r.injected, "-" if r.seen_at_s is None else f"{r.seen_at_s:.2f}")
+             for r in rows]
+    return (f"<div><h3>{html.escape(heading)}</h3>"
+            f"{_table(('rule', 'fault', 'injected', 'first seen (t, s)'), table)}</div>")

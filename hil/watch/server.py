@@ -42,6 +42,9 @@ POLL_S = 0.1  # how often the loop looks at the stop flag, the duration and the 
 # stop never waits long on a sleeping feed.
 MAX_GAP_S = 1.0
 CLOSE_TIMEOUT_S = 2.0
+# run --watch: the page lingers this long after the run so that its sessions' periodic updates
+# (every 80 ms) show the run's last frames and final states before the server goes.
+FINAL_UPDATE_S = 0.35
 
 
 class Paced(NamedTuple):
@@ -172,12 +175,13 @@ class ServedBeside:
         try:
             while not self._done.is_set():
                 await asyncio.sleep(POLL_S)
+            await asyncio.sleep(FINAL_UPDATE_S)
         finally:
             await server.stop()
 
     def stop(self) -> None:
         self._done.set()
-        self._thread.join(CLOSE_TIMEOUT_S + 1.0)
+        self._thread.join(FINAL_UPDATE_S + CLOSE_TIMEOUT_S + 1.0)
 
 
 def serve(application, feed, port: int, duration_s: float | None, stop, stream=sys.stderr,

@@ -1,0 +1,147 @@
+"""Headless Chromium on the dashboard's page, through selenium: what the browser test and the
+watch benchmark look at.
+
+It drives the system's browser (Debian's ``chromium`` and ``chromedriver``; selenium is told
+both paths, so it never downloads one). ``missing()`` says why there is none here. In the page,
+``install_probe`` hooks the page clock's ``streaming`` signal (the page streams the newest
+frame's t into it last in each update, and BokehJS emits the signal when that lands): each
+update is recorded with the browser's clock and the t it brought, for the benchmark to read
+back after the run (``updates``).
+"""
+
+from __future__ import annotations
+
+import html
+import re
+import shutil
+import tempfile
+import time
+from typing import NamedTuple
+
+from hil.extras import available
+from hil.watch.page import CLOCK_SOURCE
+
+CHROMIUM_NAMES = ("chromium", "chromium-browser", "google-chrome")
+DRIVER_NAMES = ("chromedriver",)
+# Chromium as root in a closed network: no sandbox, no GPU, none of its background traffic.
+FLAGS = ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+         "--disable-background-networking", "--disable-component-update", "--disable-sync",
+         "--disable-dev-shm-usage")
+WINDOW = (1400, 1500)
+
+_SOURCES_JS = f"""
+const doc = Bokeh.documents[0];
+if (doc === undefined) return null;
+const sources = [];  // what the plots draw
+let clock = null;
+for (const m of doc.all_models) {{
+  if (m.name === "{CLOCK_SOURCE}") clock = m;
+  else if (m.data !== undefined && m.data.t !== undefined) sources.push(m);
+}}
+// per plotted line (a column beside t), how many points it has (NaN: a break, not a point)
+const points = () => sources.flatMap(s => Object.keys(s.data).filter(k => k !== "t").map(k => {{
+  let n = 0;
+  for (const v of s.data[k]) if (Number.isFinite(v)) n++;
+  return n;
+}}));
+"""
+_PROBE_JS = _SOURCES_JS + """
+window.__updates = [];
+clock.streaming.connect(() => {
+  const t = clock.data.t;
+  window.__updates.push([(performance.timeOrigin + performance.now()) / 1000, t[t.length - 1]]);
+});
+return points().length;
+"""
+
+
+class Update(NamedTuple):
+    wall_s: float  # the browser's clock (epoch seconds) when an update landed
+    newest_t: float  # the newest frame's t it brought (s, the page's axis)
+
+
+def _which(names) -> str | None:
+    return next((path for path in map(shutil.which, names) if path), None)
+
+
+def missing() -> str | None:
+    """Why no headless browser can run here, or None."""
+    if not available("selenium"):
+        return "selenium is not installed (pip install selenium; it comes with the [test] extra)"
+    if _which(CHROMIUM_NAMES) is None:
+        return "no Chromium on this machine (Debian: apt-get install chromium chromium-driver)"
+    if _which(DRIVER_NAMES) is None:
+        return "no chromedriver on this machine (Debian: apt-get install chromium-driver)"
+    return None
+
+
+class HeadlessChromium:
+    """``with HeadlessChromium() as browser: browser.open(url) ...``; the browser quits at the
+    end, whatever happened."""
+
+    def __init__(self, window: tuple[int, int] = WINDOW):
+        from selenium import webdriver
+        from selenium.webdriver.chrome.options import Options
+        from selenium.webdriver.chrome.service import Service
+
+        self._profile = tempfile.TemporaryDirectory(prefix="escooter-chromium-")
+        options = Options()
+        options.binary_location = _which(CHROMIUM_NAMES)
+        for flag in (*FLAGS, f"--user-data-dir={self._profile.name}",
+                     f"--window-size={window[0]},{window[1]}"):
+            options.add_argument(flag)
+        self.driver = webdriver.Chrome(service=Service(_which(DRIVER_NAMES)), options=options)
+
+    def __enter__(self) -> HeadlessChromium:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        try:
+            self.driver.quit()
+        finally:
+            self._profile.cleanup()
+
+    def open(self, url: str, timeout_s: float = 30.0) -> int:
+        """Load the page and wait until its Bokeh document is there; returns its lines."""
+        self.driver.get(url)
+        deadline = time.monotonic() + timeout_s
+        while (n := self.driver.execute_script(_SOURCES_JS + "return points().length;")) is None:
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"no Bokeh document at {url} after {timeout_s:g} s")
+            time.sleep(0.1)
+        return n
+
+    def line_lengths(self) -> list[int]:
+        """How many points each line of the page holds now."""
+        return self.driver.execute_script(_SOURCES_JS + "return points();")
+
+    def text(self) -> str:
+        """The text of the page's Div models as the browser holds them (its tables; Bokeh
+        renders them in shadow DOM, out of selenium's reach), tags removed, cells separated by
+        single spaces, one table row or paragraph per line."""
+        markup = self.driver.execute_script(
+            "const out = []; for (const m of Bokeh.documents[0].all_models) "
+            "if (typeof m.text === 'string') out.push(m.text); return out.join('\\n');")
+        markup = re.sub(r"</(tr|p|h[1-6])>", "\n", markup)
+        text = html.unescape(re.sub(r"<[^>]+>", " ", markup))
+        return "\n".join(" ".join(line.split()) for line in text.splitlines() if line.strip())
+
+    def install_probe(self) -> int:
+        return self.driver.execute_script(_PROBE_JS)
+
+    def updates(self) -> list[Update]:
+        rows = self.driver.execute_script("return window.__updates || [];")
+        return [Update(float(w), float(t)) for w, t in rows if t is not None]
+
+    def clock_offset_s(self) -> float:
+        """The browser's clock minus this process's (time.time), measured now."""
+        before = time.time()
+        browser = self.driver.execute_script("return (performance.timeOrigin + performance.now()) / 1000;")
+        after = time.time()
+        return float(browser) - 0.5 * (before + after)
+
+    def screenshot(self, path) -> None:
+        self.driver.save_screenshot(str(path))
