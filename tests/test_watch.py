@@ -322,43 +322,53 @@ def test_page_streams_only_new_rows_and_shows_the_states(bus_log):
     from bokeh.document import Document
     from bokeh.models import ColumnDataSource, Div
 
-    from hil.watch.page import CLOCK_SOURCE, PLOTS, UPDATE_MS, Grid, build_document
+    from hil.watch.page import CLOCK_SOURCE, PLOTS, STATUS_EVERY, UPDATE_MS, Grid, build_document
 
     frames = read_frames(bus_log)
     view = fed(frames)
     grid = Grid(view, max_rows=10_000)  # what the server's sessions share
+
+    def sources(doc):
+        """The fast plots' source, then the slow ones' (the one with G1Hat)."""
+        found = [s for s in doc.select({"type": ColumnDataSource}) if s.name != CLOCK_SOURCE]
+        return sorted(found, key=lambda s: len(s.data) == 1 + sum(
+            len(p.lines) for p in PLOTS if p.slow))
+
     doc = Document()
     build_document(doc, grid, "test")
     (update,) = doc.session_callbacks
     assert update.period == UPDATE_MS <= 100  # at least ten updates a second
     update.callback()
-    (source,) = [s for s in doc.select({"type": ColumnDataSource}) if s.name != CLOCK_SOURCE]
+    fast, slow = sources(doc)
     (clock,) = doc.select({"name": CLOCK_SOURCE})
     assert clock.data["t"].tolist() == [view.snapshot().t_s]
-    lines = [line for plot in PLOTS for line in plot.lines]
-    assert len(source.data) == 1 + len(lines) and len(source.data["t"]) == grid.total > 0
-    # Pitch in degrees: ThetaHat's column, scaled, is the grid's radians.
-    pitch = next(c for c, line in zip(sorted(set(source.data) - {"t"}, key=lambda c: int(c[1:])),
-                                      lines) if line.series == "MASTER_TELEMETRY.ThetaHat")
-    assert np.allclose(source.data[pitch], np.degrees(np.array(grid.columns["MASTER_TELEMETRY.ThetaHat"])),
-                       equal_nan=True)
+    fast_lines = [line for plot in PLOTS if not plot.slow for line in plot.lines]
+    assert len(fast.data) == 1 + len(fast_lines) and len(fast.data["t"]) == grid.total > 0
+    assert len(slow.data["t"]) == 0  # the slow plots wait for the tables' turn
+    for _ in range(STATUS_EVERY - 1):
+        update.callback()
+    assert len(slow.data["t"]) == grid.total
     (status,) = [d for d in doc.select({"type": Div}) if "Boards" in d.text]
     assert "BALANCE" in status.text and "MASTER_TORQUE_CMD_L" in status.text
+    # Pitch in degrees: ThetaHat's column is the grid's radians, scaled.
+    column = fast.data[f"y{[line.series for line in fast_lines].index('MASTER_TELEMETRY.ThetaHat')}"]
+    assert np.allclose(column, np.degrees(np.array(grid.columns["MASTER_TELEMETRY.ThetaHat"])),
+                       equal_nan=True)
 
-    rows = len(source.data["t"])
+    rows = len(fast.data["t"])
     update.callback()  # nothing new on the bus: nothing streamed again
-    assert len(source.data["t"]) == rows
+    assert len(fast.data["t"]) == rows
 
     # A second tab opened now starts with the same rows; then both get what is new.
     late = Document()
     build_document(late, grid, "test")
     (late_update,) = late.session_callbacks
     late_update.callback()
-    (late_source,) = [s for s in late.select({"type": ColumnDataSource}) if s.name != CLOCK_SOURCE]
-    assert len(late_source.data["t"]) == rows
+    late_fast, _ = sources(late)
+    assert len(late_fast.data["t"]) == rows
     hmi_length = DB.get_message_by_name("MASTER_HMI").length
     view.on_message_received(frame("MASTER_HMI", bytes(hmi_length), frames[-1].timestamp + 0.1))
-    for callback, src in ((update, source), (late_update, late_source)):
+    for callback, src in ((update, fast), (late_update, late_fast)):
         callback.callback()
         assert len(src.data["t"]) > rows  # the buckets up to the new frame
 

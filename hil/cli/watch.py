@@ -81,7 +81,6 @@ def main(args: argparse.Namespace) -> int:
 
     live = LiveView(db)
     faults = None
-    done_line = None
     if frames is not None:
         faults = RecordedFaults(args.log.parent / SUMMARY_JSON)  # a run folder's, if it is one
         title = f"replay of {args.log}" + (f" at {args.speed:g}x" if args.speed else ", fast")
@@ -91,6 +90,7 @@ def main(args: argparse.Namespace) -> int:
     else:
         spec = spec_from_args(args)
         title = f"bus {spec}"
+        done_line = None
     with StopSignals() as stop:  # before the bus opens: a signal from now on ends cleanly
         feed = LogFeed(frames, live, args.speed) if frames is not None else BusFeed(spec, live)
         serve(make_application(live, title, faults=faults), feed, args.port, args.duration,

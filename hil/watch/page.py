@@ -22,7 +22,7 @@ from typing import NamedTuple
 from bokeh.application import Application
 from bokeh.application.handlers.function import FunctionHandler
 from bokeh.layouts import column, row
-from bokeh.models import ColumnDataSource, Div, Range1d, Spacer
+from bokeh.models import ColumnDataSource, Div, Range1d
 from bokeh.palettes import Category10_10
 from bokeh.plotting import figure
 import numpy as np
@@ -34,7 +34,7 @@ DEFAULT_WINDOW_S = 20.0
 BUCKET_S = 0.02  # min/max decimation: at most 100 points/s per line reach the browser
 CLOCK_SOURCE = "page-clock"
 HOLD_CYCLES = 3  # a line without a new point holds its last value this many cycles, then breaks
-STATUS_EVERY = 5  # the tables are rewritten every fifth update (2 Hz), the plots at every one
+STATUS_EVERY = 5  # the tables and the slow plots are redrawn every fifth update (2.5 Hz)
 RAD_TO_DEG = 180.0 / math.pi
 
 
@@ -50,6 +50,7 @@ class Plot(NamedTuple):
     title: str
     unit: str
     lines: tuple[Line, ...]
+    slow: bool = False  # redrawn with the tables (2 Hz), not at every update: slow signals
 
 
 PLOTS = (
@@ -66,11 +67,11 @@ PLOTS = (
         Line("MASTER_TORQUE_CMD_R.TorqueCmd", "R commanded"),
         Line("MOTOR_L_STATUS.TorqueApplied", "L measured", color=0, dashed=True),
         Line("MOTOR_R_STATUS.TorqueApplied", "R measured", color=1, dashed=True))),
-    Plot("Speed", "m/s", (Line("MASTER_HMI.Speed", "MASTER_HMI Speed"),)),
     Plot("Wheel speed", "rad/s", (Line("MOTOR_L_STATUS.WheelSpeed", "L"),
                                   Line("MOTOR_R_STATUS.WheelSpeed", "R"))),
-    Plot("g1_hat", "kg·m²", (Line("MASTER_TELEMETRY.G1Hat", "G1Hat"),)),
-    Plot("tau_hat", "rad/s²", (Line("MASTER_TELEMETRY.TauHat", "TauHat"),)),
+    Plot("Speed", "m/s", (Line("MASTER_HMI.Speed", "MASTER_HMI Speed"),), slow=True),
+    Plot("g1_hat", "kg·m²", (Line("MASTER_TELEMETRY.G1Hat", "G1Hat"),), slow=True),
+    Plot("tau_hat", "rad/s²", (Line("MASTER_TELEMETRY.TauHat", "TauHat"),), slow=True),
 )
 
 
@@ -168,39 +169,67 @@ class Grid:
                  for name, col in self.columns.items()}, self.total)
 
 
+class _Panel:
+    """The plots redrawn at one pace: their ColumnDataSource (a column per line beside t) and
+    their x range, both set from the grid."""
+
+    def __init__(self, plots, grid: Grid, window_s: float):
+        self.lines = [line for plot in plots for line in plot.lines if line.series in grid.columns]
+        self.column_of = {line: f"y{i}" for i, line in enumerate(self.lines)}
+        self.source = ColumnDataSource(data={"t": np.empty(0),
+                                             **{c: np.empty(0) for c in self.column_of.values()}})
+        # Set here, once per redraw: a DataRange1d following the data would be recomputed, and
+        # every plot repainted, at each change of the data.
+        self.x_range = Range1d(0.0, window_s)
+        self.window_s = window_s
+        self.seen = 0  # rows of the grid streamed
+
+    def redraw(self, grid: Grid, t_s: float | None) -> None:
+        t, columns, self.seen = grid.since(self.seen)
+        if len(t):  # numpy arrays go to the browser as binary buffers, not JSON lists
+            self.source.stream({"t": t, **{c: columns[line.series] * line.scale
+                                           for line, c in self.column_of.items()}},
+                               rollover=grid.max_rows)
+        if t_s is not None and t_s > self.x_range.end:
+            self.x_range.update(start=t_s - self.window_s, end=t_s)
+
+    def figures(self, plots, x_axis_on: int) -> list:
+        """One cell per plot: its HTML legend over its figure; the x axis under the last
+        ``x_axis_on`` plots only (it is the same for all)."""
+        cells = []
+        for n, plot in enumerate(plots):
+            # No Legend and few axes on the canvas: BokehJS lays both out again at every paint,
+            # twelve times a second, and they cost more than the lines.
+            fig = figure(x_range=self.x_range, height=200, sizing_mode="stretch_width",
+                         tools="pan,xwheel_zoom,box_zoom,reset,save", toolbar_location="right",
+                         min_border_left=60)
+            legend = []
+            for i, line in enumerate(plot.lines):
+                if line not in self.column_of:  # a signal this DBC does not carry
+                    continue
+                color = Category10_10[i if line.color is None else line.color]
+                fig.line("t", self.column_of[line], source=self.source, line_width=1.5,
+                         color=color, line_dash="dashed" if line.dashed else "solid")
+                legend.append(_swatch(color, line.dashed, line.label))
+            if n >= len(plots) - x_axis_on:
+                fig.xaxis.axis_label = "t (s)"
+            else:
+                fig.xaxis.visible = False
+            fig.yaxis.ticker.desired_num_ticks = 4
+            heading = Div(text=f"<b>{html.escape(plot.title)}</b> ({html.escape(plot.unit)}) "
+                               + " ".join(legend), sizing_mode="stretch_width")
+            cells.append(column(heading, fig, sizing_mode="stretch_width"))
+        return cells
+
+
 def build_document(doc, grid: Grid, title: str, window_s: float = DEFAULT_WINDOW_S,
                    faults=None) -> None:
-    """Fill one session's document: the plots, the table, the periodic update."""
-    # The x range is set here, once per update: a DataRange1d following the data would be
-    # recomputed, and every plot repainted, at each change of the data.
-    x_range = Range1d(0.0, window_s)
-    lines = [line for plot in PLOTS for line in plot.lines if line.series in grid.columns]
-    column_of = {line: f"y{i}" for i, line in enumerate(lines)}
-    source = ColumnDataSource(data={"t": np.empty(0), **{c: np.empty(0) for c in column_of.values()}})
-    cells = []
-    for n, plot in enumerate(PLOTS):
-        # No Legend and few axes drawn on the canvas: BokehJS lays both out again at every paint,
-        # twelve times a second, and they cost more than the lines. The legend is HTML above the
-        # plot (with the unit); the shared x axis is drawn under each column's last plot only.
-        fig = figure(x_range=x_range, height=210, sizing_mode="stretch_width",
-                     tools="pan,xwheel_zoom,box_zoom,reset,save", toolbar_location="right",
-                     min_border_left=60)
-        legend = []
-        for i, line in enumerate(plot.lines):
-            if line not in column_of:  # a signal this DBC does not carry
-                continue
-            color = Category10_10[i if line.color is None else line.color]
-            fig.line("t", column_of[line], source=source, line_width=1.5, color=color,
-                     line_dash="dashed" if line.dashed else "solid")
-            legend.append(_swatch(color, line.dashed, line.label))
-        if n >= len(PLOTS) - 2:  # the bottom of each column: the x axis is shared
-            fig.xaxis.axis_label = "t (s)"
-        else:
-            fig.xaxis.visible = False
-        fig.yaxis.ticker.desired_num_ticks = 4
-        heading = Div(text=f"<b>{html.escape(plot.title)}</b> ({html.escape(plot.unit)}) "
-                           + " ".join(legend), sizing_mode="stretch_width")
-        cells.append(column(heading, fig, sizing_mode="stretch_width"))
+    """Fill one session's document: the plots, the tables, the periodic update."""
+    fast_plots = [plot for plot in PLOTS if not plot.slow]
+    slow_plots = [plot for plot in PLOTS if plot.slow]
+    fast, slow = _Panel(fast_plots, grid, window_s), _Panel(slow_plots, grid, window_s)
+    fast_cells = fast.figures(fast_plots, x_axis_on=2)
+    slow_cells = slow.figures(slow_plots, x_axis_on=len(slow_plots))
 
     def status_text(state: LiveState) -> str:
         if faults is None:
@@ -209,36 +238,30 @@ def build_document(doc, grid: Grid, title: str, window_s: float = DEFAULT_WINDOW
 
     status = Div(text=status_text(grid.live.snapshot()), sizing_mode="stretch_width")
     header = Div(text=f"<h2>escooter-sil watch</h2><p>{html.escape(title)}</p>")
-    if len(cells) % 2:  # the last plot as wide as the others, its x axis theirs
-        cells.append(Spacer(sizing_mode="stretch_width"))
-    rows = [row(cells[i:i + 2], sizing_mode="stretch_width") for i in range(0, len(cells), 2)]
-    doc.add_root(column(header, *rows, status, sizing_mode="stretch_width"))
+    rows = [row(fast_cells[i:i + 2], sizing_mode="stretch_width")
+            for i in range(0, len(fast_cells), 2)]
+    doc.add_root(column(header, *rows, row(slow_cells, sizing_mode="stretch_width"), status,
+                        sizing_mode="stretch_width"))
     doc.title = f"escooter-sil watch: {title}"
 
     # The newest frame's t at each update, last in it: the browser can tell when an update has
     # landed and how far behind the bus it is (the benchmark reads it). Drawn by nothing.
     clock = ColumnDataSource(data={"t": np.empty(0)}, name=CLOCK_SOURCE)
     doc.add_root(clock)
-    seen = 0  # rows of the grid this session has streamed
     updates = 0
 
     def update() -> None:
-        nonlocal seen, updates
+        nonlocal updates
         state = grid.update()
-        t, columns, seen = grid.since(seen)
-        if len(t):  # numpy arrays go to the browser as binary buffers, not JSON lists
-            source.stream({"t": t, **{c: columns[line.series] * line.scale
-                                      for line, c in column_of.items()}},
-                          rollover=grid.max_rows)
-        if state.t_s is not None:
-            if state.t_s > x_range.end:
-                x_range.update(start=state.t_s - window_s, end=state.t_s)
-            clock.stream({"t": np.array([state.t_s])}, rollover=1)
+        fast.redraw(grid, state.t_s)
         updates += 1
-        if updates % STATUS_EVERY == 0:  # the tables re-lay the page out: twice a second
+        if updates % STATUS_EVERY == 0:  # the slow plots and the tables: twice a second
+            slow.redraw(grid, state.t_s)
             text = status_text(state)
             if text != status.text:
                 status.text = text
+        if state.t_s is not None:
+            clock.stream({"t": np.array([state.t_s])}, rollover=1)
 
     doc.add_periodic_callback(update, UPDATE_MS)
 
