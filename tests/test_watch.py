@@ -561,6 +561,23 @@ def test_run_watch_is_for_real_time_runs(tmp_path):
     assert not (tmp_path / "r").exists()
 
 
+def test_the_benchmark_reads_the_pages_counts_and_t0_as_the_page_writes_them(bus_log):
+    """hil.bench.watch_keeps_up compares the page's Messages table with bus.log and measures
+    from the page's t = 0: both read from the text the page shows."""
+    pytest.importorskip("bokeh")
+    from hil.bench.browser import as_text
+    from hil.bench.watch_keeps_up import bus_log_counts, page_counts
+    from hil.watch.page import status_html
+
+    frames = read_frames(bus_log)
+    view = fed(frames)
+    state = view.snapshot()
+    text = as_text(status_html(state, view))
+    logged = bus_log_counts(bus_log, NAMES)
+    assert page_counts(text, logged) == logged == Counter(state.frames)
+    assert float(re.search(r"timestamp ([\d.]+)", text).group(1)) == pytest.approx(frames[0].timestamp)
+
+
 def test_run_watch_in_headless_chromium_the_plots_grow_while_the_run_goes(tmp_path):
     """The page as a user sees it: run --watch opened in a real browser (Debian's Chromium,
     headless, through selenium). Every line fills in while the run goes and keeps growing; the

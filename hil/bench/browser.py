@@ -60,6 +60,13 @@ class Update(NamedTuple):
     newest_t: float  # the newest frame's t it brought (s, the page's axis)
 
 
+def as_text(markup: str) -> str:
+    """The page's HTML as text: one table row or paragraph per line, cells one space apart."""
+    markup = re.sub(r"</(tr|p|h[1-6])>", "\n", markup)
+    text = html.unescape(re.sub(r"<[^>]+>", " ", markup))
+    return "\n".join(" ".join(line.split()) for line in text.splitlines() if line.strip())
+
+
 def _which(names) -> str | None:
     return next((path for path in map(shutil.which, names) if path), None)
 
@@ -122,12 +129,9 @@ class HeadlessChromium:
         """The text of the page's Div models as the browser holds them (its tables; Bokeh
         renders them in shadow DOM, out of selenium's reach), tags removed, cells separated by
         single spaces, one table row or paragraph per line."""
-        markup = self.driver.execute_script(
+        return as_text(self.driver.execute_script(
             "const out = []; for (const m of Bokeh.documents[0].all_models) "
-            "if (typeof m.text === 'string') out.push(m.text); return out.join('\\n');")
-        markup = re.sub(r"</(tr|p|h[1-6])>", "\n", markup)
-        text = html.unescape(re.sub(r"<[^>]+>", " ", markup))
-        return "\n".join(" ".join(line.split()) for line in text.splitlines() if line.strip())
+            "if (typeof m.text === 'string') out.push(m.text); return out.join('\\n');"))
 
     def install_probe(self) -> int:
         return self.driver.execute_script(_PROBE_JS)
