@@ -580,49 +580,49 @@ def test_the_benchmark_reads_the_pages_counts_and_t0_as_the_page_writes_them(bus
 
 def test_run_watch_in_headless_chromium_the_plots_grow_while_the_run_goes(tmp_path):
     """The page as a user sees it: run --watch opened in a real browser (Debian's Chromium,
-    headless, through selenium). Every line fills in while the run goes and keeps growing; the
-    tables show the boards and the fault rule's count; a screenshot is saved."""
+    headless, through selenium). The plots' data grows while the run goes (hooked in the page,
+    read back after the run) and every line draws; the tables show the boards and the fault
+    rule's count; a screenshot is saved."""
     pytest.importorskip("bokeh")
     from hil.bench import browser as chromium
     from hil.watch.page import PLOTS
-    from tests.test_realtime import READY_WAIT_S, Proc, run_cmd, udp_bus
+    from tests.test_realtime import Proc, run_cmd, udp_bus
 
     if (reason := chromium.missing()) is not None:
         pytest.skip(reason)
     rule = "drop message=MOTOR_L_STATUS p=0.05 start_s=0"
-    # 15 s: a browser beside five real-time boards on two cores answers slowly; the checks
-    # below need three looks at the page while the run still goes.
-    run = Proc(run_cmd(tmp_path / "run", udp_bus(), "--scenario", "default", "--duration", "15",
-                       "--watch", "--fault", rule))
     shot = tmp_path / "watch.png"
-    try:
-        assert run.wait_for("live view: http://127.0.0.1:", 60), run.stderr
-        url = re.search(r"live view: (http://127\.0\.0\.1:\d+/)", run.stderr).group(1)
-        with chromium.HeadlessChromium() as browser:
+    # The browser first: started beside five real-time boards on two cores it took 20 s.
+    with chromium.HeadlessChromium() as browser:
+        # 25 s: beside the boards the browser needed 10 to 20 s to load the page and catch up.
+        run = Proc(run_cmd(tmp_path / "run", udp_bus(), "--scenario", "default", "--duration",
+                           "25", "--watch", "--fault", rule))
+        try:
+            assert run.wait_for("live view: http://127.0.0.1:", 60), run.stderr
+            url = re.search(r"live view: (http://127\.0\.0\.1:\d+/)", run.stderr).group(1)
             assert browser.open(url) == sum(len(plot.lines) for plot in PLOTS)
-            assert run.wait_for("plant RELEASED", READY_WAIT_S), run.stderr
-
-            def wait_until(ok, what: str, timeout: float = 30.0):
-                deadline = time.monotonic() + timeout
-                while not ok(value := browser.line_lengths()):
-                    assert time.monotonic() < deadline and run.proc.poll() is None, \
-                        f"{what}: {value}; {run.stderr[-1500:]}"
-                    time.sleep(0.1)
-                return value
-
-            first = wait_until(lambda n: all(n), "not every line has points")
-            # Grows while the run goes: every line, twice over, by at least half a second of
-            # points each time (a 20 ms bucket makes two), so not one late batch.
-            later = wait_until(lambda n: all(b >= a + 50 for a, b in zip(first, n)), "stopped")
-            wait_until(lambda n: all(c >= b + 50 for b, c in zip(later, n)), "stopped growing")
-            text = browser.text()
-            injected = re.search(re.escape(rule) + r" (\d+)", text)
+            assert browser.install_probe() == sum(len(plot.lines) for plot in PLOTS)
+            # The look at the page comes after the run: beside the boards a question to the
+            # browser can take seconds.
+            rc = run.proc.wait(120)
+            ended = time.time()
+            # At once: a page whose server has gone tries to reconnect after 2 s.
+            landings, points, text = browser.landings(), browser.line_lengths(), browser.text()
             browser.screenshot(shot)
-        rc = run.proc.wait(120)
-    finally:
-        run.proc.kill()
-        run.proc.wait()
+            injected = re.search(re.escape(rule) + r" (\d+)", text)
+        finally:
+            run.proc.kill()
+            run.proc.wait()
     assert rc in (0, 3), run.stderr[-2000:]  # stayed up, or the host could not keep real time
+    assert all(points), points  # every line drew
+    # The plots' data grew while the run went: points landed in each plotted source (the fast
+    # plots' and the slow ones') again and again, each time reaching further in time, the
+    # first of them a second or more before the run ended (its page lingers half a second).
+    for source in {landing.source for landing in landings} | {0, 1}:
+        mine = [landing for landing in landings if landing.source == source]
+        assert len(mine) >= 5, (source, len(mine))
+        assert all(b.newest_t > a.newest_t for a, b in zip(mine, mine[1:])), source
+        assert mine[0].wall_s < ended - 1.0, (source, ended - mine[0].wall_s)
     assert "BALANCE" in text and "MOTOR_L_STATUS" in text and "Fault rules (so far)" in text
     assert injected and int(injected.group(1)) > 0, text
     assert shot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and shot.stat().st_size > 50_000

@@ -3,10 +3,10 @@ watch benchmark look at.
 
 It drives the system's browser (Debian's ``chromium`` and ``chromedriver``; selenium is told
 both paths, so it never downloads one). ``missing()`` says why there is none here. In the page,
-``install_probe`` hooks the page clock's ``streaming`` signal (the page streams the newest
-frame's t into it last in each update, and BokehJS emits the signal when that lands): each
-update is recorded with the browser's clock and the t it brought, for the benchmark to read
-back after the run (``updates``).
+``install_probe`` hooks the ``streaming`` signal (BokehJS emits it when a stream from the
+server lands) of the page clock (the page streams the newest frame's t into it last in each
+update) and of the plots' sources: each landing is recorded with the browser's clock and the
+newest t, to be read back after the run (``updates``, ``landings``).
 """
 
 from __future__ import annotations
@@ -46,11 +46,17 @@ const points = () => sources.flatMap(s => Object.keys(s.data).filter(k => k !== 
 }}));
 """
 _PROBE_JS = _SOURCES_JS + """
+const now = () => (performance.timeOrigin + performance.now()) / 1000;
 window.__updates = [];
 clock.streaming.connect(() => {
   const t = clock.data.t;
-  window.__updates.push([(performance.timeOrigin + performance.now()) / 1000, t[t.length - 1]]);
+  window.__updates.push([now(), t[t.length - 1]]);
 });
+window.__landings = [];
+sources.forEach((s, i) => s.streaming.connect(() => {
+  const t = s.data.t;
+  window.__landings.push([now(), i, t[t.length - 1]]);
+}));
 return points().length;
 """
 
@@ -58,6 +64,12 @@ return points().length;
 class Update(NamedTuple):
     wall_s: float  # the browser's clock (epoch seconds) when an update landed
     newest_t: float  # the newest frame's t it brought (s, the page's axis)
+
+
+class Landing(NamedTuple):
+    wall_s: float  # the browser's clock (epoch seconds) when points landed in a plot's data
+    source: int  # which of the page's plotted sources
+    newest_t: float  # its newest t then (s, the page's axis)
 
 
 def as_text(markup: str) -> str:
@@ -125,6 +137,12 @@ class HeadlessChromium:
         """How many points each line of the page holds now."""
         return self.driver.execute_script(_SOURCES_JS + "return points();")
 
+    def newest_t(self) -> float | None:
+        """The newest t the plots hold (s, the page's axis), or None before any."""
+        return self.driver.execute_script(
+            _SOURCES_JS + "const ts = sources.flatMap(s => s.data.t.length ? "
+            "[s.data.t[s.data.t.length - 1]] : []); return ts.length ? Math.max(...ts) : null;")
+
     def text(self) -> str:
         """The text of the page's Div models as the browser holds them (its tables; Bokeh
         renders them in shadow DOM, out of selenium's reach), tags removed, cells separated by
@@ -135,6 +153,10 @@ class HeadlessChromium:
 
     def install_probe(self) -> int:
         return self.driver.execute_script(_PROBE_JS)
+
+    def landings(self) -> list[Landing]:
+        rows = self.driver.execute_script("return window.__landings || [];")
+        return [Landing(float(w), int(i), float(t)) for w, i, t in rows if t is not None]
 
     def updates(self) -> list[Update]:
         rows = self.driver.execute_script("return window.__updates || [];")

@@ -108,9 +108,10 @@ def measure(rate: int, duration_s: float, screenshot: Path | None) -> dict:
     names = can_dbc.frame_names(db)
     with tempfile.TemporaryDirectory(prefix="escooter-watch-bench-") as tmp:
         out = Path(tmp) / "run"
-        run = Run(out, rate, duration_s)
-        try:
-            with chromium.HeadlessChromium() as browser:
+        # The browser first: started beside the five real-time boards it takes seconds.
+        with chromium.HeadlessChromium() as browser:
+            run = Run(out, rate, duration_s)
+            try:
                 browser.open(run.url())
                 browser.install_probe()
                 offset = browser.clock_offset_s()
@@ -120,11 +121,10 @@ def measure(rate: int, duration_s: float, screenshot: Path | None) -> dict:
                     browser.screenshot(screenshot)
                 rc = run.wait()
                 time.sleep(0.2)  # the page's last update (it lingers after the run) has landed
-                text = browser.text()
+                seen, text = browser.updates(), browser.text()
                 t0 = float(re.search(r"timestamp ([\d.]+)", text).group(1))
-                seen = browser.updates()
-        finally:
-            run.wait(30)
+            finally:
+                run.wait(30)
         summary = json.loads((out / "summary.json").read_text(encoding="utf-8"))
         logged = bus_log_counts(out / "bus.log", names)
     shown = page_counts(text, logged)

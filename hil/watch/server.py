@@ -43,8 +43,8 @@ POLL_S = 0.1  # how often the loop looks at the stop flag, the duration and the 
 MAX_GAP_S = 1.0
 CLOSE_TIMEOUT_S = 2.0
 # run --watch: the page lingers this long after the run so that its sessions' periodic updates
-# (every 80 ms) show the run's last frames and final states before the server goes.
-FINAL_UPDATE_S = 0.35
+# show the run's last frames and final states (the tables every 400 ms) before the server goes.
+FINAL_UPDATE_S = 0.5
 
 
 class Paced(NamedTuple):
