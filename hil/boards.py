@@ -7,7 +7,7 @@ the code that runs is the same in both modes.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import TYPE_CHECKING, TextIO
+from typing import TextIO
 
 from firmware.boards.base import Board
 from firmware.boards.hmi import HmiBoard
@@ -15,13 +15,7 @@ from firmware.boards.master import MasterBoard
 from firmware.boards.motor import MotorBoard
 from firmware.hal.display import Display
 from plant.board import PlantBoard
-
-if TYPE_CHECKING:  # the scenario schema names the boards from here
-    from hil.scenario import Scenario
-
-# Command-line name -> DBC node. Order = tick order within a period in lockstep.
-BOARD_NAMES = {"plant": "PLANT", "master": "MASTER", "motor-left": "MOTOR_L",
-               "motor-right": "MOTOR_R", "hmi": "HMI"}
+from hil.scenario import BOARD_NAMES, Scenario
 
 
 def build_board(name: str, scenario: Scenario, db, on_state: Callable[[tuple], None] | None = None,

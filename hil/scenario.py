@@ -27,7 +27,6 @@ from firmware.app.sensor_loss import SensorLossConfig
 from firmware.app.yaw_pd import YawTuning
 from firmware.config import CONTROL_RATE_RANGE_HZ, MasterConfig
 from firmware.app.motor_control import MotorControlConfig
-from hil.boards import BOARD_NAMES
 from hil.errors import ScenarioError
 from hil.faults import kills, rules as fault_rules
 from plant.drivetrain import HubMotorParams
@@ -35,6 +34,9 @@ from plant.params import Push, ScooterParams
 from plant.profiles import Profile
 from plant.sensors import ACCEL_MODELS, SensorConfig
 
+# The boards by command-line name -> DBC node. Order = tick order within a period in lockstep.
+BOARD_NAMES = {"plant": "PLANT", "master": "MASTER", "motor-left": "MOTOR_L",
+               "motor-right": "MOTOR_R", "hmi": "HMI"}
 SHIPPED = resources.files("hil.scenarios")  # installed with the package, wherever that is
 BOARD_CHOICES = tuple(BOARD_NAMES)
 

@@ -96,16 +96,6 @@ class ScooterParams:
         set_(self, "mbl", m * length)
         set_(self, "mwr", self.wheel_mass * self.wheel_radius)
 
-    @property
-    def J_W(self) -> float:
-        """Wheel inertia as a disc (spec section 2); the paper's equations do not use it."""
-        return self.wheel_mass * self.wheel_radius**2 / 2.0
-
-    @property
-    def J_delta(self) -> float:
-        """Body inertia about the vertical axis (spec section 2)."""
-        return self.body_mass * self.track_width**2 / 12.0
-
     def lean_offset(self, t: float) -> float:
         """Angle between the body axis and the combined CoG, from the rider's lean at time t."""
         if self.rider_mass == 0.0:

@@ -107,17 +107,9 @@ class CanPort:
         return frozenset(self._rx)
 
     @property
-    def tx_names(self) -> tuple[str, ...]:
-        return tuple(self._tx)
-
-    @property
     def tx_ids(self) -> frozenset[int]:
         """IDs this board sends (the DBC names it among their senders)."""
         return frozenset(tx.frame_id for tx in self._tx.values())
-
-    def stop_listening(self, name: str) -> None:
-        """Drop a message from this board's receive list (frames of it are ignored from now on)."""
-        self._rx = {fid: rx for fid, rx in self._rx.items() if rx.name != name}
 
     def encode(self, name: str, signals: dict, timestamp: float = 0.0) -> can.Message:
         """Frame of message ``name``; takes ownership of ``signals`` (adds Counter and CRC)."""

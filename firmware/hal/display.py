@@ -48,8 +48,3 @@ class LogDisplay(Display):
 class NullDisplay(Display):
     def show(self, now: float, lines: list[str], changed: bool) -> None:
         pass
-
-
-def display_for(stream: TextIO | None = None) -> Display:
-    stream = stream or sys.stdout
-    return TerminalDisplay(stream) if stream.isatty() else LogDisplay(stream)
