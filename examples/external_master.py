@@ -363,7 +363,8 @@ def open_bus(args, parser) -> tuple[can.BusABC, str]:
         # Linux lets a socket bound to a port hear every group joined on the host at that port
         # (IPV6_MULTICAST_ALL, 29): off, so other runs on the same port are not heard.
         with socket.socket(fileno=os.dup(bus.fileno())) as sock:
-            for level, opt, value in ((socket.IPPROTO_IPV6, 29, 0), (socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 21)):
+            for level, opt, value in ((socket.IPPROTO_IPV6, 29, 0),
+                                      (socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 21)):
                 try:
                     sock.setsockopt(level, opt, value)
                 except OSError:

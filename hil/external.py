@@ -234,7 +234,9 @@ def _invalid(message, msg: can.Message) -> str | None:
     cannot hold, a CRC that does not match where the message is E2E-protected."""
     data = bytes(msg.data)
     if msg.is_extended_id or msg.is_remote_frame or len(data) != message.length:
-        return f"length {len(data)} (DLC {message.length})" if len(data) != message.length else "not a data frame"
+        if len(data) != message.length:
+            return f"length {len(data)} (DLC {message.length})"
+        return "not a data frame"
     try:
         message.decode(data)
     except (ValueError, KeyError, IndexError):

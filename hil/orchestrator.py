@@ -315,7 +315,7 @@ class Orchestrator:
         else:
             how = f"died (exit status {rc})"
         lines = child.tail()
-        tail = ("; last lines of " + str(child.log_path) + ":\n" + "\n".join(f"    {l}" for l in lines)
+        tail = ("; last lines of " + str(child.log_path) + ":\n" + "\n".join(f"    {line}" for line in lines)
                 if lines else f"; {child.log_path} is empty")
         return RunError(f"board {child.name} {how}{tail}")
 

@@ -64,7 +64,8 @@ def claim(path: str | Path, kind: str = RUN, overwrite: bool = False, *, resume:
             raise OutputError(f"{option} {folder}: holds files that are not escooter-sil's "
                               f"(first: {_first_entry(folder)}); give a new or empty folder")
         if marker.get("kind") != kind:
-            raise OutputError(f"{option} {folder}: holds {_KIND_WORDS.get(marker.get('kind'), 'another kind of output')}"
+            what = _KIND_WORDS.get(marker.get("kind"), "another kind of output")
+            raise OutputError(f"{option} {folder}: holds {what}"
                               f", not {_KIND_WORDS[kind]}; give a new folder")
         if overwrite:
             clear(folder, kind, option)

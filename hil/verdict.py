@@ -113,7 +113,8 @@ def problem_counts(summary: dict) -> list[str]:
     """'3 frames with a wrong DLC at master', ...: the harness's own troubles, never silent."""
     out = []
     labels = {"undecodable": "undecodable datagram{s}", "unknown_id": "frame{s} with an ID not in the DBC",
-              "wrong_dlc": "frame{s} with a wrong DLC", "bad_value": "frame{s} with a value the firmware rejects"}
+              "wrong_dlc": "frame{s} with a wrong DLC",
+              "bad_value": "frame{s} with a value the firmware rejects"}
     for board, errors in (summary.get("receive_errors") or {}).items():
         for kind, n in (errors or {}).items():
             if n:
@@ -143,4 +144,6 @@ def _plural(label: str, n: int) -> str:
 
 def _when(overrun: dict) -> str:
     t = overrun.get("t_s")
-    return f"t = {t:.2f} s" if t is not None and t >= 0 else f"{overrun['at_s']:.2f} s after the start (before release)"
+    if t is not None and t >= 0:
+        return f"t = {t:.2f} s"
+    return f"{overrun['at_s']:.2f} s after the start (before release)"

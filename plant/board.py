@@ -7,8 +7,9 @@ alike. Each period the plant integrates the scooter up to now with what the moto
 (``plant.drivetrain``), samples the sensors into ADC counts and sends PLANT_SENSORS (the
 master's analog inputs) and PLANT_MOTOR_x_SENSE (each slave's hall, current and temperature
 inputs); at its DBC cycle, PLANT_TRUTH (the true pitch and yaw, the bench's instruments, which
-no board receives: it is there to be watched beside the master's estimates). It never reads what a board reports about itself: a board that is dead or silent
-drives no current once its power stage's watchdog has run out.
+no board receives: it is there to be watched beside the master's estimates). It never reads
+what a board reports about itself: a board that is dead or silent drives no current once its
+power stage's watchdog has run out.
 
 It holds the scooter still (a stand) until a power stage first switches its gates on, then lets
 go: that instant is t = 0 of the scenario (pushes, profiles, the states.csv time axis). It also

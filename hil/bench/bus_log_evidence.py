@@ -94,7 +94,7 @@ def one_run(out: Path, duration_s: float, with_listeners: bool, stop_s: float = 
     attached = listeners(spec.channel, port, out.parent) if with_listeners else []
     try:
         time.sleep(3.0 if attached else 0.0)  # the listeners' own start-up (imports, curses)
-        dead = [" ".join(l.proc.args[1:4]) for l in attached if l.proc.poll() is not None]
+        dead = [" ".join(x.proc.args[1:4]) for x in attached if x.proc.poll() is not None]
         if dead:
             raise RuntimeError(f"listener(s) ended before the run: {', '.join(dead)}")
         proc = subprocess.Popen([sys.executable, "-m", "hil.cli.main", "run", "--bus", str(spec),
@@ -105,7 +105,7 @@ def one_run(out: Path, duration_s: float, with_listeners: bool, stop_s: float = 
             starve(proc, stop_s)
         threading.Thread(target=proc.stderr.read, daemon=True).start()  # never a full pipe
         proc.wait(duration_s + 600)
-        dead = [" ".join(l.proc.args[1:4]) for l in attached if l.proc.poll() is not None]
+        dead = [" ".join(x.proc.args[1:4]) for x in attached if x.proc.poll() is not None]
         if dead:
             raise RuntimeError(f"listener(s) ended during the run: {', '.join(dead)}")
     finally:

@@ -6,7 +6,8 @@ stops once the bus has been quiet for a second. Per rate: frames sent and printe
 how long dump needed after the last frame to drain its socket backlog. Medians over repeats
 (these machines are shared and noisy), compared with classic CAN at 1 Mbit/s.
 
-    python -m hil.bench.dump_rate [--rates 1000 2000 4000 7400 9000 15000 20000 30000] [--seconds 2] [--repeats 3]
+    python -m hil.bench.dump_rate [--rates 1000 2000 4000 7400 9000 15000 20000 30000] \
+        [--seconds 2] [--repeats 3]
 """
 
 from __future__ import annotations

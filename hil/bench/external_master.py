@@ -101,7 +101,8 @@ def format_table(results: dict[str, list[dict]], scenario: str) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m hil.bench.external_master", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="python -m hil.bench.external_master",
+                                description=__doc__.split("\n\n")[0])
     p.add_argument("--runs", type=int, default=5, help="runs per master (default: 5)")
     p.add_argument("--scenario", default="default", help="scenario name or file (default: default)")
     p.add_argument("--json", action="store_true", help="print the figures as JSON (default: a table)")

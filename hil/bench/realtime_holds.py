@@ -110,7 +110,8 @@ def cyclictest(period_us: int, seconds: float, scheduling: str) -> dict | None:
         if seen >= 0.99 * total:
             p99 = us
             break
-    return {"per_10k": 1e4 * late / total, "late": late, "p99_ms": (p99 if p99 is not None else hist_max) / 1e3,
+    return {"per_10k": 1e4 * late / total, "late": late,
+            "p99_ms": (p99 if p99 is not None else hist_max) / 1e3,
             "max_ms": max_us / 1e3, "samples": total}
 
 

@@ -103,7 +103,8 @@ def table(f: dict) -> str:
         ("lockstep", "library floor (cantools, candump writer, filterpy)",
          f"{lock['library_floor_us']:.0f} us (period / floor {lock['period_over_floor']:.2f})"),
         ("lockstep", "the same library calls inside the run",
-         f"{lock['library_in_run_us']:.0f} us ({lock['library_in_run_us'] / lock['library_floor_us']:.2f}x the floor)"),
+         f"{lock['library_in_run_us']:.0f} us "
+         f"({lock['library_in_run_us'] / lock['library_floor_us']:.2f}x the floor)"),
         ("lockstep", "plant, sensors, controller on their own",
          f"{lock['model_us']:.0f} us (floor + these {lock['library_floor_us'] + lock['model_us']:.0f} us)"),
         ("lockstep", f"real-time factor ({lock['scenario']})", f"{lock['realtime_factor']:.2f}x"),

@@ -1,7 +1,8 @@
 """Print the frames on a bus like candump: the same line formats, on any bus escooter-sil uses.
 
   escooter-sil dump                      # the default bus: socketcan:vcan0 if up, else udp_multicast
-  escooter-sil dump --bus udp_multicast:[ff01::e5c0:77:1]:45001 -L | python -m cantools decode "$(escooter-sil dbc --path)"
+  escooter-sil dump --bus udp_multicast:[ff01::e5c0:77:1]:45001 -L \
+      | python -m cantools decode "$(escooter-sil dbc --path)"
   escooter-sil dump 100:7FE --decode     # the two torque commands, decoded with the DBC
   escooter-sil dump 700~700 -n 20        # 20 frames that are not heartbeats
 

@@ -40,7 +40,8 @@ def add_scenario_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", metavar="FILE", default=None,
                    help="scenario TOML file, or the name of a shipped one: "
                         f"{', '.join(scenario_mod.shipped_names())} (default: default, a short ride)")
-    p.add_argument("--seed", type=int, default=None, help="override the scenario's seed (default: the scenario's)")
+    p.add_argument("--seed", type=int, default=None,
+                   help="override the scenario's seed (default: the scenario's)")
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="override the simulated time after release, s (default: the scenario's)")
     p.add_argument("--rate", type=float, default=None, metavar="HZ",
