@@ -64,8 +64,8 @@ BEHAVIOUR = """\
   receive time, through the power stage's current loop. A stage whose MOTOR_x_DRIVE is
   missing for its timeout switches its gates off and the wheel coasts. The plant never reads
   a status.
-- **The master's reactions** to missing or bad frames are in the README ("What the firmware
-  does about it"); a replacement master should react at least as safely.
+- **The master's reactions** to missing or bad frames are in `docs/faults.md` ("What the
+  firmware does about it"); a replacement master should react at least as safely.
 """
 
 
