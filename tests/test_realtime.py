@@ -393,22 +393,26 @@ def test_one_kill_schedule_in_lockstep_and_in_real_time(tmp_path, reaper):
 
 def check_killed_motor_coasts(out: Path, s: dict) -> None:
     """The killed slave's power stage holds its last setpoint until its watchdog (the DBC's
-    20 ms), then the motor coasts: C_L is exactly 0 in states.csv from then on."""
-    import can
+    20 ms), then the motor coasts: C_L is exactly 0 in states.csv from then on. Judged on the
+    plant's own clock: from its watchdog's trip in its log (a mapping of the journals' wall
+    times onto the states axis was once 8 ms off beside a busy host), which must come no
+    sooner than the watchdog after the kill's time."""
+    from firmware.boards.base import DEBUG_LINE
 
     drive = DB.get_message_by_name("MOTOR_L_DRIVE")
-    with can.LogReader(str(out / "bus.log")) as reader:
-        last_drive = max(m.timestamp for m in reader if m.arbitration_id == drive.frame_id)
-    # bus.log has the send times the boards journalled (wall clock); the run's epoch and the
-    # plant's release put them on the states.csv axis, to within the plant's receive time (< 1 ms).
-    t_last = last_drive - s["recording_started_unix"] - s["release_time_s"]
     timeout = can_dbc.timeout_s(drive, s["control_rate_hz"])
+    trip = f"MOTOR_L power stage: no MOTOR_L_DRIVE for {timeout * 1e3:.0f} ms, gates off"
+    lines = [DEBUG_LINE.match(line) for line in
+             (out / "logs" / "plant.log").read_text().splitlines()]
+    (board_t,) = [float(m.group(1)) for m in lines if m and m.group(3).startswith(trip)]
+    t_trip = board_t - s["release_time_s"]
+    (kill,) = s["injected_faults"]
+    assert t_trip >= kill["t_s"] + timeout - 0.001, (t_trip, kill)
     rows = np.array(read_states(out / "states.csv"))
     t, c_l = rows[:, 0], rows[:, 7]
-    assert np.all(c_l[t >= t_last + timeout + 0.001] == 0.0)
-    held = (t > t_last + 0.002) & (t < t_last + timeout - 0.002)
+    assert np.all(c_l[t >= t_trip + 0.001] == 0.0)
+    held = (t > t_trip - timeout + 0.002) & (t < t_trip - 0.002)
     assert held.sum() >= 6 and np.all(c_l[held] != 0.0)
-    assert f"no MOTOR_L_DRIVE for {timeout * 1e3:.0f} ms, gates off" in (out / "logs" / "plant.log").read_text()
 
 
 def send_junk_datagram(bus_spec: str) -> None:
