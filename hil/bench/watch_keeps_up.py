@@ -39,6 +39,7 @@ import can
 import can_dbc
 from hil.bench import browser as chromium
 from hil.bench.realtime_holds import fresh_bus
+from hil.outputs import frame_counts
 
 URL = re.compile(r"live view: (http://127\.0\.0\.1:\d+/)")
 GOALS = "goals: at least 10 updates/s, at most 200 ms behind, no frame lost"
@@ -95,7 +96,7 @@ def page_counts(text: str, names) -> Counter:
 
 def bus_log_counts(path: Path, names: dict[int, str]) -> Counter:
     with can.LogReader(path) as reader:
-        return Counter(can_dbc.frame_label(names, m.arbitration_id) for m in reader)
+        return Counter(frame_counts(names, Counter(m.arbitration_id for m in reader)))
 
 
 def percentile(values, q: float) -> float:

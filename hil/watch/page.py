@@ -6,9 +6,9 @@ not streamed yet (``Grid`` first takes what is new from ``LiveView.take_new`` an
 series on one 20 ms grid, keeping each bucket's lowest and highest point), streams them into
 the page's one ColumnDataSource (``stream(..., rollover=...)``: the browser keeps the last
 window only), moves the shared x range to the newest frame, ``window_s`` wide, and every
-``STATUS_EVERY`` updates rewrites the tables. The page is drawn to be cheap to repaint ten
-times a second beside a real-time run on two cores: the browser gets a fifth of a 500 Hz
-line's points, one message per update, and no canvas legend.
+``STATUS_EVERY`` updates rewrites the tables and the slow plots. The page is drawn to be cheap
+to repaint twelve times a second beside a real-time run on two cores: the browser gets a fifth
+of a 500 Hz line's points, one message per update, and no canvas legend.
 """
 
 from __future__ import annotations
@@ -50,7 +50,7 @@ class Plot(NamedTuple):
     title: str
     unit: str
     lines: tuple[Line, ...]
-    slow: bool = False  # redrawn with the tables (2 Hz), not at every update: slow signals
+    slow: bool = False  # redrawn with the tables (2.5 Hz), not at every update: slow signals
 
 
 PLOTS = (
@@ -112,8 +112,8 @@ class Grid:
         self.series = live.series
         self.bucket_s = bucket_s
         self.max_rows = max_rows
-        self._hold_s = {name: max(HOLD_CYCLES * (live.series_cycle_s[name] or 0.0),
-                                  HOLD_CYCLES * bucket_s) for name in self.series}
+        self._hold_s = {name: HOLD_CYCLES * max(live.series_cycle_s[name] or 0.0, bucket_s)
+                        for name in self.series}
         self._pending: dict[str, dict[int, _Bucket]] = {name: {} for name in self.series}
         self._last: dict[str, tuple[float, float] | None] = dict.fromkeys(self.series)
         self._next: int | None = None  # the first bucket not yet made rows
@@ -163,10 +163,12 @@ class Grid:
         n = min(self.total - seen, len(self.t))
         if n <= 0:
             return np.empty(0), {}, self.total
-        start = len(self.t) - n
-        return (np.fromiter(islice(self.t, start, None), float, n),
-                {name: np.fromiter(islice(col, start, None), float, n)
-                 for name, col in self.columns.items()}, self.total)
+
+        def newest(rows: deque) -> np.ndarray:
+            # From the newest end: the few new rows of thousands kept, without a walk over all.
+            return np.fromiter(islice(reversed(rows), n), float, n)[::-1]
+
+        return newest(self.t), {name: newest(col) for name, col in self.columns.items()}, self.total
 
 
 class _Panel:
