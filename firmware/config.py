@@ -15,6 +15,7 @@ from firmware.app.yaw_pd import YawTuning
 
 CONTROL_RATE_RANGE_HZ = (100.0, 1000.0)
 DEFAULT_CONTROL_RATE_HZ = 500.0
+CALIBRATION_S_RANGE = (0.05, 10.0)  # gyro offset averaging while held
 
 # Nominal vehicle (paper Table 1, no rider): the datasheet the firmware is built with.
 WHEEL_RADIUS_M = 0.2  # R
@@ -55,8 +56,9 @@ class MasterConfig:
         check_control_rate(self.control_rate_hz)
         if self.torque_limit_nm <= 0:
             raise ValueError("torque_limit_nm must be > 0")
-        if not (0.05 <= self.calibration_s <= 10):
-            raise ValueError("calibration_s must be in [0.05, 10] s")
+        lo, hi = CALIBRATION_S_RANGE
+        if not (lo <= self.calibration_s <= hi):
+            raise ValueError(f"calibration_s must be in [{lo:g}, {hi:g}] s")
 
     @property
     def period_s(self) -> float:

@@ -31,6 +31,14 @@ class Push:
             raise ValueError(f"push duration must be > 0 s, got {self.duration}")
 
 
+# The range each checked field of ScooterParams must lie in (the scenario's allowed values too).
+RANGES: dict[str, tuple[float, float]] = {
+    "wheel_mass": (0.1, 100), "body_mass": (1, 500), "wheel_radius": (0.02, 1),
+    "cog_distance": (0.05, 3), "track_width": (0.1, 3), "rider_mass": (0, 120),
+    "rider_cog_height": (0.1, 2.5), "fall_angle": (0.05, 1.5),
+}
+
+
 @dataclass(frozen=True)
 class ScooterParams:
     """Table 1 of the paper plus the rider. Lengths in m, masses in kg, angles in rad."""
@@ -65,14 +73,10 @@ class ScooterParams:
     mwr: float = field(init=False, repr=False)  # M_W R
 
     def __post_init__(self) -> None:
-        _check_range("wheel_mass", self.wheel_mass, 0.1, 100)
-        _check_range("body_mass", self.body_mass, 1, 500)
-        _check_range("wheel_radius", self.wheel_radius, 0.02, 1)
-        _check_range("cog_distance", self.cog_distance, 0.05, 3)
-        _check_range("track_width", self.track_width, 0.1, 3)
-        _check_range("rider_mass", self.rider_mass, 0, 120)
-        _check_range("rider_cog_height", self.rider_cog_height, 0.1, 2.5)
-        _check_range("fall_angle", self.fall_angle, 0.05, 1.5)
+        for name, (lo, hi) in RANGES.items():
+            value = getattr(self, name)
+            if not (lo <= value <= hi):
+                raise ValueError(f"{name} must be in [{lo}, {hi}], got {value}")
         j0 = self.body_inertia_cog
         if j0 is None:
             j0 = self.body_mass * self.cog_distance**2 / 3.0
@@ -117,8 +121,3 @@ class ScooterParams:
                 if p.height_m is not None:
                     height = p.height_m
         return force, height
-
-
-def _check_range(name: str, value: float, lo: float, hi: float) -> None:
-    if not (lo <= value <= hi):
-        raise ValueError(f"{name} must be in [{lo}, {hi}], got {value}")

@@ -41,7 +41,7 @@ import can_dbc
 from hil import scenario as scenario_mod
 from hil.boards import BOARD_NAMES
 from hil.errors import ScenarioError
-from hil.faults.rules import resolve
+from hil.faults.rules import fault_text, resolve, spell
 
 SHIPPED = resources.files("hil.scenarios.campaigns")  # installed with the package
 TOP_KEYS = ("name", "description", "scenario", "seeds", "fault", "axes", "map")
@@ -217,7 +217,7 @@ def _build_runs(matrix: Matrix) -> list[Run]:
     runs = []
     names = matrix.axis_names
     for combo in itertools.product(*(values for _, values in matrix.axes)):
-        cell = ",".join(f"{n}={scenario_mod.spell(v)}" for n, v in zip(names, combo)) or "all"
+        cell = ",".join(f"{n}={_cell_spelling(v)}" for n, v in zip(names, combo)) or "all"
         where = f"{matrix.path} (cell {cell})"
         scenario_keys = {}
         fault = dict(matrix.fault) if matrix.fault is not None else None
@@ -229,7 +229,7 @@ def _build_runs(matrix: Matrix) -> list[Run]:
                 scenario_keys[(section, key)] = value
         sc = matrix.base.with_values(scenario_keys, where)
         if fault is not None:
-            sc = sc.with_faults([scenario_mod.fault_text(fault)], where)
+            sc = sc.with_faults([fault_text(fault)], where)
         try:
             resolve(sc.faults, can_dbc.default_database(), BOARD_NAMES)
         except ScenarioError as exc:
@@ -238,6 +238,11 @@ def _build_runs(matrix: Matrix) -> list[Run]:
             runs.append(Run(len(runs), cell, tuple(zip(names, combo)),
                             seed, sc.with_overrides(seed=seed)))
     return runs
+
+
+def _cell_spelling(value) -> str:
+    """A value in a cell's name, short (``fault.p=0``); the rule itself is spelled exactly."""
+    return f"{value:g}" if isinstance(value, float) else spell(value)
 
 
 def _folder_name(cell: str) -> str:

@@ -18,7 +18,9 @@ import argparse
 import json
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
+from firmware.config import CONTROL_RATE_RANGE_HZ, DEFAULT_CONTROL_RATE_HZ
 from hil import scenario as scenario_mod
 from hil.boards import BOARD_NAMES
 from hil.cli.common import add_dbc_argument, load_dbc
@@ -28,7 +30,11 @@ from hil import run_folder
 from hil.outputs import (SUMMARY_JSON, check_record, check_record_outside, format_table, logs_dir,
                          new_run_dir, record_suffixes)
 from hil.progress import Progress
+from hil.faults.rules import DIRECTIONS, KEYS as FAULT_KEYS, KINDS as FAULT_KINDS
 from hil.verdict import EXIT_SIGINT, EXIT_SIGTERM, EXIT_STATUS, STOPPED, describe, worst
+
+if TYPE_CHECKING:
+    from hil.transport.spec import BusSpec
 
 EXTERNAL_TIMEOUT_S = 30.0  # hil.external.DEFAULT_TIMEOUT_S, without importing it for --help
 NAME = "run"
@@ -45,13 +51,18 @@ def add_scenario_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="override the simulated time after release, s (default: the scenario's)")
     p.add_argument("--rate", type=float, default=None, metavar="HZ",
-                   help="override the control rate, 100-1000 Hz (default: the scenario's, 500)")
+                   help="override the control rate, {:g}-{:g} Hz (default: the scenario's, {:g})"
+                        .format(*CONTROL_RATE_RANGE_HZ, DEFAULT_CONTROL_RATE_HZ))
     p.add_argument("--fault", action="append", default=[], metavar='"KIND key=value ..."',
                    help="a fault rule, after the scenario's [[fault]] tables; repeatable. KIND: "
-                        "drop, delay, corrupt, duplicate, stale, silence, kill; keys: message, "
-                        "board, direction (rx|tx), start_s, end_s, duration_s, p, burst, p_good_bad, "
-                        "p_bad_good, loss_bad, delay_ms, jitter_ms, bits, valid_crc, restart_at_s "
+                        f"{', '.join(FAULT_KINDS)}; keys: {_fault_keys_help()} "
                         "(e.g. \"drop message=PLANT_SENSORS p=0.1\"; default: none)")
+
+
+def _fault_keys_help() -> str:
+    """The keys a --fault rule takes, the direction's choices beside it."""
+    return ", ".join(f"{k} ({'|'.join(DIRECTIONS)})" if k == "direction" else k
+                     for k in FAULT_KEYS if k != "kind")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -145,7 +156,36 @@ def main(args: argparse.Namespace) -> int:
     # Validate everything before anything runs or any folder is made.
     sc = load_scenario(args)
     db = load_dbc(args.dbc)
-    from hil.external import boards_of, refuse_control
+    _refuse_impossible(args, sc, db)
+    spec = _bus_spec(args)
+    variants = sc.variants()
+    out_path = args.out if args.out is not None else new_run_dir("runs", sc.name)
+    record_name = _record_name(args.record, out_path, len(variants) > 1)
+    if args.plot:
+        require("plot", "--plot")
+    if len(variants) == 1:
+        also = (record_name,) if record_name else ()
+        out = run_folder.claim(out_path, run_folder.RUN, args.overwrite, also=also,
+                               command=args.command_line)
+    else:
+        out = run_folder.claim(out_path, run_folder.SWEEP, args.overwrite, command=args.command_line)
+    summaries, interrupted = _run_variants(args, sc, db, spec, out, record_name)
+    if len(variants) > 1:
+        (out / SUMMARY_JSON).write_text(json.dumps({"scenario": sc.name, "variants": summaries},
+                                                   indent=2) + "\n", encoding="utf-8")
+    if args.plot and interrupted is None and not summaries[-1].get("external_missing"):
+        from hil.cli import plot
+
+        plot.main(argparse.Namespace(run=out, output=None))
+    _print_verdicts(variants, summaries)
+    if interrupted is not None:
+        return EXIT_SIGTERM if isinstance(interrupted, Terminated) else EXIT_SIGINT
+    return EXIT_STATUS[worst(s["verdict"] for s in summaries)]
+
+
+def _refuse_impossible(args: argparse.Namespace, sc: scenario_mod.Scenario, db) -> None:
+    """Options that cannot work together, and fault rules that do not fit the DBC."""
+    from hil.external import refuse_control
     from hil.faults.rules import resolve
 
     external = set(args.external)
@@ -167,53 +207,45 @@ def main(args: argparse.Namespace) -> int:
                             "does not write to this run")
     if not args.external_timeout > 0:
         raise EscooterError(f"--external-timeout {args.external_timeout:g}: give a time > 0 s")
+
+
+def _bus_spec(args: argparse.Namespace) -> BusSpec | None:
+    """The real-time run's bus, probed now (a missing interface is found before five nodes
+    start); None in lockstep, which takes no bus options."""
     from hil.transport import spec as bus_spec
 
-    spec = None
     if args.lockstep:
         if args.bus or getattr(args, "interface", None) or getattr(args, "channel", None):
             raise BusError("--lockstep runs every board on one in-process bus: it takes no "
                            "--bus, -i or -c")
-    else:
-        spec = bus_spec.spec_from_args(args, fresh=True)
-        bus_spec.check_for_processes(spec, "a real-time run")
-        bus_spec.probe(spec)  # a missing interface is found now, before five nodes start
+        return None
+    spec = bus_spec.spec_from_args(args, fresh=True)
+    bus_spec.check_for_processes(spec, "a real-time run")
+    bus_spec.probe(spec)
+    return spec
+
+
+def _run_variants(args: argparse.Namespace, sc: scenario_mod.Scenario, db, spec: BusSpec | None,
+                  out: Path, record_name: str | None) -> tuple[list[dict], BaseException | None]:
+    """Each variant into its folder (``out`` itself for one), its table printed as it ends;
+    the summaries, and the interrupt that stopped them (None: all ran)."""
     variants = sc.variants()
-    out_path = args.out if args.out is not None else new_run_dir("runs", sc.name)
-    record_name = _record_name(args.record, out_path, len(variants) > 1)
-    if args.plot:
-        require("plot", "--plot")
     also = (record_name,) if record_name else ()
-    made_by = args.command_line
-    if len(variants) == 1:
-        out = run_folder.claim(out_path, run_folder.RUN, args.overwrite, also=also, command=made_by)
-    else:
-        out = run_folder.claim(out_path, run_folder.SWEEP, args.overwrite, command=made_by)
-    summaries = []
+    summaries: list[dict] = []
     interrupted = None
     page, live, faults = _served_page(sc, db, spec) if args.watch else (None, None, None)
     try:
         for i, v in enumerate(variants):
             vdir = out if len(variants) == 1 else run_folder.claim(
-                out / v.label.replace(",", "_"), run_folder.RUN, also=also, command=made_by)
+                out / v.label.replace(",", "_"), run_folder.RUN, also=also, command=args.command_line)
             record = vdir / record_name if record_name else args.record
-            label = v.title
             try:
-                if args.lockstep:
+                if spec is None:
                     from hil.lockstep import run_lockstep
 
-                    summary = run_lockstep(v, vdir, db, record, Progress(v.duration_s, label))
+                    summary = run_lockstep(v, vdir, db, record, Progress(v.duration_s, v.title))
                 else:
-                    from hil.orchestrator import Orchestrator
-
-                    print(f"{label}: real time on {spec}, output in {vdir}", file=sys.stderr)
-                    orchestrator = Orchestrator(
-                        v, _scenario_args(args, i), vdir, spec, db, record,
-                        external=boards_of(args.external, db, v.control_rate_hz),
-                        external_timeout_s=args.external_timeout, listeners=[live] if live else ())
-                    if faults is not None:
-                        faults.follow(v.faults, logs_dir(vdir), lambda: orchestrator.injected)
-                    summary = orchestrator.run()
+                    summary = _run_real_time(args, v, i, vdir, db, spec, record, live, faults)
             except KeyboardInterrupt as exc:  # Ctrl-C or SIGTERM: the runner wrote the summary
                 if not (vdir / SUMMARY_JSON).exists():
                     raise
@@ -224,20 +256,35 @@ def main(args: argparse.Namespace) -> int:
                 break
             if summary["verdict"] == STOPPED and interrupted is None:
                 print(f"escooter-sil run: {summary['stopped_because']}", file=sys.stderr)
-            print(f"\n{label}: {vdir}")
+            print(f"\n{v.title}: {vdir}")
             print(format_table(summary))
             if interrupted is not None:
                 break
     finally:
         if page is not None:
             page.stop()
-    if len(variants) > 1:
-        (out / SUMMARY_JSON).write_text(json.dumps({"scenario": sc.name, "variants": summaries},
-                                                   indent=2) + "\n", encoding="utf-8")
-    if args.plot and interrupted is None and not summaries[-1].get("external_missing"):
-        from hil.cli import plot
+    return summaries, interrupted
 
-        plot.main(argparse.Namespace(run=out, output=None))
+
+def _run_real_time(args: argparse.Namespace, v: scenario_mod.Scenario, variant: int, vdir: Path,
+                   db, spec: BusSpec, record: Path | None, live, faults) -> dict:
+    """One variant as five board processes on ``spec`` (fewer: --external), fed to the page's
+    live view and fault list when --watch serves one."""
+    from hil.external import boards_of
+    from hil.realtime.orchestrator import Orchestrator
+
+    print(f"{v.title}: real time on {spec}, output in {vdir}", file=sys.stderr)
+    orchestrator = Orchestrator(
+        v, _scenario_args(args, variant), vdir, spec, db, record,
+        external=boards_of(args.external, db, v.control_rate_hz),
+        external_timeout_s=args.external_timeout, listeners=[live] if live else ())
+    if faults is not None:
+        faults.follow(v.faults, logs_dir(vdir), lambda: orchestrator.injected)
+    return orchestrator.run()
+
+
+def _print_verdicts(variants: list[scenario_mod.Scenario], summaries: list[dict]) -> None:
+    """The last lines: each variant's verdict, and a sweep's worst with the counts."""
     for v, summary in zip(variants, summaries):
         prefix = f"{v.title}: " if len(variants) > 1 else ""
         print(prefix + describe(summary), flush=True)
@@ -245,6 +292,3 @@ def main(args: argparse.Namespace) -> int:
         verdicts = [s["verdict"] for s in summaries]
         counts = ", ".join(f"{verdicts.count(k)} {k}" for k in dict.fromkeys(verdicts))
         print(f"verdict: {worst(verdicts)} ({counts} of {len(variants)} variants)", flush=True)
-    if interrupted is not None:
-        return EXIT_SIGTERM if isinstance(interrupted, Terminated) else EXIT_SIGINT
-    return EXIT_STATUS[worst(s["verdict"] for s in summaries)]

@@ -1,4 +1,5 @@
-"""Fault rules: one grammar for a scenario's ``[[fault]]`` tables and ``run --fault "..."``.
+"""Fault rules: one grammar for a scenario's ``[[fault]]`` tables and ``run --fault "..."``,
+read (``cli_table``) and written (``fault_text``) here.
 
     --fault "drop message=PLANT_SENSORS p=0.1"
     [[fault]]
@@ -33,6 +34,9 @@ KIND_KEYS = {
     "silence": (),
     "kill": ("restart_at_s",),
 }
+# Every key a rule may have, in the order --fault's help lists them.
+KEYS = COMMON_KEYS + tuple(key for keys in KIND_KEYS.values() for key in keys)
+DIRECTIONS = ("rx", "tx")  # at the receiving board, at the sender
 NOT_FOR = {"silence": ("direction",), "kill": ("message", "direction", "p", "end_s", "duration_s")}
 REQUIRED = {"delay": ("delay_ms",), "silence": ("board",), "kill": ("board", "start_s")}
 GILBERT_ELLIOTT = ("p_good_bad", "p_bad_good", "loss_bad")
@@ -101,6 +105,21 @@ def cli_table(text: str) -> dict:
         except tomllib.TOMLDecodeError:
             table[key] = value  # the schema says what it should have been
     return table
+
+
+def spell(value) -> str:
+    """A value as written after key=, so that ``cli_table`` reads back the same value and type:
+    true/false, a float in its shortest exact form (``1.0``, ``0.123456789``: not ``:g``, which
+    rounds to 6 digits and reads 1.0 back as the integer 1), anything else as str."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    return repr(value) if isinstance(value, float) else str(value)
+
+
+def fault_text(table: dict) -> str:
+    """A [[fault]] table in the --fault spelling: ``drop message=PLANT_SENSORS p=0.1``."""
+    return " ".join([str(table.get("kind"))] + [f"{k}={spell(v)}" for k, v in table.items()
+                                                 if k != "kind"])
 
 
 def from_values(values: dict, index: int, text: str, where: str) -> FaultRule:
