@@ -1,26 +1,70 @@
-"""escooter-sil as a user runs it, in a subprocess, and the one-line refusal of a user mistake."""
+"""escooter-sil as a user runs it, in a subprocess: its command lines, a fresh bus for a real-time
+run, and the one-line refusal of a user mistake."""
 
 from __future__ import annotations
 
+import ipaddress
+import json
 import os
+import random
 import subprocess
 import sys
 from pathlib import Path
 
+from hil.transport.spec import fresh_group
+
 ROOT = Path(__file__).resolve().parent.parent
+# The only multicast scope this machine may use: interface-local groups never leave the host
+# (never 239.x, 224.x or ff02::).
+INTERFACE_LOCAL = ipaddress.ip_network("ff01::/16")
+
+
+def escooter_cmd(*args) -> list[str]:
+    """The command line of ``escooter-sil ARGS``, for a process a test starts and watches."""
+    return [sys.executable, "-m", "hil.cli.main", *map(str, args)]
 
 
 def escooter(*args, cwd: Path = ROOT, home: Path | None = None, hide: str | None = None,
-             timeout: float = 180) -> subprocess.CompletedProcess:
-    """``escooter-sil ARGS`` from ``cwd``; ``home`` stands in for the user's home folder,
-    ``hide`` a package, as on a machine without it (None in sys.modules: not importable)."""
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
+             env: dict[str, str] | None = None, timeout: float = 180) -> subprocess.CompletedProcess:
+    """``escooter-sil ARGS`` from ``cwd``, run to its end; ``home`` stands in for the user's home
+    folder, ``hide`` a package, as on a machine without it (None in sys.modules: not
+    importable); ``env`` variables are set on top of this process's."""
+    env = dict(os.environ, PYTHONPATH=str(ROOT), **(env or {}))
     if home is not None:
         env["HOME"] = str(home)
     code = ((f"import sys; sys.modules[{hide!r}] = None; " if hide else "import sys; ")
             + f"from hil.cli.main import main; sys.exit(main({[str(a) for a in args]!r}))")
     return subprocess.run([sys.executable, "-c", code], cwd=cwd, capture_output=True, text=True,
                           timeout=timeout, env=env)
+
+
+def short_run(out, *extra, **kwargs) -> subprocess.CompletedProcess:
+    """A 0.2 s lockstep run of rest_10s into ``out``: the quickest run that writes a run folder."""
+    return escooter("run", "--lockstep", "--scenario", "rest_10s", "--duration", "0.2",
+                    "--out", out, *extra, **kwargs)
+
+
+def udp_group_and_port() -> tuple[str, int]:
+    """A fresh interface-local group and a port: tests never hear each other (or anyone else)."""
+    group = fresh_group()
+    assert ipaddress.ip_address(group) in INTERFACE_LOCAL, group
+    return group, random.randrange(43000, 59999)
+
+
+def udp_bus() -> str:
+    """A fresh udp_multicast bus spec (see udp_group_and_port)."""
+    group, port = udp_group_and_port()
+    return f"udp_multicast:[{group}]:{port}"
+
+
+def run_cmd(out: Path, bus: str, *extra) -> list[str]:
+    """The command line of a real-time run on ``bus`` into ``out``."""
+    return escooter_cmd("run", "--bus", bus, "--out", out, *extra)
+
+
+def read_summary(out: Path) -> dict:
+    """A run folder's summary.json."""
+    return json.loads((out / "summary.json").read_text())
 
 
 def refused(res: subprocess.CompletedProcess, expect: str) -> None:

@@ -1,9 +1,9 @@
-"""Shared fixtures: lockstep runs of the shipped scenarios, made once per test session."""
+"""Shared fixtures: lockstep runs of the shipped scenarios, made once per test session, and the
+reaper of a test's processes."""
 
 from __future__ import annotations
 
 import csv
-import json
 from pathlib import Path
 
 import numpy as np
@@ -12,6 +12,7 @@ import pytest
 import can_dbc
 from hil import scenario as scenario_mod
 from hil.lockstep import run_lockstep
+from tests.processes import kill_all
 
 
 class RunResult:
@@ -47,5 +48,11 @@ def lockstep_run(tmp_path_factory):
     return run
 
 
-def read_summary(out: Path) -> dict:
-    return json.loads((out / "summary.json").read_text())
+@pytest.fixture
+def reaper(tmp_path):
+    """Kills whatever still runs with this test's tmp folder in its command line."""
+    marker = str(tmp_path)
+    try:
+        yield marker
+    finally:
+        kill_all(marker)

@@ -6,19 +6,18 @@ from __future__ import annotations
 
 import json
 import shutil
-import subprocess
 import sys
 
 import pytest
 
 from hil.cli.bench import table
 from hil.verdict import EXIT_STATUS
+from tests.cli import escooter, read_summary
 
 
 
 def test_bench_json_has_every_figure_and_they_agree(tmp_path):
-    res = subprocess.run([sys.executable, "-m", "hil.cli.main", "bench", "--json", "--quick"],
-                         cwd=tmp_path, capture_output=True, text=True, timeout=900)
+    res = escooter("bench", "--json", "--quick", cwd=tmp_path, timeout=900)
     assert res.returncode == 0, res.stderr[-3000:]
     f = json.loads(res.stdout)
     lock, rt, dump, machine = f["lockstep"], f["realtime"], f["dump"], f["machine"]
@@ -52,7 +51,7 @@ def test_library_calls_timed_inside_a_run_are_every_call_and_put_back(tmp_path):
     sc = scenario.load("rest_10s").with_overrides(duration_s=0.5)
     got = lockstep_rtf.library_in_run(sc, can_dbc.default_database(), tmp_path)
     assert [cls.__dict__[name] for _, cls, name in lockstep_rtf.library_calls()] == before
-    frames = sum(json.loads((tmp_path / "summary.json").read_text())["frames_by_message"].values())
+    frames = sum(read_summary(tmp_path)["frames_by_message"].values())
     assert got["cantools Message.encode"][0] == frames
     assert got["python-can candump Logger"][0] == frames
     assert got["PitchKalman.step (filterpy)"][0] > 0

@@ -135,8 +135,7 @@ def _silent_master(strategy: str, silent_periods: int, then_sensors: int = 0):
     while master.state != MasterState.BALANCE:
         master.tick(k * T, _master_inputs(plant, ml, mr))
         k += 1
-    master.tick(k * T, _master_inputs(plant, ml, mr, gyro=1700))  # moving at ~0.5 rad/s
-    last = k * T
+    master.tick(k * T, _master_inputs(plant, ml, mr, gyro=1700))  # moving at ~0.5 rad/s; the last sample
     ticks = []
     for j in range(1, silent_periods + then_sensors + 1):
         inputs = _master_inputs(plant, ml, mr, gyro=1700)

@@ -20,6 +20,7 @@ import pytest
 from firmware.app.sensor_loss import STRATEGIES
 from hil.campaign import driver, engine, job, matrix as matrix_mod, results
 from hil.errors import ScenarioError
+from tests.cli import escooter, escooter_cmd
 from tests.processes import reap
 
 TINY = """
@@ -41,11 +42,6 @@ y = "fault.message"
 """
 
 
-def cli(*args, timeout=600, **kwargs):
-    return subprocess.run([sys.executable, "-m", "hil.cli.main", "campaign", *map(str, args)],
-                          capture_output=True, text=True, timeout=timeout, **kwargs)
-
-
 def read_rows(path: Path) -> list[dict[str, str]]:
     with open(path, newline="", encoding="utf-8") as f:
         return list(csv.DictReader(f))
@@ -61,7 +57,7 @@ def tiny(tmp_path_factory):
     base = tmp_path_factory.mktemp("tiny")
     path = base / "tiny.toml"
     path.write_text(TINY.format(seeds=4), encoding="utf-8")
-    res = cli(path, "--out", base / "local", "--workers", 2)
+    res = escooter("campaign", path, "--out", base / "local", "--workers", 2, timeout=600)
     assert res.returncode == 0, res.stderr
     return path, base / "local", res
 
@@ -90,7 +86,8 @@ def test_the_shipped_matrices_load():
     windows = {(r.scenario.faults[-1].start_s, r.scenario.faults[-1].end_s) for r in gap.runs}
     assert (4.5, 4.5 + 0.6) in windows and len(windows) == 12 * 3
     strategies = {r.scenario.master_config().sensor_loss.strategy for r in gap.runs}
-    assert strategies == set(STRATEGIES) and {r.scenario.get("rider", "mass_kg") for r in gap.runs} == {0, 75, 120}
+    assert strategies == set(STRATEGIES)
+    assert {r.scenario.get("rider", "mass_kg") for r in gap.runs} == {0, 75, 120}
     assert len(gap.runs) == 4 * 3 * 3 * 12 * 3 and gap.map_longest == "fault.duration_s"
 
 
@@ -99,20 +96,26 @@ def test_the_shipped_matrices_load():
     ('seeds = 3', "scenario is missing"),
     ('scenario = "rest_10s"\nseeds = 0', "seeds = 0 is out of range"),
     ('scenario = "rest_10s"\n[axes]\n"fault.p" = [0.1]', "there is no [fault] rule to vary"),
-    ('scenario = "rest_10s"\n[fault]\nkind = "drop"\n[axes]\n"fault.q" = [0.1]', "'q' is not a fault key"),
-    ('scenario = "rest_10s"\n[fault]\nkind = "drop"\n[axes]\n"fault.p" = [0.1, 2.0]', "(cell fault.p=2): [fault] p = 2 is out of range"),
+    ('scenario = "rest_10s"\n[fault]\nkind = "drop"\n[axes]\n"fault.q" = [0.1]',
+     "'q' is not a fault key"),
+    ('scenario = "rest_10s"\n[fault]\nkind = "drop"\n[axes]\n"fault.p" = [0.1, 2.0]',
+     "(cell fault.p=2): [fault] p = 2 is out of range"),
     ('scenario = "rest_10s"\n[axes]\n"rider.mass_kg" = [60, 900]', "mass_kg = 900 is out of range"),
     ('scenario = "rest_10s"\n[axes]\n"rider.weight" = [60]', "neither fault.KEY nor a scenario key"),
     ('scenario = "rest_10s"\n[fault]\nkind = "drop"\n[axes]\n"fault.message" = ["NOPE"]',
      "message 'NOPE' is not in the DBC"),
-    ('scenario = "rest_10s"\n[fault]\nkind = "drop"\nboard = "hmi"\n[axes]\n"fault.message" = ["PLANT_SENSORS"]',
+    ('scenario = "rest_10s"\n[fault]\nkind = "drop"\nboard = "hmi"\n'
+     '[axes]\n"fault.message" = ["PLANT_SENSORS"]',
      "hmi does not receive PLANT_SENSORS"),
-    ('scenario = "rest_10s"\n[axes]\nduration_s = [1.0]\n[map]\nx = "fault.p"', "[map] 'fault.p' is not one of the axes"),
+    ('scenario = "rest_10s"\n[axes]\nduration_s = [1.0]\n[map]\nx = "fault.p"',
+     "[map] 'fault.p' is not one of the axes"),
     ('scenario = "rest_10s"\n[axes]\nduration_s = [2.0, 1.0]\n[map]\nlongest = "duration_s"',
      "longest = 'duration_s': its values must be numbers in increasing order"),
-    ('scenario = "rest_10s"\n[axes]\nduration_s = [1.0, 2.0]\n[map]\nx = "duration_s"\nlongest = "duration_s"',
+    ('scenario = "rest_10s"\n[axes]\nduration_s = [1.0, 2.0]\n[map]\nx = "duration_s"\n'
+     'longest = "duration_s"',
      "[map] x, y and longest must be different axes"),
-    ('scenario = "rest_10s"\n[axes]\n"controller.sensor_loss" = ["guess"]', "sensor_loss = 'guess' is not allowed"),
+    ('scenario = "rest_10s"\n[axes]\n"controller.sensor_loss" = ["guess"]',
+     "sensor_loss = 'guess' is not allowed"),
     ('scenario = "no_such_scenario"', "cannot read scenario"),
 ])
 def test_a_bad_matrix_is_refused_in_one_line_before_anything_runs(tmp_path, text, expect):
@@ -121,7 +124,7 @@ def test_a_bad_matrix_is_refused_in_one_line_before_anything_runs(tmp_path, text
     with pytest.raises(ScenarioError, match=None) as info:
         matrix_mod.load(path)
     assert expect in str(info.value) and "\n" not in str(info.value)
-    res = cli(path, "--out", tmp_path / "out", "--workers", 1, timeout=120)
+    res = escooter("campaign", path, "--out", tmp_path / "out", "--workers", 1, timeout=120)
     assert res.returncode == 2 and res.stderr.count("\n") == 1 and expect in res.stderr, res.stderr
     assert not (tmp_path / "out").exists()
 
@@ -203,7 +206,8 @@ def test_a_local_campaign_writes_rows_cells_onsets_and_the_map(tiny):
         summary = json.loads((out / r["folder"] / "summary.json").read_text())
         assert r["verdict"] == summary["verdict"] and r["fell"] == str(summary["fell"]).lower()
         assert int(r["frames_injected"]) == sum(f["injected"] for f in summary["faults"])
-        assert float(r["max_abs_pitch_deg"]) == pytest.approx(math.degrees(summary["max_abs_pitch_rad"]), abs=1e-6)
+        assert float(r["max_abs_pitch_deg"]) == pytest.approx(math.degrees(summary["max_abs_pitch_rad"]),
+                                                              abs=1e-6)
         if r["fault.p"] == "0.0":
             assert r["frames_injected"] == "0" and r["time_to_detect_s"] == "" and r["fell"] == "false"
         else:  # half of a 500 Hz message over 1.5 s (calibration included): binomial 99 % bound
@@ -221,8 +225,11 @@ def test_a_local_campaign_writes_rows_cells_onsets_and_the_map(tiny):
     for message in ("PLANT_SENSORS", "MASTER_TORQUE_CMD_L"):
         falling = [p for p in ("0.0", "0.5") if any(r["fell"] == "true" for r in rows
                                                     if (r["fault.p"], r["fault.message"]) == (p, message))]
-        line = next(l for l in res.stdout.splitlines() if f"fault.message = {message}:" in l)
-        assert (f"falls from fault.p = {falling[0]}" in line) if falling else ("never falls up to fault.p = 0.5" in line)
+        line = next(text for text in res.stdout.splitlines() if f"fault.message = {message}:" in text)
+        if falling:
+            assert f"falls from fault.p = {falling[0]}" in line
+        else:
+            assert "never falls up to fault.p = 0.5" in line
     assert (out / "map.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert res.stdout.splitlines()[-1].startswith("campaign: 16 runs (16 now, 0 kept)")
 
@@ -230,9 +237,9 @@ def test_a_local_campaign_writes_rows_cells_onsets_and_the_map(tiny):
 def test_an_interrupted_campaign_resumes_without_redoing_finished_runs(tiny, tmp_path):
     path, reference, _ = tiny
     out = tmp_path / "out"
-    proc = subprocess.Popen([sys.executable, "-m", "hil.cli.main", "campaign", str(path), "--out",
-                             str(out), "--workers", "1"], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    proc = subprocess.Popen(escooter_cmd("campaign", path, "--out", out, "--workers", "1"),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
     with reap(proc):
         deadline = time.monotonic() + 300
         while time.monotonic() < deadline and proc.poll() is None:
@@ -245,7 +252,7 @@ def test_an_interrupted_campaign_resumes_without_redoing_finished_runs(tiny, tmp
     assert proc.returncode == 130, err
     first = read_rows(out / results.RESULTS_CSV)
     assert 3 <= len(first) < 16 and "the same command finishes the campaign" in err
-    res = cli(path, "--out", out, "--workers", 2)
+    res = escooter("campaign", path, "--out", out, "--workers", 2, timeout=600)
     assert res.returncode == 0, res.stderr
     assert f"resuming: {len(first)} of 16 runs finished before, kept" in res.stderr
     assert f"({16 - len(first)} now, {len(first)} kept)" in res.stdout.splitlines()[-1]
@@ -300,7 +307,8 @@ def test_the_same_campaign_on_a_loopback_dask_cluster_gives_the_same_results(tin
                                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                                   start_new_session=True)
         with reap(worker):
-            res = cli(path, "--out", tmp_path / "remote", "--scheduler", address)
+            res = escooter("campaign", path, "--out", tmp_path / "remote", "--scheduler", address,
+                           timeout=600)
             assert res.returncode == 0, res.stderr
     assert f"on {address}" in res.stderr
     remote = read_rows(tmp_path / "remote" / results.RESULTS_CSV)
@@ -312,15 +320,16 @@ def test_refusals_are_one_line_and_exit_2(tiny, tmp_path):
     path, reference, _ = tiny
     other = tmp_path / "other.toml"
     other.write_text(TINY.format(seeds=1))
-    res = cli(other, "--out", reference, timeout=120)
+    res = escooter("campaign", other, "--out", reference, timeout=120)
     assert res.returncode == 2 and "holds a campaign of another matrix" in res.stderr
-    res = cli(path, "--workers", 2, "--scheduler", "tcp://127.0.0.1:1", "--out", tmp_path / "a", timeout=120)
+    res = escooter("campaign", path, "--workers", 2, "--scheduler", "tcp://127.0.0.1:1", "--out",
+                   tmp_path / "a", timeout=120)
     assert res.returncode == 2 and "give one of them" in res.stderr and not (tmp_path / "a").exists()
-    res = cli(path, "--scheduler", "tcp://127.0.0.1:1", "--out", tmp_path / "b", timeout=120)
+    res = escooter("campaign", path, "--scheduler", "tcp://127.0.0.1:1", "--out", tmp_path / "b", timeout=120)
     assert res.returncode == 2 and res.stderr.strip().splitlines()[-1].startswith(
         "escooter-sil campaign: error: cannot reach the Dask scheduler at tcp://127.0.0.1:1"), res.stderr
     (tmp_path / "c").write_text("x")
-    res = cli(path, "--out", tmp_path / "c", timeout=120)
+    res = escooter("campaign", path, "--out", tmp_path / "c", timeout=120)
     assert res.returncode == 2 and "is a file, not a folder" in res.stderr
 
 
@@ -332,16 +341,16 @@ def test_drop_sweep_completes_and_says_per_message_where_the_scooter_starts_to_f
     the master may time the status out (1 of 5 seeds): after 3 or more losses in a row the E2E
     counter check rejects the next good frame too, so a gap outlasts the 50 ms timeout."""
     out = tmp_path / "drop"
-    res = cli("drop_sweep", "--out", out, "--workers", 2, timeout=1800)
+    res = escooter("campaign", "drop_sweep", "--out", out, "--workers", 2, timeout=1800)
     assert res.returncode == 0, res.stderr
     rows = read_rows(out / results.RESULTS_CSV)
     assert len(rows) == 90 and not any(r["error"] for r in rows)
-    onsets = [l for l in res.stdout.splitlines() if l.startswith("fault.message = ")]
+    onsets = [line for line in res.stdout.splitlines() if line.startswith("fault.message = ")]
     assert len(onsets) == 3
     for message in ("PLANT_SENSORS", "MASTER_TORQUE_CMD_L", "MOTOR_L_STATUS"):
         mine = [r for r in rows if r["fault.message"] == message]
         falling = sorted({float(r["fault.p"]) for r in mine if r["fell"] == "true"})
-        line = next(l for l in onsets if f"= {message}:" in l)
+        line = next(onset for onset in onsets if f"= {message}:" in onset)
         assert line.endswith("never falls up to fault.p = 0.5") if not falling else \
             f"falls from fault.p = {falling[0]}" in line
         assert all(p > 0.4 for p in falling), f"{message}: fell at p = {falling}"

@@ -83,7 +83,8 @@ def test_the_independent_crc_has_the_catalogued_check_value():
 @pytest.mark.parametrize("name,signals", [
     ("MASTER_TORQUE_CMD_L", {"TorqueCmd": -12.5, "Enable": 1}),
     ("MASTER_TORQUE_CMD_R", {"TorqueCmd": 3.25, "Enable": 0}),
-    ("MOTOR_L_STATUS", {"TorqueApplied": 4.0, "WheelSpeed": -2.0, "Current": 3.3, "Temperature": 41.0, "Faults": 4}),
+    ("MOTOR_L_STATUS", {"TorqueApplied": 4.0, "WheelSpeed": -2.0, "Current": 3.3, "Temperature": 41.0,
+                        "Faults": 4}),
 ])
 def test_the_crc_on_the_wire_covers_the_id_and_the_data(name, signals):
     """Catches frame_crc with init 0x00, or over the data only (no ID bytes): the frame a

@@ -12,6 +12,7 @@ from firmware.hal.can_port import CanPort, is_protected
 from firmware.hal.calibration import GYRO
 from firmware.hal.e2e import crc8_sae_j1850
 from hil.busload import bus_load, frame_bits
+from tests.cli import escooter
 
 DB = cantools.database.load_file(str(can_dbc.DBC_PATH), strict=True)
 NODES = {"MASTER", "MOTOR_L", "MOTOR_R", "HMI", "PLANT"}
@@ -163,19 +164,14 @@ def test_receiving_board_rejects_flipped_bit_and_wrong_counter():
 def test_dbc_path_names_the_file_the_boards_load(tmp_path):
     """`escooter-sil dbc --path`: where the shipped DBC is (inside the installed package), for
     tools such as `cantools decode`; a --dbc that is no DBC is refused, not printed."""
-    import subprocess
-    import sys
-    from pathlib import Path
-
-    cmd = [sys.executable, "-m", "hil.cli.main", "dbc", "--path"]
-    res = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=60)
+    res = escooter("dbc", "--path", cwd=tmp_path, timeout=60)
     assert res.returncode == 0, res.stderr
     path = Path(res.stdout.strip())
     assert path.is_absolute() and path.read_bytes() == can_dbc.DBC_PATH.read_bytes()
     assert [m.name for m in cantools.database.load_file(str(path)).messages] == \
         [m.name for m in can_dbc.default_database().messages]
     (tmp_path / "junk.dbc").write_bytes(bytes(range(256)))
-    res = subprocess.run(cmd + ["--dbc", "junk.dbc"], cwd=tmp_path, capture_output=True, text=True, timeout=60)
+    res = escooter("dbc", "--path", "--dbc", "junk.dbc", cwd=tmp_path, timeout=60)
     assert res.returncode == 2 and res.stdout == "" and "not a DBC" in res.stderr
 
 

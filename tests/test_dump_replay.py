@@ -28,14 +28,14 @@ from hil.cli.replay import outgoing
 from hil.errors import EscooterError, LogReadError
 from hil.lockstep import run_lockstep
 from hil.replay import read_log, replay_into_board
-from hil.transport.spec import BusSpec, fresh_group, open_bus, parse_spec, socketcan_state
+from hil.transport.spec import BusSpec, open_bus, parse_spec, socketcan_state
 from hil.cli.dump import wait_listening
-from tests.processes import without_network
+from tests.cli import ROOT, escooter_cmd, udp_bus
+from tests.processes import IN_VM, without_network
 
-REPO = Path(__file__).resolve().parent.parent
 # dump starts in about 0.4 s here; in the emulated VM of the README (ESCOOTER_SLOW_MACHINE=1)
 # it took 31 s, old and new code alike.
-LISTEN_WAIT_S = 120.0 if os.environ.get("ESCOOTER_SLOW_MACHINE") == "1" else 15.0
+LISTEN_WAIT_S = 120.0 if IN_VM else 15.0
 TORQUE_IDS = (0x100, 0x101)  # MASTER_TORQUE_CMD_L/R
 LOG_LINE = re.compile(r"\(\d{10}\.\d{6}\) mcast0 [0-9A-F]{3}#(?:[0-9A-F]{2})*")
 
@@ -241,15 +241,6 @@ def test_replayed_frames_are_restamped_by_the_bus():
 
 
 # -- end to end over udp_multicast --------------------------------------------------------------
-def udp_bus() -> str:
-    """A fresh interface-local group and port: tests never hear each other (or anyone else)."""
-    return f"udp_multicast:[{fresh_group()}]:{random.randrange(50000, 59999)}"
-
-
-def escooter(*args) -> list[str]:
-    return [sys.executable, "-m", "hil.cli.main", *map(str, args)]
-
-
 @pytest.fixture
 def spawn():
     """Start processes; every one is killed (by PID) and reaped at teardown, pass or fail."""
@@ -258,7 +249,7 @@ def spawn():
     def start(*args, **kwargs) -> subprocess.Popen:
         kwargs.setdefault("stdout", subprocess.PIPE)
         kwargs.setdefault("stderr", subprocess.PIPE)
-        p = subprocess.Popen(escooter(*args), cwd=REPO, **kwargs)
+        p = subprocess.Popen(escooter_cmd(*args), cwd=ROOT, **kwargs)
         procs.append(p)
         return p
 
@@ -304,7 +295,7 @@ def test_dump_follows_replay_over_udp_multicast(fig7_run, spawn, tmp_path):
     bus, blf = udp_bus(), tmp_path / "dump.blf"
     dump = spawn("dump", "--bus", bus, "-L", "-n", n, "--timeout", 5, "--record", blf)
     wait_listening(dump, LISTEN_WAIT_S)
-    replay = subprocess.run(escooter("replay", log, "--fast", "-n", n, "--bus", bus), cwd=REPO,
+    replay = subprocess.run(escooter_cmd("replay", log, "--fast", "-n", n, "--bus", bus), cwd=ROOT,
                             capture_output=True, text=True, timeout=60)
     assert replay.returncode == 0, replay.stderr
     assert f"replayed {n} frames" in replay.stdout
@@ -416,10 +407,10 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, case):
     if case == "no vcan0" and socketcan_state("vcan0") == "up":
         pytest.skip("vcan0 exists and is up on this machine")
     args, expect = bad_input_cases(tmp_path)[case]
-    cmd = escooter(*args)
+    cmd = escooter_cmd(*args)
     if "ff01::/16" in expect:  # a group that can leave the host: never let it be opened
         cmd = without_network(cmd)
-    r = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=30)
+    r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=30)
     assert r.returncode == 2, (r.stdout, r.stderr)
     assert r.stdout == ""
     lines = r.stderr.splitlines()

@@ -24,9 +24,8 @@ from firmware.hal import e2e
 from hil.errors import ScenarioError
 from hil.external import ExternalBoard, ExternalWatch, boards_of, refuse_control
 from hil.faults.rules import cli_table, from_values
-from tests.processes import wait_gone
-from tests.test_realtime import (IN_VM, READY_WAIT_S, ROOT, Proc, cli, reaper, run_cmd,  # noqa: F401
-                                 udp_bus, vcan_up)
+from tests.cli import ROOT, escooter, escooter_cmd, read_summary, refused, run_cmd, udp_bus
+from tests.processes import IN_VM, READY_WAIT_S, Proc, vcan_up, wait_gone
 
 DB = can_dbc.default_database()
 RATE = 500.0
@@ -92,7 +91,8 @@ def test_silence_is_judged_against_what_the_tap_heard_not_the_wall_clock():
     watch.on_message_received(frame("MASTER_TORQUE_CMD_L", 10.32, counter=1))  # back
     assert watch.silent() is None
     report = watch.report(wall_start=9.0)["master"]
-    assert report["longest_gap_ms"] == pytest.approx(320) and report["longest_gap_from_s"] == pytest.approx(1.0)
+    assert report["longest_gap_ms"] == pytest.approx(320)
+    assert report["longest_gap_from_s"] == pytest.approx(1.0)
 
 
 def test_with_an_external_plant_the_release_is_the_first_drive_frame_with_gates_on():
@@ -134,11 +134,9 @@ def test_external_input_mistakes_are_refused_before_anything_runs(tmp_path):
                        (("--external", "master", "--external-timeout", "0"), "--external-timeout 0"),
                        (tuple(a for b in ("plant", "master", "motor-left", "motor-right", "hmi")
                               for a in ("--external", b)), "nothing is left to emulate")]:
-        res = subprocess.run(cli("run", "--out", str(tmp_path / "r"), *args), cwd=ROOT,
-                             capture_output=True, text=True, timeout=60)
-        assert res.returncode == 2, res.stderr
-        assert res.stderr.strip().splitlines() == [f"escooter-sil run: error: {res.stderr.split('error: ')[1].strip()}"]
-        assert says in res.stderr and not (tmp_path / "r").exists()
+        res = escooter("run", "--out", tmp_path / "r", *args, timeout=60)
+        refused(res, says)  # argparse's own one line
+        assert res.stderr.startswith("escooter-sil run: error: ") and not (tmp_path / "r").exists()
 
 
 # -- whole runs ---------------------------------------------------------------------------------
@@ -159,7 +157,7 @@ def test_without_its_external_board_the_run_ends_in_one_line_within_the_timeout(
     assert "external board master (DBC node MASTER): join udp_multicast:[ff01::" in res.stderr
     assert "0x100 MASTER_TORQUE_CMD_L  4 bytes  every 2 ms" in res.stderr
     assert "docs/board-contract.md" in res.stderr
-    summary = json.loads((out / "summary.json").read_text())
+    summary = read_summary(out)
     assert summary["external_missing"] == ["master"] and summary["verdict"] == "stopped"
     assert not (out / "node-master.json").exists()  # its seat was left empty
     assert {p.name for p in out.glob("node-*.json")} == {f"node-{b}.json" for b in
@@ -191,8 +189,8 @@ def seat_taken_by(tmp_path, start_master):
 
 def our_master_by_hand(bus: str) -> subprocess.Popen:
     """Our own master, started as a user would start theirs: not supervised by the run."""
-    return subprocess.Popen(cli("node", "master", "--bus", bus, "--scenario", "rest_10s"), cwd=ROOT,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    return subprocess.Popen(escooter_cmd("node", "master", "--bus", bus, "--scenario", "rest_10s"),
+                            cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 
 
 def finish(run: Proc, timeout: float = 120) -> tuple[int, str]:
@@ -202,7 +200,7 @@ def finish(run: Proc, timeout: float = 120) -> tuple[int, str]:
 
 
 def check_external_master_ride(out, rc: int, last: str) -> dict:
-    summary = json.loads((out / "summary.json").read_text())
+    summary = read_summary(out)
     if summary["verdict"] == "host overrun":  # a busy host's verdict comes first, by design
         assert rc == 3 and last.startswith("verdict: host overrun"), last
         return summary
@@ -232,7 +230,7 @@ def test_an_external_board_that_goes_silent_is_named_in_the_verdict(tmp_path, re
         time.sleep(1.0)
         master.send_signal(signal.SIGKILL)  # the user's board crashes mid-ride
         rc, last = finish(run, 60)
-        summary = json.loads((out / "summary.json").read_text())
+        summary = read_summary(out)
         if summary["verdict"] == "host overrun":
             assert rc == 3
         else:
@@ -291,7 +289,7 @@ def test_the_example_master_takes_the_seat_on_vcan0(tmp_path, reaper):
                                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         assert run.wait_for("external master joined", READY_WAIT_S + 30), run.stderr
         rc, last = finish(run, READY_WAIT_S + 300)
-        summary = json.loads((out / "summary.json").read_text())
+        summary = read_summary(out)
         assert summary["frames_from_external"]["MASTER_TORQUE_CMD_L"] > 0
         assert summary["frames_from_elsewhere"] == {}
         motor = json.loads((out / "node-motor-left.json").read_text())

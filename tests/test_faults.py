@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import math
 import re
-import subprocess
-import sys
 
 import can
 import pytest
@@ -20,6 +18,7 @@ from hil.errors import ScenarioError
 from hil.faults.bus import FaultBus
 from hil.faults.record import FaultRecord
 from hil.faults.rules import FaultRule, Target, cli_table
+from tests.cli import escooter, refused
 
 DB = can_dbc.default_database()
 T = 0.002
@@ -224,7 +223,10 @@ def test_corrupt_without_a_message_flips_only_frames_a_crc_protects():
     from hil.faults.rules import resolve
 
     db = can_dbc.default_database()
-    names = lambda target: {db.get_message_by_frame_id(i).name for i in target.frame_ids}
+
+    def names(target):
+        return {db.get_message_by_frame_id(i).name for i in target.frame_ids}
+
     # the left motor slave hears its torque command (protected), EMERGENCY and the master's
     # heartbeat (not): flipped bits that fail a CRC only where there is one
     (crc,) = resolve([FaultRule(1, "corrupt board=motor-left", "corrupt", board="motor-left")],
@@ -281,10 +283,7 @@ def test_duration_s_gives_the_window_by_its_length():
     ("corrupt message=MASTER_HEARTBEAT bits=2", "MASTER_HEARTBEAT has no CRC"),
 ])
 def test_a_bad_rule_is_one_line_and_exit_2(tmp_path, text, expect):
-    res = subprocess.run([sys.executable, "-m", "hil.cli.main", "run", "--lockstep", "--fault", text,
-                          "--out", str(tmp_path / "out")], capture_output=True, text=True, timeout=120)
-    assert res.returncode == 2 and "Traceback" not in res.stderr
-    assert len(res.stderr.strip().splitlines()) == 1 and expect in res.stderr, res.stderr
+    refused(escooter("run", "--lockstep", "--fault", text, "--out", tmp_path / "out", timeout=120), expect)
     assert not (tmp_path / "out").exists()  # refused before anything ran
 
 

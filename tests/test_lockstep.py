@@ -1,13 +1,12 @@
 """Lockstep through CAN against the paper, determinism, and the run outputs."""
 
 import math
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 
 from hil.metrics import max_abs_after, rms, settle_time, value_at
+from tests.cli import escooter, refused
 
 HALF_DEG = math.radians(0.5)
 
@@ -119,11 +118,6 @@ def test_same_seed_is_bit_identical_other_seed_differs(lockstep_run, tmp_path):
     assert (a.out / "states.csv").read_bytes() != (c.out / "states.csv").read_bytes()
 
 
-def _cli(*args, cwd=None):
-    return subprocess.run([sys.executable, "-m", "hil.cli.main", *args], capture_output=True,
-                          text=True, cwd=cwd, timeout=300)
-
-
 @pytest.mark.parametrize("body,expect", [
     ("duraton_s = 3\n", ["unknown key 'duraton_s'", "duration_s"]),
     ("[rider]\nmass_kg = 150\n", ["[rider] mass_kg = 150 is out of range", "0 .. 120 kg"]),
@@ -135,22 +129,20 @@ def test_invalid_scenario_rejected_before_running(tmp_path, body, expect):
     bad = tmp_path / "bad.toml"
     bad.write_text(body)
     out = tmp_path / "out"
-    res = _cli("run", "--lockstep", "--scenario", str(bad), "--out", str(out))
-    assert res.returncode == 2
-    assert "Traceback" not in res.stderr
-    assert str(bad) in res.stderr and all(e in res.stderr for e in expect), res.stderr
-    assert len(res.stderr.strip().splitlines()) == 1
+    res = escooter("run", "--lockstep", "--scenario", bad, "--out", out)
+    refused(res, str(bad))
+    assert all(e in res.stderr for e in expect), res.stderr
     assert not out.exists()  # nothing ran
 
 
 def test_cli_rate_override_out_of_range(tmp_path):
-    res = _cli("run", "--lockstep", "--rate", "50", "--out", str(tmp_path / "o"))
+    res = escooter("run", "--lockstep", "--rate", "50", "--out", str(tmp_path / "o"))
     assert res.returncode == 2 and "control_rate_hz = 50" in res.stderr and "100 .. 1000 Hz" in res.stderr
 
 
 def test_cli_run_lockstep_writes_outputs_and_record(tmp_path):
     out = tmp_path / "o"
-    res = _cli("run", "--lockstep", "--scenario", "start_2p3deg", "--duration", "0.5", "--out",
+    res = escooter("run", "--lockstep", "--scenario", "start_2p3deg", "--duration", "0.5", "--out",
                str(out), "--record", str(tmp_path / "bus.blf"), "--seed", "3")
     assert res.returncode == 0, res.stderr
     for f in ("bus.log", "states.csv", "summary.json"):
@@ -171,19 +163,19 @@ def test_cli_dbc_prints_matrix_and_load():
     # in FAULT) and 4 heartbeats, 10/s x 75 = 3.75 kbit/s: 260.0 kbit/s, 26.0 %. The I/O frames
     # add the sensors (8 bytes), 2 motor senses (6 bytes), 2 drive frames (4 bytes) at 500/s,
     # the plant heartbeat and PLANT_TRUTH (8 bytes, 100/s): 291.5 kbit/s more, 55.2 % in all.
-    res = _cli("dbc")
+    res = escooter("dbc")
     assert res.returncode == 0
     assert "PLANT_SENSORS        io" in res.stdout and "MOTOR_L_STATUS       vehicle" in res.stdout
     assert "bus load 26.0 % (the real scooter's bus" in res.stdout
     assert "bus load 55.2 % (the emulator's bus" in res.stdout
-    res = _cli("dbc", "--rate", "1000", "--max-load", "40")  # vehicle frames: 49.0 %
+    res = escooter("dbc", "--rate", "1000", "--max-load", "40")  # vehicle frames: 49.0 %
     assert res.returncode == 1 and "bus load 49.0 %" in res.stdout and "ABOVE LIMIT" in res.stdout
 
 
 def test_cli_bad_dbc(tmp_path):
     bad = tmp_path / "bad.dbc"
     bad.write_text("BO_ nonsense")
-    res = _cli("dbc", "--dbc", str(bad))
+    res = escooter("dbc", "--dbc", str(bad))
     assert res.returncode == 2 and str(bad) in res.stderr and "not a valid DBC" in res.stderr
     assert "Traceback" not in res.stderr
 

@@ -14,10 +14,8 @@ import csv
 import json
 import os
 import shutil
-import signal
 import subprocess
 import sys
-import time
 import tomllib
 import zipfile
 from pathlib import Path
@@ -29,8 +27,9 @@ import hil
 from hil import scenario as scenario_mod
 from hil.campaign import matrix as matrix_mod
 from hil.errors import ScenarioError
+from tests.cli import ROOT
+from tests.processes import kill_all, wait_gone
 
-ROOT = Path(__file__).resolve().parent.parent
 TOP_LEVEL = {"firmware", "plant", "hil", "can_dbc"}
 # What the pytest plugin must not import at start-up: it loads into every pytest run.
 EMULATOR_MODULES = ("hil.api", "hil.lockstep", "firmware", "plant", "can_dbc", "numpy", "can",
@@ -52,7 +51,7 @@ def test_importing_the_pytest_plugin_loads_nothing_of_the_emulator(tmp_path):
 
 def test_the_cli_runners_and_api_load_without_importing_dask(tmp_path):
     """Dask is the campaign extra: the CLI, the runners and the API load without it."""
-    code = ("import json, sys, hil.cli.main, hil.lockstep, hil.orchestrator, hil.api; "
+    code = ("import json, sys, hil.cli.main, hil.lockstep, hil.realtime.orchestrator, hil.api; "
             "print(json.dumps(sorted(sys.modules)))")
     res = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True,
                          text=True, timeout=120)
@@ -103,20 +102,6 @@ def _clean_env() -> dict[str, str]:
             if k not in ("PYTHONPATH", "PYTHONHOME", "VIRTUAL_ENV", "PYTHONSTARTUP")}
 
 
-def _venv_processes(venv: Path) -> list[int]:
-    """PIDs of the processes running the venv's Python (Linux /proc)."""
-    pids = []
-    for entry in Path("/proc").iterdir():
-        if entry.name.isdigit() and entry.name != str(os.getpid()):
-            try:
-                cmdline = (entry / "cmdline").read_bytes()
-            except OSError:  # gone meanwhile, or not ours to read
-                continue
-            if str(venv).encode() in cmdline:
-                pids.append(int(entry.name))
-    return pids
-
-
 class Installed:
     """The built wheel and a fresh venv it is installed in, without extras."""
 
@@ -165,11 +150,7 @@ def installed(tmp_path_factory):
                    timeout=INSTALL_TIMEOUT_S)
     inst.pip_install(str(inst.wheel))
     yield inst
-    for pid in _venv_processes(inst.venv):  # whatever a failed test left running: by its PID
-        try:
-            os.kill(pid, signal.SIGKILL)
-        except ProcessLookupError:
-            pass
+    kill_all(str(inst.venv))  # whatever a failed test left running: by its PID
 
 
 def test_the_wheel_builds_without_deprecation_warnings(installed):
@@ -246,7 +227,4 @@ def test_campaign_names_its_extra_until_it_is_installed_then_runs(installed):
     assert sorted(r["cell"] for r in rows) == sorted(run.cell for run in matrix_mod.load(matrix).runs)
     assert all(r["error"] == "" and float(r["sim_time_s"]) == pytest.approx(0.5) for r in rows)
 
-    deadline = time.monotonic() + 10  # the cluster's workers are gone once the command is
-    while _venv_processes(installed.venv) and time.monotonic() < deadline:
-        time.sleep(0.2)
-    assert _venv_processes(installed.venv) == []
+    assert wait_gone(str(installed.venv), 10) == []  # the cluster's workers end with the command

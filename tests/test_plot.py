@@ -1,12 +1,11 @@
 """escooter-sil plot: the figure shows the run's data, and bad folders are refused."""
 
 import struct
-import subprocess
-import sys
 
 import numpy as np
 
 from hil.cli.plot import _runs, figure
+from tests.cli import escooter
 
 
 def test_plot_shows_the_states_of_a_run(lockstep_run):
@@ -17,8 +16,7 @@ def test_plot_shows_the_states_of_a_run(lockstep_run):
     assert np.allclose(pitch.lines[1].get_ydata(), np.degrees(r["theta_hat"]))
     assert np.allclose(torque.lines[0].get_ydata(), r["C_L"])
     assert np.allclose(adapt.lines[0].get_ydata(), r["g1_hat"])
-    res = subprocess.run([sys.executable, "-m", "hil.cli.main", "plot", str(r.out)],
-                         capture_output=True, text=True, timeout=120)
+    res = escooter("plot", r.out, timeout=120)
     assert res.returncode == 0, res.stderr
     png = (r.out / "states.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n"
@@ -32,6 +30,5 @@ def test_plot_overlays_every_variant_of_a_sweep(lockstep_run):
 
 
 def test_plot_refuses_a_folder_without_states(tmp_path):
-    res = subprocess.run([sys.executable, "-m", "hil.cli.main", "plot", str(tmp_path)],
-                         capture_output=True, text=True, timeout=120)
+    res = escooter("plot", tmp_path, timeout=120)
     assert res.returncode == 2 and "no states.csv" in res.stderr and "Traceback" not in res.stderr

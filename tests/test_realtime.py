@@ -11,12 +11,10 @@ import ipaddress
 import json
 import math
 import os
-import random
 import re
 import signal
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -27,76 +25,11 @@ import can_dbc
 from hil.metrics import max_abs_after, value_at
 from hil.outputs import read_states
 from hil.transport.spec import socketcan_state
-from tests.processes import kill_all, pids_with, wait_gone, without_network
+from tests.cli import ROOT, escooter_cmd, read_summary, run_cmd, udp_bus
+from tests.processes import IN_VM, READY_WAIT_S, Proc, pids_with, vcan_up, wait_gone, without_network
 
-ROOT = Path(__file__).resolve().parent.parent
 DB = can_dbc.default_database()
 BOARDS = ("plant", "master", "motor-left", "motor-right", "hmi")
-IN_VM = os.environ.get("ESCOOTER_SLOW_MACHINE") == "1"  # set inside ../shared/bin/vcan-vm
-READY_WAIT_S = 600 if IN_VM else 120
-vcan_up = pytest.mark.skipif(socketcan_state("vcan0") != "up",
-                             reason="SocketCAN vcan0 is not present and up on this machine "
-                                    "(run inside ../shared/bin/vcan-vm to exercise it)")
-
-
-def udp_bus() -> str:
-    rng = random.Random()
-    return f"udp_multicast:[ff01::e5c0:{rng.randrange(1, 0xFFFF):x}:{rng.randrange(1, 0xFFFF):x}]:" \
-           f"{rng.randrange(43000, 48999)}"
-
-
-def cli(*args) -> list[str]:
-    return [sys.executable, "-m", "hil.cli.main", *args]
-
-
-class Proc:
-    """A subprocess whose stderr is collected line by line, to wait on what it prints."""
-
-    def __init__(self, args, stdout=subprocess.PIPE):
-        self.proc = subprocess.Popen(args, cwd=ROOT, stdout=stdout, stderr=subprocess.PIPE,
-                                     text=True, bufsize=1)
-        self.err: list[str] = []
-        self._done = False
-        self._cv = threading.Condition()
-        threading.Thread(target=self._pump, daemon=True).start()
-
-    def _pump(self):
-        for line in self.proc.stderr:
-            with self._cv:
-                self.err.append(line)
-                self._cv.notify_all()
-        with self._cv:
-            self._done = True
-            self._cv.notify_all()
-
-    def wait_for(self, text: str, timeout: float) -> bool:
-        """True once stderr has a line containing text; False on timeout or process end."""
-        deadline = time.monotonic() + timeout
-        with self._cv:
-            while not any(text in line for line in self.err):
-                left = deadline - time.monotonic()
-                if left <= 0 or self._done:
-                    return False
-                self._cv.wait(min(left, 0.2))
-        return True
-
-    @property
-    def stderr(self) -> str:
-        return "".join(self.err)
-
-
-@pytest.fixture
-def reaper(tmp_path):
-    """Kills whatever still runs with this test's tmp folder in its command line."""
-    marker = str(tmp_path)
-    try:
-        yield marker
-    finally:
-        kill_all(marker)
-
-
-def run_cmd(out: Path, bus: str, *extra) -> list[str]:
-    return cli("run", "--bus", bus, "--out", str(out), *extra)
 
 
 def node_reports(out: Path) -> dict[str, dict]:
@@ -114,7 +47,7 @@ def check_balanced_run(out: Path, theta0: float, jitter_deg: float) -> dict:
     """The run's own account, checked against what the nodes report (periods they ran, frames
     they sent), never against what a wall clock expects: a busy host may skip periods. A host
     that could not keep real time is a "host overrun" verdict: then the balance is not judged."""
-    s = json.loads((out / "summary.json").read_text())
+    s = read_summary(out)
     reports = node_reports(out)
     assert s["completed"], s["stopped_because"]
     # Every frame a node handed to the transport reached the recorder.
@@ -177,7 +110,7 @@ def test_killed_board_is_reported_by_name(tmp_path, reaper, sig, how):
         assert len(victims) == 1
         os.kill(victims[0], sig)
         rc = run.proc.wait(60)
-        summary = json.loads((out / "summary.json").read_text())
+        summary = read_summary(out)
         last = run.proc.stdout.read().strip().splitlines()[-1]
         assert f"board motor-right {how}" in run.stderr
         if summary["verdict"] == "host overrun":  # a busy host's verdict comes first, by design
@@ -210,7 +143,7 @@ def test_ctrl_c_or_sigterm_stops_everything_and_keeps_the_recording(tmp_path, re
     try:
         run.proc.send_signal(sig)
         assert run.proc.wait(60) == status
-        summary = json.loads((out / "summary.json").read_text())
+        summary = read_summary(out)
         assert summary["stopped_because"] == because and not summary["completed"]
         out_text, _ = run.proc.communicate(timeout=10)
         last_line = out_text.strip().splitlines()[-1]
@@ -262,13 +195,14 @@ def test_dump_of_a_live_run_decodes_every_message(tmp_path, reaper):
     # dump writes to a file, not a pipe nobody reads during the run: a full pipe would block it
     # and its socket would overflow.
     dump_out = open(tmp_path / "dump.log", "w")
-    dump = Proc(cli("dump", "--bus", bus, "-L", "--timeout", "5" if not IN_VM else "60"), stdout=dump_out)
+    dump = Proc(escooter_cmd("dump", "--bus", bus, "-L", "--timeout", "5" if not IN_VM else "60"),
+                stdout=dump_out)
     try:
         assert dump.wait_for("listening", READY_WAIT_S), dump.stderr
         out = tmp_path / "run"
         res = subprocess.run(run_cmd(out, bus, "--scenario", str(scenario)), cwd=ROOT,
                              capture_output=True, text=True, timeout=READY_WAIT_S + 60)
-        s = json.loads((out / "summary.json").read_text())
+        s = read_summary(out)
         if s["verdict"] == "host overrun":  # a busy host's verdict comes first, by design
             check_host_overruns_are_real(s, {o["board"]: json.loads(
                 (out / f"node-{o['board']}.json").read_text()) for o in s["host_overruns"]})
@@ -296,7 +230,7 @@ def test_killed_motor_board_is_detected_by_the_master_and_rejoins_after_restart(
     res = subprocess.run(run_cmd(out, udp_bus(), "--scenario", "rest_10s", "--duration", "3",
                                  "--fault", "kill board=motor-left start_s=1.0 restart_at_s=1.8"),
                          cwd=ROOT, capture_output=True, text=True, timeout=READY_WAIT_S + 60)
-    s = json.loads((out / "summary.json").read_text())
+    s = read_summary(out)
     assert res.returncode in (1, 3), res.stderr[-3000:]  # no torque on the left: it falls
     (kill,) = s["injected_faults"]
     assert kill["kill"] == "motor-left" and kill["at_s"] == pytest.approx(s["release_time_s"] + 1.0, abs=0.06)
@@ -355,10 +289,11 @@ def test_one_kill_schedule_in_lockstep_and_in_real_time(tmp_path, reaper):
     faults = [word for rule in MULTI_KILL for word in ("--fault", rule)]
     common = ("--scenario", "rest_10s", "--duration", "4", *faults)
     summaries = {}
-    for mode, cmd in (("lockstep", cli("run", "--lockstep", "--out", str(tmp_path / "lockstep"), *common)),
+    for mode, cmd in (("lockstep", escooter_cmd("run", "--lockstep", "--out", tmp_path / "lockstep",
+                                                 *common)),
                       ("realtime", run_cmd(tmp_path / "realtime", udp_bus(), *common))):
         res = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=READY_WAIT_S + 120)
-        summaries[mode] = s = json.loads((tmp_path / mode / "summary.json").read_text())
+        summaries[mode] = s = read_summary(tmp_path / mode)
         assert s["completed"], (mode, res.stderr[-2000:])
         kills = s["injected_faults"]
         assert [(k["kill"], k["rule"], k["t_s"], k["restart_at_s"]) for k in kills] == [
@@ -439,14 +374,14 @@ def test_malformed_frames_and_junk_datagrams_are_counted_not_fatal(tmp_path, rea
     try:
         assert run.wait_for("plant RELEASED", READY_WAIT_S), run.stderr
         send_junk_datagram(bus)
-        replay = subprocess.run(cli("replay", str(log), "--fast", "--bus", bus), cwd=ROOT,
+        replay = subprocess.run(escooter_cmd("replay", str(log), "--fast", "--bus", bus), cwd=ROOT,
                                 capture_output=True, text=True, timeout=120)
         assert replay.returncode == 0, replay.stderr
         rc = run.proc.wait(120)
         stdout = run.proc.stdout.read()
     finally:
         run.proc.kill()
-    s = json.loads((out / "summary.json").read_text())
+    s = read_summary(out)
     assert rc in (0, 3) and s["completed"], run.stderr[-2000:]
     errors = s["receive_errors"]
     for board in BOARDS:  # udp_multicast hands every process every datagram
@@ -481,7 +416,7 @@ def run_with_a_deaf_supervisor(out: Path, stopped_s: float, meanwhile=None):
     finally:
         run.proc.send_signal(signal.SIGCONT)  # a no-op once it has ended
         run.proc.kill()
-    return rc, stdout, json.loads((out / "summary.json").read_text())
+    return rc, stdout, read_summary(out)
 
 
 def test_bus_log_holds_every_frame_sent_while_the_supervisor_could_not_listen(tmp_path, reaper):
@@ -499,7 +434,8 @@ def test_bus_log_holds_every_frame_sent_while_the_supervisor_could_not_listen(tm
     assert wait_gone(reaper, 10) == []
 
 
-def test_frames_missing_from_bus_log_make_the_evidence_incomplete_and_the_exit_status_say_so(tmp_path, reaper):
+def test_frames_missing_from_bus_log_make_the_evidence_incomplete_and_the_exit_status_say_so(tmp_path,
+                                                                                            reaper):
     out = tmp_path / "run"
     # While the tap is deaf, the master's journal loses what it held (a disk that failed):
     # frames neither the journal nor the tap has.
@@ -525,7 +461,7 @@ def test_a_stalled_master_is_a_host_overrun_not_a_firmware_fault(tmp_path, reape
     res = subprocess.run(run_cmd(out, udp_bus(), "--scenario", "rest_10s", "--duration", "2.5"),
                          cwd=ROOT, capture_output=True, text=True, timeout=READY_WAIT_S + 60, env=env)
     assert res.returncode == 3, res.stderr[-3000:]
-    s = json.loads((out / "summary.json").read_text())
+    s = read_summary(out)
     assert s["verdict"] == "host overrun"
     # The stall we made is among the overruns; a busy host may have stalled a board longer
     # (then that one, the worst, is what the last line names).
@@ -560,7 +496,7 @@ def test_a_stalled_master_is_a_host_overrun_not_a_firmware_fault(tmp_path, reape
     (["run", "--lockstep", "--bus", "udp_multicast:[ff01::1]:43000"], "--lockstep runs every board"),
 ])
 def test_bad_bus_spec_is_one_line_exit_2(args, expect):
-    cmd = without_network(cli(*args)) if "interface-local" in expect else cli(*args)
+    cmd = without_network(escooter_cmd(*args)) if "interface-local" in expect else escooter_cmd(*args)
     res = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert res.returncode == 2 and expect in res.stderr and "Traceback" not in res.stderr
     assert len(res.stderr.strip().splitlines()) == 1
@@ -581,7 +517,7 @@ def test_python_can_spelling_without_a_group_gets_an_interface_local_one():
 @pytest.mark.skipif(socketcan_state("vcan0") != "missing", reason="vcan0 exists here")
 def test_a_missing_interface_is_refused_before_any_node_starts(tmp_path):
     out = tmp_path / "run"
-    res = subprocess.run(cli("run", "--bus", "socketcan:vcan0", "--out", str(out)), cwd=ROOT,
+    res = subprocess.run(escooter_cmd("run", "--bus", "socketcan:vcan0", "--out", str(out)), cwd=ROOT,
                          capture_output=True, text=True, timeout=60)
     assert res.returncode == 2 and len(res.stderr.strip().splitlines()) == 1, res.stderr
     assert "socketcan:vcan0: no such interface" in res.stderr and not out.exists()
@@ -589,7 +525,7 @@ def test_a_missing_interface_is_refused_before_any_node_starts(tmp_path):
 
 @pytest.mark.skipif(socketcan_state("vcan0") == "up", reason="vcan0 exists here")
 def test_missing_socketcan_interface_names_it_and_the_fix(tmp_path):
-    res = subprocess.run(cli("node", "master", "--bus", "socketcan:vcan0"), cwd=ROOT,
+    res = subprocess.run(escooter_cmd("node", "master", "--bus", "socketcan:vcan0"), cwd=ROOT,
                          capture_output=True, text=True, timeout=120)
     assert res.returncode == 2 and "Traceback" not in res.stderr
     assert "socketcan:vcan0: no such interface" in res.stderr and "ip link add dev vcan0" in res.stderr
@@ -616,12 +552,11 @@ def test_multiprocess_on_vcan0(tmp_path, reaper):
     res = subprocess.run(run_cmd(out, "socketcan:vcan0", "--scenario", "paper_fig7", "--duration",
                                  "2.5", "--rate", "100", "--scheduling", "normal"),
                          cwd=ROOT, capture_output=True, text=True, timeout=READY_WAIT_S + 300)
-    summary = json.loads((out / "summary.json").read_text())
+    summary = read_summary(out)
     names = {n for n, c in summary["frames_by_message"].items() if c > 0}
     assert {"PLANT_SENSORS", "MASTER_TORQUE_CMD_L", "MOTOR_L_STATUS", "MOTOR_R_STATUS",
             "HMI_HEARTBEAT", "PLANT_HEARTBEAT"} <= names
-    reports = {n: json.loads((out / f"node-{n}.json").read_text())
-               for n in ("plant", "master", "motor-left", "motor-right", "hmi")}
+    reports = node_reports(out)
     assert all(r["frames_received"] > 0 for r in reports.values())
     # Kernel filters: a motor slave only gets its command, its hall frame, heartbeats, EMERGENCY.
     assert reports["motor-left"]["frames_received"] < 0.5 * sum(summary["frames_by_message"].values())
@@ -647,7 +582,7 @@ def test_candump_capture_reads_back_through_replay(tmp_path, reaper):
         candump = subprocess.Popen(["candump", "-L", "vcan0"], stdout=f, text=True)
         try:
             time.sleep(1.0 if not IN_VM else 10.0)  # candump has no ready signal
-            res = subprocess.run(cli("replay", str(tmp_path / "ls" / "bus.log"), "--fast", "--bus",
+            res = subprocess.run(escooter_cmd("replay", str(tmp_path / "ls" / "bus.log"), "--fast", "--bus",
                                      "socketcan:vcan0"), cwd=ROOT, capture_output=True, text=True,
                                  timeout=READY_WAIT_S)
             assert res.returncode == 0, res.stderr
@@ -663,6 +598,6 @@ def test_candump_capture_reads_back_through_replay(tmp_path, reaper):
 
     with can.LogReader(str(capture)) as reader:
         assert sum(1 for _ in reader) == len(sent)
-    res = subprocess.run(cli("replay", str(capture), "--fast", "--bus", "socketcan:vcan0"), cwd=ROOT,
+    res = subprocess.run(escooter_cmd("replay", str(capture), "--fast", "--bus", "socketcan:vcan0"), cwd=ROOT,
                          capture_output=True, text=True, timeout=READY_WAIT_S)
     assert res.returncode == 0, res.stderr

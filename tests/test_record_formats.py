@@ -3,14 +3,12 @@ the [mf4] extra) refused early, in one line, where its package is missing."""
 
 from __future__ import annotations
 
-import subprocess
-import sys
 
 import can
 import pytest
 from can.io import MESSAGE_READERS, MESSAGE_WRITERS
 
-from tests.cli import ROOT, escooter, refused
+from tests.cli import escooter, refused
 
 EXTRA = "pip install 'escooter-sil[mf4]'"
 
@@ -38,7 +36,10 @@ def test_an_mf4_recording_reads_back_as_the_runs_bus_log(tmp_path):
     res = escooter("run", "--lockstep", "--scenario", "rest_10s", "--duration", "0.5", "--out", out,
                    "--record", out / "bus.mf4")
     assert res.returncode == 0, res.stderr[-2000:]
-    frames = lambda path: [(m.arbitration_id, bytes(m.data)) for m in can.LogReader(path)]
+
+    def frames(path):
+        return [(m.arbitration_id, bytes(m.data)) for m in can.LogReader(path)]
+
     bus_log = frames(out / "bus.log")
     assert len(bus_log) > 1000 and frames(out / "bus.mf4") == bus_log
     # and replay takes it like any other log
@@ -49,8 +50,7 @@ def test_an_mf4_recording_reads_back_as_the_runs_bus_log(tmp_path):
 @pytest.mark.parametrize("command,suffixes", [("run", MESSAGE_WRITERS), ("dump", MESSAGE_WRITERS),
                                               ("replay", MESSAGE_READERS)])
 def test_help_lists_every_suffix_the_command_takes(command, suffixes):
-    res = subprocess.run([sys.executable, "-m", "hil.cli.main", command, "--help"], cwd=ROOT,
-                         capture_output=True, text=True, timeout=60, env={"COLUMNS": "400", "PATH": ""})
+    res = escooter(command, "--help", timeout=60, env={"COLUMNS": "400", "PATH": ""})
     assert res.returncode == 0
     text = " ".join(res.stdout.split())
     for suffix in suffixes:

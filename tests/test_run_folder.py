@@ -16,11 +16,7 @@ import pytest
 from hil import __version__, run_folder
 from hil.campaign import job, matrix as matrix_mod
 from hil.errors import OutputError
-from tests.cli import escooter, refused
-
-def lockstep(out, *extra, **kwargs):
-    return escooter("run", "--lockstep", "--scenario", "rest_10s", "--duration", "0.2",
-                    "--out", out, *extra, **kwargs)
+from tests.cli import escooter, read_summary, refused, short_run
 
 
 def users_files(folder: Path) -> dict[Path, str]:
@@ -41,7 +37,7 @@ def test_overwrite_never_clears_a_folder_of_the_users_own(tmp_path):
     folder = tmp_path / "d"
     files = users_files(folder)
     for extra in ((), ("--overwrite",)):
-        res = lockstep(folder, *extra)
+        res = short_run(folder, *extra)
         # its own wording: the folder holds no run, and which entry says so
         refused(res, f"--out {folder}: holds files that are not escooter-sil's (first: mine.txt)")
         assert "holds a run already" not in res.stderr
@@ -51,31 +47,31 @@ def test_overwrite_never_clears_a_folder_of_the_users_own(tmp_path):
 
 def test_overwrite_of_a_run_with_a_users_file_beside_deletes_nothing(tmp_path):
     out = tmp_path / "run"
-    assert lockstep(out).returncode == 0
+    assert short_run(out).returncode == 0
     summary = (out / "summary.json").read_text()
     theirs = {out / "logs" / "my-notes.txt": "about the master\n", out / "README": "my run\n"}
     for path, text in theirs.items():
         path.write_text(text)
-    refused(lockstep(out, "--overwrite"), "holds README, which no escooter-sil run writes; "
+    refused(short_run(out, "--overwrite"), "holds README, which no escooter-sil run writes; "
                                           "nothing was deleted")
     (out / "README").unlink()
-    refused(lockstep(out, "--overwrite"), "holds logs/my-notes.txt, which no escooter-sil run writes")
+    refused(short_run(out, "--overwrite"), "holds logs/my-notes.txt, which no escooter-sil run writes")
     assert (out / "summary.json").read_text() == summary  # the run itself untouched too
     intact({out / "logs" / "my-notes.txt": "about the master\n"})
 
 
 def test_overwrite_replaces_a_run_and_the_marker_says_which(tmp_path):
     out = tmp_path / "run"
-    assert lockstep(out).returncode == 0
+    assert short_run(out).returncode == 0
     marker = json.loads((out / run_folder.MARKER).read_text())
     assert marker["tool"] == "escooter-sil" and marker["version"] == __version__
     assert marker["kind"] == "run" and "--duration 0.2" in marker["command"]
     (out / "node-master.json").write_text("{}")  # as if a real-time run had been here
-    refused(lockstep(out), "holds a run already; give a new folder, or --overwrite")
-    res = lockstep(out, "--overwrite", "--seed", "7")
+    refused(short_run(out), "holds a run already; give a new folder, or --overwrite")
+    res = short_run(out, "--overwrite", "--seed", "7")
     assert res.returncode == 0, res.stderr
     assert not (out / "node-master.json").exists()  # no file of the older run left beside
-    assert json.loads((out / "summary.json").read_text())["seed"] == 7
+    assert read_summary(out)["seed"] == 7
     assert "--seed 7" in json.loads((out / run_folder.MARKER).read_text())["command"]
 
 
@@ -84,9 +80,9 @@ def test_symbolic_links_are_never_followed(tmp_path):
     files = users_files(elsewhere)
     link = tmp_path / "link"
     link.symlink_to(elsewhere, target_is_directory=True)
-    refused(lockstep(link, "--overwrite"), "is a symbolic link")
+    refused(short_run(link, "--overwrite"), "is a symbolic link")
     out = tmp_path / "run"
-    assert lockstep(out).returncode == 0
+    assert short_run(out).returncode == 0
     # a run's own entry names, but links into the user's files
     for name, target in (("logs", elsewhere / "notes"), ("bus.log", elsewhere / "mine.txt")):
         entry = out / name
@@ -97,7 +93,7 @@ def test_symbolic_links_are_never_followed(tmp_path):
         else:
             entry.unlink()
         entry.symlink_to(target)
-        refused(lockstep(out, "--overwrite"), f"holds {name}, which no escooter-sil run writes")
+        refused(short_run(out, "--overwrite"), f"holds {name}, which no escooter-sil run writes")
         entry.unlink()
     intact(files)
 
@@ -106,7 +102,7 @@ def test_an_empty_out_is_refused_and_the_current_folder_kept(tmp_path):
     work = tmp_path / "work"
     files = users_files(work)
     for extra in ((), ("--overwrite",)):
-        refused(lockstep("", *extra, cwd=work), "--out '': an empty folder name (an unset variable?)")
+        refused(short_run("", *extra, cwd=work), "--out '': an empty folder name (an unset variable?)")
         refused(escooter("campaign", "drop_sweep", "--out", "", *extra, cwd=work), "an empty folder name")
     intact(files)
     assert sorted(p.name for p in work.iterdir()) == ["mine.txt", "notes"]
@@ -129,7 +125,7 @@ def test_folders_no_run_may_ever_take_are_refused_with_or_without_overwrite(tmp_
     files = users_files(folder)
     cwd.mkdir(parents=True, exist_ok=True)
     for extra in ((), ("--overwrite",)):
-        refused(lockstep(folder, *extra, cwd=cwd, home=home), why)
+        refused(short_run(folder, *extra, cwd=cwd, home=home), why)
         refused(escooter("campaign", "drop_sweep", "--out", folder, *extra, cwd=cwd, home=home), why)
     intact(files)
     assert not (folder / run_folder.MARKER).exists()
@@ -146,15 +142,15 @@ def test_a_record_file_outside_the_run_is_never_overwritten(tmp_path):
     mine = tmp_path / "capture.asc"
     mine.write_text("my capture\n")
     out = tmp_path / "run"
-    refused(lockstep(out, "--record", mine), f"--record {mine}: exists already")
+    refused(short_run(out, "--record", mine), f"--record {mine}: exists already")
     assert not out.exists()
     refused(escooter("dump", "--bus", "virtual:x", "--record", mine, "-n", "1"), "exists already")
     intact({mine: "my capture\n"})
     # inside the run's folder it is the run's own file: --overwrite replaces it
-    assert lockstep(out, "--record", out / "bus.asc").returncode == 0
+    assert short_run(out, "--record", out / "bus.asc").returncode == 0
     assert json.loads((out / run_folder.MARKER).read_text())["also"] == ["bus.asc"]
     first = (out / "bus.asc").stat().st_mtime_ns
-    assert lockstep(out, "--overwrite", "--record", out / "bus.asc").returncode == 0
+    assert short_run(out, "--overwrite", "--record", out / "bus.asc").returncode == 0
     assert (out / "bus.asc").stat().st_mtime_ns != first
 
 
@@ -177,7 +173,7 @@ def test_a_sweep_folder_is_replaced_only_when_every_variant_is_ours(tmp_path):
     refused(escooter(*run, "--overwrite"), f"holds {variants[0]}/mine.txt")
     (out / variants[0] / "mine.txt").unlink()
     assert escooter(*run, "--overwrite").returncode == 0
-    refused(lockstep(out, "--overwrite"), "holds a sweep's runs, not a run")
+    refused(short_run(out, "--overwrite"), "holds a sweep's runs, not a run")
 
 
 TINY = """scenario = "rest_10s"
@@ -196,10 +192,11 @@ def test_campaign_overwrite_clears_only_a_campaigns_own_folder(tmp_path):
     matrix.write_text(TINY)
     theirs = tmp_path / "theirs"
     files = users_files(theirs)
-    refused(escooter("campaign", matrix, "--out", theirs, "--overwrite"), "not escooter-sil's (first: mine.txt)")
+    refused(escooter("campaign", matrix, "--out", theirs, "--overwrite"),
+            "not escooter-sil's (first: mine.txt)")
     intact(files)
     run = tmp_path / "a-run"
-    assert lockstep(run).returncode == 0
+    assert short_run(run).returncode == 0
     refused(escooter("campaign", matrix, "--out", run, "--overwrite"), "holds a run, not a campaign")
     assert (run / "bus.log").exists()
 

@@ -4,7 +4,6 @@ import copy
 import inspect
 import os
 import pickle
-import random
 import socket
 
 import can
@@ -17,11 +16,7 @@ from hil.transport.edge import EdgeBus
 from hil.transport.filters import acceptance_filters
 from hil.transport.inproc import FrozenMessage
 from hil.transport.spec import IPV6_MULTICAST_ALL, BusSpec, default_spec, open_bus, parse_spec
-
-
-def group_and_port():
-    rng = random.Random()
-    return f"ff01::e5c0:{rng.randrange(1, 0xFFFF):x}:{rng.randrange(1, 0xFFFF):x}", rng.randrange(43000, 48999)
+from tests.cli import udp_bus, udp_group_and_port
 
 
 @pytest.mark.parametrize("text,expect", [
@@ -68,7 +63,7 @@ def socket_option(bus: can.BusABC, level: int, option: int) -> int:
 
 
 def test_runs_on_one_port_but_other_groups_do_not_hear_each_other():
-    g1, port = group_and_port()
+    g1, port = udp_group_and_port()
     g2 = g1.rsplit(":", 1)[0] + ":ffff"
     a = open_bus(parse_spec(f"udp_multicast:[{g1}]:{port}"))
     other = open_bus(parse_spec(f"udp_multicast:[{g2}]:{port}"))
@@ -88,8 +83,7 @@ def test_runs_on_one_port_but_other_groups_do_not_hear_each_other():
 
 
 def test_udp_receive_buffer_is_enlarged_beyond_the_kernel_default():
-    g, port = group_and_port()
-    bus = open_bus(parse_spec(f"udp_multicast:[{g}]:{port}"))
+    bus = open_bus(parse_spec(udp_bus()))
     try:
         with socket.socket(socket.AF_INET6, socket.SOCK_DGRAM) as fresh:
             default = fresh.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
@@ -99,8 +93,7 @@ def test_udp_receive_buffer_is_enlarged_beyond_the_kernel_default():
 
 
 def test_edge_drops_own_frames_looped_back_and_filters_exact_ids():
-    g, port = group_and_port()
-    spec = parse_spec(f"udp_multicast:[{g}]:{port}")
+    spec = parse_spec(udp_bus())
     board = EdgeBus(open_bus(spec), drop_ids={0x110}, can_filters=acceptance_filters({0x100, 0x90}))
     peer = open_bus(spec)
     try:

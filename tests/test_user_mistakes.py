@@ -16,10 +16,7 @@ from hil import scenario as scenario_mod
 from hil.cli.dump import Decoder
 from hil.errors import EscooterError
 from hil.replay import read_log
-from tests.cli import escooter, refused
-
-def lockstep(out, *extra):
-    return escooter("run", "--lockstep", "--scenario", "rest_10s", "--duration", "0.2", "--out", out, *extra)
+from tests.cli import escooter, refused, short_run
 
 
 # -- inputs that are not what they claim ----------------------------------------------------
@@ -35,7 +32,7 @@ def test_a_dbc_whose_signal_was_renamed_is_refused_before_the_run(tmp_path):
     dbc = tmp_path / "renamed.dbc"
     dbc.write_text(can_dbc.DBC_PATH.read_text(encoding="cp1252").replace(" TorqueCmd ", " TorqueCommand "),
                    encoding="cp1252")
-    refused(lockstep(tmp_path / "out", "--dbc", dbc), "MASTER_TORQUE_CMD_L lacks the signal TorqueCmd")
+    refused(short_run(tmp_path / "out", "--dbc", dbc), "MASTER_TORQUE_CMD_L lacks the signal TorqueCmd")
     assert not (tmp_path / "out").exists()
 
 
@@ -58,7 +55,8 @@ def test_dump_decode_names_a_frame_longer_than_its_message():
     db = can_dbc.default_database()
     cmd = db.get_message_by_name("MASTER_TORQUE_CMD_L")
     long = can.Message(arbitration_id=cmd.frame_id, data=bytes(cmd.length + 2), is_extended_id=False)
-    assert Decoder(db)(long) == f"MASTER_TORQUE_CMD_L (wrong length: {cmd.length + 2} bytes, the DBC says {cmd.length})"
+    assert Decoder(db)(long) == (f"MASTER_TORQUE_CMD_L (wrong length: {cmd.length + 2} bytes, "
+                                 f"the DBC says {cmd.length})")
 
 
 # -- where the outputs go -------------------------------------------------------------------
@@ -66,10 +64,10 @@ def test_dump_decode_names_a_frame_longer_than_its_message():
 def test_out_that_is_a_file_under_a_file_or_unwritable(tmp_path):
     a_file = tmp_path / "file"
     a_file.write_text("mine\n")
-    refused(lockstep(a_file), "is a file, not a folder")
-    refused(lockstep(a_file / "run"), "cannot write there")
+    refused(short_run(a_file), "is a file, not a folder")
+    refused(short_run(a_file / "run"), "cannot write there")
     assert a_file.read_text() == "mine\n"
-    refused(lockstep("/proc/escooter-x"), "cannot write there")
+    refused(short_run("/proc/escooter-x"), "cannot write there")
 
 
 @pytest.mark.parametrize("record,expect", [
@@ -78,7 +76,7 @@ def test_out_that_is_a_file_under_a_file_or_unwritable(tmp_path):
 ])
 def test_record_with_an_unknown_suffix_or_a_missing_folder(tmp_path, record, expect):
     out = tmp_path / "out"
-    refused(lockstep(out, "--record", tmp_path / record), expect)
+    refused(short_run(out, "--record", tmp_path / record), expect)
     assert not out.exists()  # no empty bus.log and hmi.log left behind
 
 
@@ -87,7 +85,7 @@ def test_record_with_an_unknown_suffix_or_a_missing_folder(tmp_path, record, exp
 @pytest.fixture(scope="module")
 def a_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("plot") / "run"
-    assert lockstep(out).returncode == 0
+    assert short_run(out).returncode == 0
     return out
 
 

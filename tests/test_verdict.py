@@ -3,9 +3,7 @@ lost, the boards' own account of it, and the verdict and exit status of a run (l
 
 from __future__ import annotations
 
-import json
 import subprocess
-import sys
 
 import can
 import numpy as np
@@ -14,8 +12,9 @@ import pytest
 import can_dbc
 from hil import scenario as sm
 from hil.lockstep import run_lockstep
-from hil.orchestrator import host_overruns
+from hil.realtime.report import host_overruns
 from hil.verdict import FELL, HOST_OVERRUN, STAYED_UP, STOPPED, decide, describe, tightest_timeouts
+from tests.cli import escooter, escooter_cmd, read_summary
 from tests.conftest import RunResult
 
 DB = can_dbc.default_database()
@@ -135,16 +134,15 @@ def test_lost_motor_status_does_not_change_the_torque_the_plant_applies(tmp_path
 def test_lockstep_run_writes_board_logs_and_its_verdict_is_its_exit_status(tmp_path):
     out = tmp_path / "run"
     scenario = kill_scenario(tmp_path, "master", 0.5)
-    res = subprocess.run([sys.executable, "-m", "hil.cli.main", "run", "--lockstep", "--scenario",
-                          str(scenario.path), "--out", str(out)], capture_output=True, text=True,
-                         timeout=300)
+    res = escooter("run", "--lockstep", "--scenario", scenario.path, "--out", out, timeout=300)
     # The master dies: both slaves lose their commands (20 ms), ramp down, the scooter falls.
     assert res.returncode == 1, res.stderr
     last = res.stdout.strip().splitlines()[-1]
     assert last.startswith("verdict: fell at t = "), last
     for board in ("motor-left", "motor-right"):
         text = (out / "logs" / f"{board}.log").read_text()
-        assert "RUNNING -> FAULT: no MASTER_TORQUE_CMD_" in text and "limit 20 ms; setpoint ramps down" in text
+        assert "RUNNING -> FAULT: no MASTER_TORQUE_CMD_" in text
+        assert "limit 20 ms; setpoint ramps down" in text
     assert (out / "logs" / "master.log").read_text().count("killed by the scenario") == 1
 
 
@@ -197,8 +195,8 @@ def test_sigterm_stops_a_lockstep_run_with_its_summary(tmp_path):
     import time
 
     out = tmp_path / "run"
-    proc = subprocess.Popen([sys.executable, "-m", "hil.cli.main", "run", "--lockstep", "--scenario",
-                             "rest_10s", "--duration", "600", "--out", str(out)],
+    proc = subprocess.Popen(escooter_cmd("run", "--lockstep", "--scenario", "rest_10s", "--duration",
+                                         "600", "--out", out),
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + 120
@@ -210,7 +208,7 @@ def test_sigterm_stops_a_lockstep_run_with_its_summary(tmp_path):
     finally:
         proc.kill()
     assert proc.returncode == 143
-    summary = json.loads((out / "summary.json").read_text())
+    summary = read_summary(out)
     assert summary["verdict"] == STOPPED and summary["stopped_because"] == "terminated (SIGTERM)"
     assert stdout.strip().splitlines()[-1] == "verdict: stopped: terminated (SIGTERM)"
     assert summary["frames_by_message"]["PLANT_SENSORS"] > 100

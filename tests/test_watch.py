@@ -13,7 +13,6 @@ import selectors
 import shutil
 import signal
 import subprocess
-import sys
 import threading
 import time
 import urllib.request
@@ -30,8 +29,8 @@ from hil import scenario as scenario_mod
 from hil.busload import frame_bits
 from hil.lockstep import run_lockstep
 from hil.watch.live import LiveView
-from tests.cli import ROOT, escooter, refused
-from tests.processes import pids_with, reap
+from tests.cli import ROOT, escooter, escooter_cmd, refused, run_cmd, udp_bus
+from tests.processes import READY_WAIT_S, Proc, pids_with, reap
 
 DB = can_dbc.default_database()
 NAMES = can_dbc.frame_names(DB)
@@ -433,10 +432,6 @@ def test_a_recorded_run_shows_its_rules_and_what_each_did(tmp_path):
 
 
 # -- the command ----------------------------------------------------------------------------------
-def watch_cmd(*args) -> list[str]:
-    return [sys.executable, "-m", "hil.cli.main", "watch", *map(str, args)]
-
-
 def start(cmd: list[str]) -> subprocess.Popen:
     return subprocess.Popen(cmd, cwd=ROOT, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                             stderr=subprocess.PIPE, start_new_session=True,
@@ -483,7 +478,7 @@ def test_watch_serves_a_log_on_127_0_0_1_and_exits_after_its_duration(bus_log, t
     pytest.importorskip("bokeh")
     log = tmp_path / "bus.log"  # in this test's folder: its path marks the process
     shutil.copy(bus_log, log)
-    proc = start(watch_cmd("--log", log, "--speed", "0", "--port", "0", "--duration", "5"))
+    proc = start(escooter_cmd("watch", "--log", log, "--speed", "0", "--port", "0", "--duration", "5"))
     with reap(proc):
         seen, match = read_stderr_until(proc, URL_LINE)
         port = int(match.group(1))
@@ -507,7 +502,7 @@ def test_sigterm_stops_watch_cleanly(bus_log, tmp_path):
     pytest.importorskip("bokeh")
     log = tmp_path / "bus.log"
     shutil.copy(bus_log, log)
-    proc = start(watch_cmd("--log", log))  # the recorded pace, no duration: until a signal
+    proc = start(escooter_cmd("watch", "--log", log))  # the recorded pace, no duration: until a signal
     with reap(proc):
         read_stderr_until(proc, URL_LINE)
         proc.send_signal(signal.SIGTERM)
@@ -537,8 +532,6 @@ def test_run_watch_serves_the_page_while_the_run_goes(tmp_path):
     """run --watch: the page is served on 127.0.0.1 while the run goes, and ends with it (that
     its plots move is the browser test's to show)."""
     pytest.importorskip("bokeh")
-    from tests.test_realtime import READY_WAIT_S, Proc, run_cmd, udp_bus
-
     run = Proc(run_cmd(tmp_path / "run", udp_bus(), "--scenario", "rest_10s", "--duration", "4",
                        "--watch"))
     try:
@@ -586,7 +579,6 @@ def test_run_watch_in_headless_chromium_the_plots_grow_while_the_run_goes(tmp_pa
     pytest.importorskip("bokeh")
     from hil.bench import browser as chromium
     from hil.watch.page import PLOTS
-    from tests.test_realtime import Proc, run_cmd, udp_bus
 
     if (reason := chromium.missing()) is not None:
         pytest.skip(reason)
