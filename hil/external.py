@@ -16,14 +16,14 @@ no states.csv, and a fall is what our master reports (TILT_LIMIT).
 
 from __future__ import annotations
 
+import math
 import threading
 from dataclasses import dataclass, field
 
 import can
 
 import can_dbc
-from firmware.hal import e2e
-from firmware.hal.can_port import is_protected
+from firmware.hal.can_port import BAD_CRC, UNDECODABLE, WRONG_LENGTH, FrameCheck, is_protected
 from hil.boards import BOARD_NAMES
 from hil.errors import ScenarioError
 from hil.faults.rules import resolve
@@ -139,10 +139,12 @@ class ExternalWatch(can.Listener):
 
     def __init__(self, boards: dict[str, ExternalBoard], watch_release: bool = False, db=None):
         self.boards = boards
-        self._by_id = {m.frame_id: (b.name, m) for b in boards.values() for m in b.sends}
+        # No counter check: the emulated receivers judge its sequence; this watch its presence.
+        self._by_id = {m.frame_id: (b.name, FrameCheck(m, sequence=False))
+                       for b in boards.values() for m in b.sends}
         self._seen = {name: _Seen() for name in boards}
         self._lock = threading.Lock()
-        self.newest: float | None = None  # the newest receive time of any frame
+        self.newest = -math.inf  # the newest receive time of any frame
         self._drives = ({db.get_message_by_name(n).frame_id: db.get_message_by_name(n)
                          for n in DRIVE_MESSAGES} if watch_release else {})
         self.release_at: float | None = None  # wall time of the first drive frame, gates on
@@ -150,7 +152,7 @@ class ExternalWatch(can.Listener):
     def on_message_received(self, msg: can.Message) -> None:
         t = msg.timestamp
         with self._lock:
-            if self.newest is None or t > self.newest:
+            if t > self.newest:
                 self.newest = t
             hit = self._by_id.get(msg.arbitration_id)
             if hit is not None:
@@ -164,18 +166,19 @@ class ExternalWatch(can.Listener):
                 pass  # the receiver counts it; it releases nothing
 
     @staticmethod
-    def _heard(seen: _Seen, message, msg: can.Message, t: float) -> None:
-        problem = _invalid(message, msg)
+    def _heard(seen: _Seen, check: FrameCheck, msg: can.Message, t: float) -> None:
+        problem = _invalid(check, msg)
         if problem is not None:
-            key = f"{message.name}: {problem}"
+            key = f"{check.name}: {problem}"
             seen.invalid[key] = seen.invalid.get(key, 0) + 1
             return
-        if seen.first_valid is None:
+        last = seen.last
+        if last is None:  # its first valid frame
             seen.first_valid = t
-        elif t - seen.last > seen.longest_gap_s:
-            seen.longest_gap_s, seen.longest_gap_from = t - seen.last, seen.last
+        elif t - last > seen.longest_gap_s:
+            seen.longest_gap_s, seen.longest_gap_from = t - last, last
         seen.frames += 1
-        seen.last = max(t, seen.last or t)
+        seen.last = t if last is None else max(t, last)
 
     def missing(self) -> list[str]:
         """The external boards no valid frame of which came yet."""
@@ -229,18 +232,16 @@ class ExternalWatch(can.Listener):
                     for name, s in self._seen.items()}
 
 
-def _invalid(message, msg: can.Message) -> str | None:
-    """Why a frame cannot count as the board's, or None: a wrong length, a value the layout
-    cannot hold, a CRC that does not match where the message is E2E-protected."""
-    data = bytes(msg.data)
-    if msg.is_extended_id or msg.is_remote_frame or len(data) != message.length:
-        if len(data) != message.length:
-            return f"length {len(data)} (DLC {message.length})"
+_PROBLEMS = {BAD_CRC: "bad CRC", UNDECODABLE: "undecodable"}
+
+
+def _invalid(check: FrameCheck, msg: can.Message) -> str | None:
+    """Why a frame cannot count as the board's, or None: a wrong length, a remote or extended
+    frame, a value the layout cannot hold, a CRC that does not match where the message is
+    E2E-protected."""
+    verdict = check.check(msg.data)
+    if verdict == WRONG_LENGTH:
+        return f"length {len(msg.data)} (DLC {check.length})"
+    if msg.is_extended_id or msg.is_remote_frame:
         return "not a data frame"
-    try:
-        message.decode(data)
-    except (ValueError, KeyError, IndexError):
-        return "undecodable"
-    if is_protected(message) and e2e.frame_crc(msg.arbitration_id, data) != data[-1]:
-        return "bad CRC"
-    return None
+    return _PROBLEMS.get(verdict) if isinstance(verdict, str) else None

@@ -8,6 +8,10 @@ range, except TorqueCmd (bounded upstream by the torque limit) and the enum sign
 Received frames of E2E-protected messages (those with ``Counter`` and ``CRC`` signals) are
 rejected on a bad CRC or a bad counter; a frame whose length is not its message's DLC is
 rejected before any decoding. All of it is counted in ``stats``, never raised.
+
+``FrameCheck`` is the one judge of a received frame's payload (length, CRC, decoding, counter):
+the boards' ports, the live dashboard (``hil.watch.live``) and the external-board watch
+(``hil.external``) each count its verdicts their own way.
 """
 
 from __future__ import annotations
@@ -33,6 +37,7 @@ class RxStats:
     counter_errors: int = 0  # repeated or out-of-sequence counters
     lost: int = 0  # frames missing between two accepted ones (counter gaps)
     wrong_dlc: int = 0  # a frame of one of our messages with another length than the DBC's
+    undecodable: int = 0  # the right length, yet cantools cannot decode it
     bad_values: int = 0  # decoded, but a value the firmware cannot take (counted by the board)
     implausible: int = 0  # decoded and valid, but physically impossible (the board's own check)
     tx_nonfinite: int = 0  # NaN or infinite values this board tried to send (sent saturated)
@@ -54,15 +59,55 @@ class _Tx:
         self.limits = {s.name: (s.minimum, s.maximum) for s in msg.signals}
 
 
-class _Rx:
-    __slots__ = ("msg", "name", "length", "protected", "sequence", "score")
+WRONG_LENGTH = "wrong_length"  # not its message's DLC (cantools would decode a longer one)
+BAD_CRC = "crc"
+UNDECODABLE = "undecodable"  # right length, yet cantools cannot decode it
+# and e2e.CounterCheck's "repeated" and "out_of_sequence"
 
-    def __init__(self, msg):
+
+class FrameCheck:
+    """Whether a received data frame of one DBC message is valid, and what it decodes to.
+
+    ``check`` judges the payload in the order a receiver does: its length, its CRC where the
+    message is E2E-protected, its decoding, then (with ``sequence``) its counter. Which IDs
+    and frame kinds (remote, extended) reach it is the caller's policy."""
+
+    __slots__ = ("msg", "frame_id", "name", "length", "protected", "sequence", "lost")
+
+    def __init__(self, msg: cantools.database.Message, sequence: bool = True):
         self.msg = msg
-        self.name = msg.name
-        self.length = msg.length
+        self.frame_id: int = msg.frame_id
+        self.name: str = msg.name
+        self.length: int = msg.length
         self.protected = is_protected(msg)
-        self.sequence = CounterCheck()
+        self.sequence = CounterCheck() if sequence and self.protected else None
+        self.lost = 0  # frames the counter skipped just before the last accepted one
+
+    def check(self, data: bytes | bytearray) -> dict | str:
+        """The frame's physical signal values, or why it is rejected: ``WRONG_LENGTH``,
+        ``BAD_CRC``, ``UNDECODABLE``, "repeated" or "out_of_sequence"."""
+        if len(data) != self.length:
+            return WRONG_LENGTH
+        if self.protected and frame_crc(self.frame_id, data) != data[-1]:
+            return BAD_CRC
+        try:
+            # cantools' types say bytes only (it decodes a bytearray as well) and a result that
+            # may be a container message's list (ours are plain messages: a dict).
+            signals: dict = self.msg.decode(data, decode_choices=False)  # type: ignore[arg-type,assignment]
+        except (cantools.database.DecodeError, ValueError, KeyError, IndexError):
+            return UNDECODABLE  # e.g. a multiplexer selector the DBC does not list
+        if self.sequence is not None:
+            verdict, self.lost = self.sequence.check(signals["Counter"])
+            if verdict != "ok":
+                return verdict
+        return signals
+
+
+class _Rx(FrameCheck):
+    __slots__ = ("score",)
+
+    def __init__(self, msg: cantools.database.Message):
+        super().__init__(msg)
         self.score = ErrorScore()  # bad frames of this message (DLC, CRC, counter, plausibility)
 
 
@@ -146,23 +191,23 @@ class CanPort:
         rx = self._rx.get(frame.arbitration_id)
         if rx is None or frame.is_extended_id or frame.is_error_frame or frame.is_remote_frame:
             return None
-        data = frame.data
-        if len(data) != rx.length:
-            self.stats.wrong_dlc += 1
+        signals = rx.check(frame.data)
+        if isinstance(signals, str):
+            self._count_rejected(signals)
             rx.score.bad()
             return None
-        if rx.protected and frame_crc(frame.arbitration_id, data) != data[-1]:
-            self.stats.crc_errors += 1
-            rx.score.bad()
-            return None
-        signals = rx.msg.decode(data, decode_choices=False)
-        if rx.protected:
-            verdict, lost = rx.sequence.check(signals["Counter"])
-            if verdict != "ok":
-                self.stats.counter_errors += 1
-                rx.score.bad()
-                return None
-            self.stats.lost += lost
+        self.stats.lost += rx.lost
         self.stats.accepted += 1
         rx.score.good()
         return rx.name, signals
+
+    def _count_rejected(self, reason: str) -> None:
+        stats = self.stats
+        if reason == WRONG_LENGTH:
+            stats.wrong_dlc += 1
+        elif reason == BAD_CRC:
+            stats.crc_errors += 1
+        elif reason == UNDECODABLE:
+            stats.undecodable += 1
+        else:
+            stats.counter_errors += 1

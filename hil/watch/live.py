@@ -29,8 +29,7 @@ from typing import NamedTuple
 import can
 
 import can_dbc
-from firmware.hal.can_port import is_protected
-from firmware.hal.e2e import CounterCheck, frame_crc
+from firmware.hal.can_port import FrameCheck
 from hil.busload import frame_bits
 
 # (message, signal) of every time series kept; a series is named "MESSAGE.Signal".
@@ -103,8 +102,7 @@ class LiveState:
 class _Track:
     """What the view does with the frames of one DBC message, resolved once from the DBC."""
 
-    message: object  # cantools Message
-    counter: CounterCheck | None  # E2E-protected messages only
+    check: FrameCheck  # its length, CRC and counter as the receiving boards judge them
     series: tuple[tuple[str, str], ...]  # (signal, series name)
     board: str | None = None  # BOARD of a BOARD_HEARTBEAT
     state_names: dict[int, str] = field(default_factory=dict)
@@ -137,7 +135,7 @@ class LiveView(can.Listener):
             signals = {s.name: s for s in m.signals}
             plotted = tuple((sig, name) for sig, name in wanted.get(m.name, ()) if sig in signals)
             names.extend(name for _, name in plotted)
-            track = _Track(m, CounterCheck() if is_protected(m) else None, plotted)
+            track = _Track(FrameCheck(m), plotted)
             if m.name.endswith(HEARTBEAT_SUFFIX) and STATE_SIGNAL in signals:
                 track.board = m.name[: -len(HEARTBEAT_SUFFIX)]
                 track.state_names = choice_names(signals[STATE_SIGNAL])
@@ -179,32 +177,19 @@ class LiveView(can.Listener):
             return
         extended = bool(msg.is_extended_id)
         track = self._tracks.get((msg.arbitration_id, extended))
-        label = track.message.name if track is not None else id_label(msg.arbitration_id, extended)
+        label = track.check.name if track is not None else id_label(msg.arbitration_id, extended)
         self._frames[label] += 1
         self._count_load(label, ts, frame_bits(msg.dlc))
         if track is None:
             self._unknown_ids[label] += 1
             return
-        data = bytes(msg.data)
         if msg.is_remote_frame:
             self._reject(label, "remote")
             return
-        if len(data) != track.message.length:  # cantools would decode a longer one silently
-            self._reject(label, "wrong_length")
+        values = track.check.check(msg.data)
+        if isinstance(values, str):  # the receivers drop it too
+            self._reject(label, values)
             return
-        if track.counter is not None and frame_crc(msg.arbitration_id, data) != data[-1]:
-            self._reject(label, "crc")
-            return
-        try:
-            values = track.message.decode(data, decode_choices=False)
-        except Exception:  # cantools raises several types; a bad payload is counted, never raised
-            self._reject(label, "undecodable")
-            return
-        if track.counter is not None:
-            verdict, _ = track.counter.check(int(values["Counter"]))
-            if verdict != "ok":  # repeated or out_of_sequence: the receivers drop it too
-                self._reject(label, verdict)
-                return
         t = ts - self._t0
         for signal, name in track.series:
             points = self._new[name]
