@@ -11,7 +11,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from hil.transport.spec import fresh_group
+from hil.transport.spec import fresh_group, open_bus, parse_spec
 
 ROOT = Path(__file__).resolve().parent.parent
 # The only multicast scope this machine may use: interface-local groups never leave the host
@@ -55,6 +55,13 @@ def udp_bus() -> str:
     """A fresh udp_multicast bus spec (see udp_group_and_port)."""
     group, port = udp_group_and_port()
     return f"udp_multicast:[{group}]:{port}"
+
+
+def send_frames(bus_spec: str, frames) -> None:
+    """Frames sent on ``bus_spec`` from this process: no start-up of another to wait for."""
+    with open_bus(parse_spec(bus_spec)) as bus:
+        for msg in frames:
+            bus.send(msg)
 
 
 def run_cmd(out: Path, bus: str, *extra) -> list[str]:

@@ -28,9 +28,9 @@ from hil.cli.replay import outgoing
 from hil.errors import EscooterError, LogReadError
 from hil.lockstep import run_lockstep
 from hil.replay import read_log, replay_into_board
-from hil.transport.spec import BusSpec, open_bus, parse_spec, socketcan_state
+from hil.transport.spec import BusSpec, parse_spec, socketcan_state
 from hil.cli.dump import wait_listening
-from tests.cli import ROOT, escooter_cmd, udp_bus
+from tests.cli import ROOT, escooter_cmd, send_frames, udp_bus
 from tests.processes import IN_VM, without_network
 
 # dump starts in about 0.4 s here; in the emulated VM of the README (ESCOOTER_SLOW_MACHINE=1)
@@ -323,12 +323,6 @@ def test_dump_follows_replay_over_udp_multicast(fig7_run, spawn, tmp_path):
         back = list(reader)
     assert len(back) == n
     assert [m.arbitration_id for m in back] == [m.arbitration_id for m in recorded]
-
-
-def send_frames(bus_text: str, frames) -> None:
-    with open_bus(parse_spec(bus_text)) as bus:
-        for m in frames:
-            bus.send(m)
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])

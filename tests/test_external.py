@@ -209,8 +209,12 @@ def check_external_master_ride(out, rc: int, last: str) -> dict:
     assert math.degrees(summary["max_abs_pitch_rad"]) < REST_MAX_PITCH_DEG
     # Its frames are the tap's and named as the external board's, not "another sender".
     assert summary["frames_from_elsewhere"] == {}
+    # One per period of the 10 s ride, as the tap heard them: only the tap hears an external
+    # board, and beside a busy host it loses datagrams. The share it missed of the emulated
+    # boards' frames (their journals have them) is what it may have missed of these.
     ext = summary["frames_from_external"]
-    assert ext["MASTER_TORQUE_CMD_L"] > 0.9 * 10.0 * RATE  # one per period of the 10 s ride
+    missed = sum(summary["frames_missed_by_tap"].values()) / sum(summary["frames_sent_by_message"].values())
+    assert ext["MASTER_TORQUE_CMD_L"] > 0.9 * 10.0 * RATE * (1 - missed), (ext, missed)
     assert summary["frames_by_message"]["MASTER_TORQUE_CMD_L"] == ext["MASTER_TORQUE_CMD_L"]
     # The motor slaves took its commands: none rejected.
     assert summary["rejected_frames"]["motor-left"] == 0 == summary["rejected_frames"]["motor-right"]

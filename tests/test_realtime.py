@@ -22,10 +22,12 @@ import numpy as np
 import pytest
 
 import can_dbc
+from hil.cli.replay import outgoing
 from hil.metrics import max_abs_after, value_at
 from hil.outputs import read_states
+from hil.replay import read_log
 from hil.transport.spec import socketcan_state
-from tests.cli import ROOT, escooter_cmd, read_summary, run_cmd, udp_bus
+from tests.cli import ROOT, escooter_cmd, read_summary, run_cmd, send_frames, udp_bus
 from tests.processes import IN_VM, READY_WAIT_S, Proc, pids_with, vcan_up, wait_gone, without_network
 
 DB = can_dbc.default_database()
@@ -257,6 +259,10 @@ def test_killed_motor_board_is_detected_by_the_master_and_rejoins_after_restart(
 MULTI_KILL = ("kill board=hmi start_s=0.5 restart_at_s=1.0",
               "kill board=hmi start_s=2.0 restart_at_s=2.5",
               "kill board=motor-right start_s=3.0")
+# (board, rule, t_s, restart_at_s) of each kill MULTI_KILL makes, in order
+MULTI_KILL_SCHEDULE = [("hmi", 1, 0.5, 1.0), ("hmi", 2, 2.0, 2.5), ("motor-right", 3, 3.0, None)]
+CUT_ALLOWANCE_S = 0.02  # how late a real-time power cut may come on a host that keeps real time
+CONTROL_BOARDS = ("plant", "master", "motor-left", "motor-right")  # a tick every control period
 
 
 KILLED_BOARD_FRAME = {"hmi": "HMI_HEARTBEAT", "motor-right": "MOTOR_R_STATUS"}  # one per tick
@@ -280,6 +286,47 @@ def host_stalled(out: Path, s: dict, kill: dict) -> bool:
     return bool(gaps) and max(gaps) > max(1.5 * can_dbc.cycle_s(msg, 500.0), late)
 
 
+def host_starved(s: dict) -> bool:
+    """Whether the summary shows a host that did not keep real time: a host overrun (a node not
+    scheduled for longer than its timeouts allow), or a control board whose ticks came further
+    apart than its period and the power cut's allowance."""
+    period_ms = 1e3 / s["control_rate_hz"]
+    gaps = [s["longest_gap_ms"].get(b) or 0.0 for b in CONTROL_BOARDS]
+    return bool(s["host_overruns"]) or max(gaps) - period_ms > CUT_ALLOWANCE_S * 1e3
+
+
+def check_kills_came(out: Path, s: dict, mode: str) -> None:
+    """The kills of MULTI_KILL_SCHEDULE that came, each when due and its restart at the board's
+    first period from restart_at_s. All of them, unless a host overrun ended the run (the
+    scooter fell) before the rest were due. A real-time cut later than CUT_ALLOWANCE_S is
+    excused only by a measured stall: the killed instance reports nothing (no exit report),
+    so a hole in its own frames before the cut (host_stalled), or the other boards' figures
+    (host_starved). Beside a CPU hog this host once stalled every board at once for 14 ms and
+    the HMI's cut for 18 ms in one run, and cut the HMI 40 ms late in another."""
+    kills = s["injected_faults"]
+    came = [(k["kill"], k["rule"], k["t_s"], k["restart_at_s"]) for k in kills]
+    release = s["release_time_s"]
+    if came != MULTI_KILL_SCHEDULE:
+        assert mode == "realtime" and s["host_overruns"], (mode, came)
+        assert came == MULTI_KILL_SCHEDULE[:len(came)], came
+        ended = s["sim_time_s"]  # after release, as t_s
+        assert ended < MULTI_KILL_SCHEDULE[len(came)][2] + CUT_ALLOWANCE_S, (ended, s["stopped_because"])
+    assert [f["injected"] for f in s["faults"]] == [1] * len(came) + [0] * (3 - len(came))
+    for k in kills:
+        late = k["at_s"] - (release + k["t_s"])
+        if mode == "lockstep":  # simulated time: the power goes at that instant
+            assert late == pytest.approx(0.0, abs=1e-9)
+        else:
+            # The node sleeps to its power cut as to a release. A cut left to the supervisor's
+            # 50 ms poll, or to the HMI's next tick, would come up to 50-100 ms late. How close
+            # to its time it comes is a figure of hil.bench.kill_timing (0.1 ms median).
+            assert 0.0 <= late < CUT_ALLOWANCE_S or host_stalled(out, s, k) or host_starved(s), \
+                (k, s["scheduling"], s["longest_gap_ms"], s["host_overruns"])
+        if k["restart_at_s"] is not None:  # the HMI's first 100 ms period from then
+            back = k["restarted_at_s"] - (release + k["restart_at_s"])
+            assert 0.0 <= back < 0.1 + 1e-9, (mode, k)
+
+
 def test_one_kill_schedule_in_lockstep_and_in_real_time(tmp_path, reaper):
     """Every kill and restart of one schedule happens in both modes: a board killed twice, one
     for good. Real time: each power cut at its time (a timer in the node, not the supervisor's
@@ -288,41 +335,20 @@ def test_one_kill_schedule_in_lockstep_and_in_real_time(tmp_path, reaper):
     instances' frames are in bus.log as the run's own, never as another sender's."""
     faults = [word for rule in MULTI_KILL for word in ("--fault", rule)]
     common = ("--scenario", "rest_10s", "--duration", "4", *faults)
-    summaries = {}
     for mode, cmd in (("lockstep", escooter_cmd("run", "--lockstep", "--out", tmp_path / "lockstep",
                                                  *common)),
                       ("realtime", run_cmd(tmp_path / "realtime", udp_bus(), *common))):
         res = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=READY_WAIT_S + 120)
-        summaries[mode] = s = read_summary(tmp_path / mode)
+        s = read_summary(tmp_path / mode)
         assert s["completed"], (mode, res.stderr[-2000:])
-        kills = s["injected_faults"]
-        assert [(k["kill"], k["rule"], k["t_s"], k["restart_at_s"]) for k in kills] == [
-            ("hmi", 1, 0.5, 1.0), ("hmi", 2, 2.0, 2.5), ("motor-right", 3, 3.0, None)], mode
-        assert [f["injected"] for f in s["faults"]] == [1, 1, 1]
-        release = s["release_time_s"]
-        for k in kills:
-            late = k["at_s"] - (release + k["t_s"])
-            if mode == "lockstep":  # simulated time: the power goes at that instant
-                assert late == pytest.approx(0.0, abs=1e-9)
-            else:
-                # The node sleeps to its power cut as to a release. A cut left to the supervisor's
-                # 50 ms poll, or to the HMI's next tick, would come up to 50-100 ms late. How
-                # close to its time it comes is a figure of hil.bench.kill_timing (0.1 ms median),
-                # not asserted here: beside a CPU hog this host stalled every board at once for
-                # 14 ms, and the HMI's cut for 18 ms, in the same run.
-                # The killed instance reports nothing (no exit report): a host that stalled it
-                # shows as a hole in its own frames before the cut, and then excuses the delay.
-                assert 0.0 <= late < 0.02 or host_stalled(tmp_path / mode, s, k), \
-                    (k, s["scheduling"], s["longest_gap_ms"])
-            if k["restart_at_s"] is not None:  # the HMI's first 100 ms period from then
-                back = k["restarted_at_s"] - (release + k["restart_at_s"])
-                assert 0.0 <= back < 0.1 + 1e-9, (mode, k)
-    rt = summaries["realtime"]
+        check_kills_came(tmp_path / mode, s, mode)
+    rt = read_summary(tmp_path / "realtime")
     assert rt["frames_from_elsewhere"] == {} and rt["frames_not_recorded"] == {}
-    # Only the last HMI reports what it sent; the two before it sent a heartbeat every 100 ms
-    # for about 1 s each, in bus.log as this run's own.
+    # Only the last HMI reports what it sent; each one before it sent a heartbeat every 100 ms
+    # for about 1 s, in bus.log as this run's own.
+    hmi_kills = sum(k["kill"] == "hmi" for k in rt["injected_faults"])
     extra = rt["frames_by_message"]["HMI_HEARTBEAT"] - rt["frames_sent_by_message"]["HMI_HEARTBEAT"]
-    assert 15 <= extra <= 22, extra
+    assert round(7.5 * hmi_kills) <= extra <= 11 * hmi_kills, (extra, hmi_kills)
     assert wait_gone(reaper, 10) == []
 
 
@@ -368,15 +394,14 @@ def test_malformed_frames_and_junk_datagrams_are_counted_not_fatal(tmp_path, rea
     log.write_text("(1.000000) vcan0 080#F8979\n(1.001000) vcan0 080#0102\n(1.002000) vcan0 7FF#00\n")
     out = tmp_path / "run"
     bus = udp_bus()
-    # 10 s: the replay's own start-up (a Python process importing python-can and cantools)
-    # took over 3 s beside a CPU hog, and frames that come after the plant's end are not seen.
+    # Sent from this process, as replay sends them: a replay process's own start-up (importing
+    # python-can and cantools) took over 3 s beside a CPU hog, and on a busy host its frames
+    # once came after the plant's end, where no board sees them.
     run = Proc(run_cmd(out, bus, "--scenario", "rest_10s", "--duration", "10"))
     try:
         assert run.wait_for("plant RELEASED", READY_WAIT_S), run.stderr
         send_junk_datagram(bus)
-        replay = subprocess.run(escooter_cmd("replay", str(log), "--fast", "--bus", bus), cwd=ROOT,
-                                capture_output=True, text=True, timeout=120)
-        assert replay.returncode == 0, replay.stderr
+        send_frames(bus, map(outgoing, read_log(log)))
         rc = run.proc.wait(120)
         stdout = run.proc.stdout.read()
     finally:
@@ -388,13 +413,21 @@ def test_malformed_frames_and_junk_datagrams_are_counted_not_fatal(tmp_path, rea
         assert errors[board]["undecodable"] == 2, (board, errors[board])
         assert errors[board]["unknown_id"] == 1, (board, errors[board])
     assert errors["master"]["wrong_dlc"] == 1  # the only board that listens to PLANT_SENSORS
-    assert errors["recorder"]["undecodable"] == 2
     last = stdout.strip().splitlines()[-1]
     assert "2 undecodable datagrams at master" in last and "1 frame with a wrong DLC at master" in last
     assert "receive error, dropped (undecodable" in (out / "logs" / "master.log").read_text()
-    # the replay's decodable frames came from no board of the run: another sender, named
-    assert s["frames_from_elsewhere"] == {"PLANT_SENSORS": 1, "0x7FF": 1}
-    assert "2 frames on the bus that no board of this run sent (another sender on udp_multicast" in last
+    # The replay's decodable frames came from no board of the run: another sender, named. Only
+    # the tap hears such frames and the junk, and a busy host makes it lose datagrams (bus.log
+    # is merged from the boards' journals for that): what it missed of the boards' frames
+    # shows it did; then it may have missed some of these too, never counted more.
+    elsewhere = {"PLANT_SENSORS": 1, "0x7FF": 1}
+    if sum(s["frames_missed_by_tap"].values()) == 0:
+        assert errors["recorder"]["undecodable"] == 2
+        assert s["frames_from_elsewhere"] == elsewhere
+        assert "2 frames on the bus that no board of this run sent (another sender on udp_multicast" in last
+    else:
+        assert errors["recorder"]["undecodable"] <= 2, s["frames_missed_by_tap"]
+        assert all(elsewhere.get(m, 0) >= n for m, n in s["frames_from_elsewhere"].items()), s
     assert wait_gone(reaper, 10) == []
 
 

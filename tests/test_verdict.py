@@ -4,14 +4,17 @@ lost, the boards' own account of it, and the verdict and exit status of a run (l
 from __future__ import annotations
 
 import subprocess
+from types import SimpleNamespace
 
 import can
 import numpy as np
+
 import pytest
 
 import can_dbc
 from hil import scenario as sm
 from hil.lockstep import run_lockstep
+from hil.realtime.protocol import TimeoutLimitReport
 from hil.realtime.report import host_overruns
 from hil.verdict import FELL, HOST_OVERRUN, STAYED_UP, STOPPED, decide, describe, tightest_timeouts
 from tests.cli import escooter, escooter_cmd, read_summary
@@ -163,11 +166,12 @@ def test_tightest_timeout_per_board_comes_from_the_dbc():
 
 
 def test_host_overruns_are_judged_up_to_the_scenario_end():
-    reports = {
-        "master": {"timeout_limit": {"message": "PLANT_SENSORS", "timeout_ms": 20.0},
-                   "overruns": [{"at_s": 1.774, "gap_ms": 42.0}]},
-        "plant": {"timeout_limit": {"message": "PLANT_SENSORS", "timeout_ms": 20.0},
-                  "overruns": [{"at_s": 0.2, "gap_ms": 25.0}, {"at_s": 9.0, "gap_ms": 90.0}]},
+    limit = TimeoutLimitReport("PLANT_SENSORS", timeout_ms=20.0, overrun_gap_ms=18.0)
+    reports = {  # the two fields of a node's report (hil.realtime.protocol.NodeReport) it reads
+        "master": SimpleNamespace(timeout_limit=limit, overruns=[{"at_s": 1.774, "gap_ms": 42.0}]),
+        "plant": SimpleNamespace(timeout_limit=limit,
+                                 overruns=[{"at_s": 0.2, "gap_ms": 25.0}, {"at_s": 9.0, "gap_ms": 90.0}]),
+        "hmi": None,  # killed: no report
     }
     found = host_overruns(reports, release_time_s=0.504, duration_s=5.0)
     # Longest first; the one during calibration counts (t < 0), the one after the end does not.

@@ -1,0 +1,84 @@
+"""The node <-> orchestrator protocol and the typed summary: what one side writes, the other
+reads back whole; the boards report their own fields."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+import can_dbc
+from hil import scenario as sm
+from hil.boards import Peripherals, build_board
+from hil.realtime import protocol
+from hil.summary import KEY_ORDER
+
+REPORT = dict(
+    board="plant", periods=1260, deadline_misses=1, skipped_periods=0, misses_per_10k=7.94,
+    lateness_p50_ms=0.026, lateness_p99_ms=0.56, lateness_max_ms=1.545, late_wakeups=0,
+    longest_stall_ms=1.545, longest_stall_at_s=0.9, longest_gap_ms=3.477, longest_gap_at_s=1.2,
+    host_overruns=0, overruns=[], frames_received=5000, tx_errors=0, stopped_by=None,
+    scheduling="SCHED_FIFO 10",
+    timeout_limit=protocol.TimeoutLimitReport("MOTOR_L_DRIVE", 20.0, 18.0),
+    rejected_frames=0, lost_frames=0, receive_errors={"undecodable": 0}, sent={"PLANT_SENSORS": 1260},
+    journal_errors=0, faults={2: {"matched": 3, "injected": 1, "first_at_s": 0.5}},
+    gc_collections=0, dropped_own_frames=4055, cpu_s=1.27, cpu_in_loop_s=0.75)
+
+
+@pytest.mark.parametrize("event", [
+    protocol.Ready("master", 1234, "SCHED_OTHER", "no CAP_SYS_NICE"),
+    protocol.Released(0.5060000000012224),  # a float the orchestrator passes on to every node
+    protocol.Finished(fell=True, t=3.25),
+    protocol.Status("hmi", 10, 0, 0, 0.7, 0, 3),
+    protocol.Killed(rule=2, at_s=1.006059, due_s=1.0, longest_gap_ms=100.3),
+    protocol.Joined(1.575),
+    protocol.NodeReport(**REPORT, release_time_s=0.506, fell=False, fall_time_s=None),
+])
+def test_every_event_reads_back_as_written(event):
+    line = protocol.encode(event)
+    assert line.startswith(protocol.PREFIX + " " + event.kind + " ") and line.endswith("\n")
+    assert protocol.decode(line) == event
+
+
+def test_lines_that_are_not_the_protocols_are_ignored_and_garbled_ones_named():
+    assert protocol.decode("motor-left: stopped by SIGTERM\n") is None
+    for line in ('@escooter status {"board": "hmi"}\n',  # fields missing
+                 '@escooter released not-json\n',
+                 '@escooter teleport {"t": 1}\n'):  # no such event
+        assert protocol.decode(line) == protocol.Garbled(line)
+
+
+def test_a_node_report_keeps_the_fields_of_the_board_that_has_them():
+    # The plant's report says fall_time_s: null while it has not fallen; the master's has no
+    # plant fields at all (the report file is what benchmarks and users read).
+    plant = protocol.NodeReport(**REPORT, release_time_s=0.506, fell=False, fall_time_s=None)
+    assert {"release_time_s", "fell", "fall_time_s"} <= set(plant.to_json())
+    assert "state" not in plant.to_json() and plant.to_json()["fall_time_s"] is None
+    master = protocol.NodeReport(**{**REPORT, "board": "master"}, state="BALANCE", fault="NONE")
+    assert {"state", "fault"} <= set(master.to_json()) and "fell" not in master.to_json()
+    # JSON turns the fault rules' int keys into strings; the report reads them back as ints.
+    back = protocol.NodeReport.from_json(json.loads(json.dumps(master.to_json())))
+    assert back == master and list(back.faults) == [2]
+
+
+def test_each_board_reports_its_own_fields_and_opens_only_its_own_peripherals():
+    sc, db = sm.load("default"), can_dbc.default_database()
+    opened = []
+    io = Peripherals(make_display=lambda: opened.append("display"),
+                     make_states=lambda: opened.append("states"))
+    fields = {}
+    for name in ("plant", "master", "motor-left", "hmi"):
+        fields[name] = build_board(name, sc, db, io).report_fields()
+    assert opened == ["states", "display"]  # the plant's sink, the HMI's display, nobody else's
+    assert fields["master"] == {"state": "BOOT", "fault": "NONE"}
+    assert fields["plant"] == {"release_time_s": None, "fell": False, "fall_time_s": None}
+    assert fields["motor-left"] == fields["hmi"] == {}
+    # every board field is a NodeReport field: the node passes them on without knowing them
+    assert {k for f in fields.values() for k in f} == {k for g in protocol.BOARD_FIELDS for k in g}
+
+
+def test_a_lockstep_summary_keeps_summary_jsons_key_order(lockstep_run):
+    summary = lockstep_run("default").summary
+    assert list(summary) == [k for k in KEY_ORDER if k in summary]
+    assert list(summary)[:2] == ["fell", "max_abs_pitch_rad"] and list(summary)[-1] == "control_rate_hz"
+    assert summary["total_sim_time_s"] > summary["sim_time_s"]  # calibration included
