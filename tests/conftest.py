@@ -48,6 +48,14 @@ def lockstep_run(tmp_path_factory):
     return run
 
 
+def pytest_collection_modifyitems(items):
+    """A real-time or campaign test takes seconds by its nature (runs on the wall clock, or
+    many runs): it is slow too, outside the development tier (pytest -m "not slow")."""
+    for item in items:
+        if item.get_closest_marker("realtime") or item.get_closest_marker("campaign"):
+            item.add_marker(pytest.mark.slow)
+
+
 @pytest.fixture
 def reaper(tmp_path):
     """Kills whatever still runs with this test's tmp folder in its command line."""

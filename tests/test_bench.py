@@ -16,6 +16,7 @@ from tests.cli import escooter, read_summary
 
 
 
+@pytest.mark.slow
 def test_bench_json_has_every_figure_and_they_agree(tmp_path):
     res = escooter("bench", "--json", "--quick", cwd=tmp_path, timeout=900)
     assert res.returncode == 0, res.stderr[-3000:]

@@ -198,6 +198,7 @@ def test_a_sensor_gap_is_detected_after_the_dbc_timeout_and_a_permanent_loss_fau
 
 # -- whole campaigns ------------------------------------------------------------------------
 
+@pytest.mark.campaign
 def test_a_local_campaign_writes_rows_cells_onsets_and_the_map(tiny):
     path, out, res = tiny
     rows = read_rows(out / results.RESULTS_CSV)
@@ -234,6 +235,7 @@ def test_a_local_campaign_writes_rows_cells_onsets_and_the_map(tiny):
     assert res.stdout.splitlines()[-1].startswith("campaign: 16 runs (16 now, 0 kept)")
 
 
+@pytest.mark.campaign
 def test_an_interrupted_campaign_resumes_without_redoing_finished_runs(tiny, tmp_path):
     path, reference, _ = tiny
     out = tmp_path / "out"
@@ -263,6 +265,7 @@ def test_an_interrupted_campaign_resumes_without_redoing_finished_runs(tiny, tmp
     assert without_wall(final) == without_wall(read_rows(reference / results.RESULTS_CSV))
 
 
+@pytest.mark.campaign
 def test_a_crashing_run_is_a_row_with_its_error_and_is_tried_again_next_time(tiny, tmp_path, monkeypatch):
     path, reference, _ = tiny
     m = matrix_mod.load(path)
@@ -287,6 +290,7 @@ def test_a_crashing_run_is_a_row_with_its_error_and_is_tried_again_next_time(tin
     assert without_wall(again.rows) == without_wall(read_rows(reference / results.RESULTS_CSV))
 
 
+@pytest.mark.campaign
 def test_the_same_campaign_on_a_loopback_dask_cluster_gives_the_same_results(tiny, tmp_path):
     path, reference, _ = tiny
     sched_file = tmp_path / "scheduler.json"
@@ -316,6 +320,7 @@ def test_the_same_campaign_on_a_loopback_dask_cluster_gives_the_same_results(tin
     assert {r["worker"].rsplit(":", 1)[1] for r in remote} != {str(os.getpid())}
 
 
+@pytest.mark.campaign
 def test_refusals_are_one_line_and_exit_2(tiny, tmp_path):
     path, reference, _ = tiny
     other = tmp_path / "other.toml"
@@ -333,6 +338,7 @@ def test_refusals_are_one_line_and_exit_2(tiny, tmp_path):
     assert res.returncode == 2 and "is a file, not a folder" in res.stderr
 
 
+@pytest.mark.campaign
 def test_drop_sweep_completes_and_says_per_message_where_the_scooter_starts_to_fall(tmp_path):
     """The shipped campaign, whole: 90 runs of 10.5 s. Up to 40 % loss of any one of the three
     control-critical messages the scooter stands (before the fix of the acceleration
@@ -365,6 +371,7 @@ def test_drop_sweep_completes_and_says_per_message_where_the_scooter_starts_to_f
     assert (out / "map.png").exists() and (out / results.SUMMARY_CSV).exists()
 
 
+@pytest.mark.slow
 def test_a_run_that_never_released_is_counted_stopped_not_stayed_up(tmp_path):
     """All sensor frames lost from the start: the master never leaves calibration, the run
     stops. Neither a fall nor a scooter that stayed up: the fall rate leaves it out."""

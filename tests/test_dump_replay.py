@@ -287,6 +287,7 @@ def read_lines(proc: subprocess.Popen, n: int, timeout: float = 10.0) -> list[st
 BURST = 400
 
 
+@pytest.mark.slow
 def test_dump_follows_replay_over_udp_multicast(fig7_run, spawn, tmp_path):
     _, out = fig7_run
     log = out / "bus.log"
@@ -326,6 +327,7 @@ def test_dump_follows_replay_over_udp_multicast(fig7_run, spawn, tmp_path):
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
+@pytest.mark.slow
 def test_dump_stops_cleanly_on_a_signal_and_keeps_the_record(spawn, tmp_path, sig):
     bus, rec = udp_bus(), tmp_path / "rec.log"
     dump = spawn("dump", "--bus", bus, "--record", rec, "--decode", "100:7FF", "101:7FF")
@@ -346,6 +348,7 @@ def test_dump_stops_cleanly_on_a_signal_and_keeps_the_record(spawn, tmp_path, si
     assert {m.channel for m in back} == {"mcast0"}
 
 
+@pytest.mark.slow
 def test_dump_ends_quietly_when_its_reader_goes_away(spawn):
     bus = udp_bus()
     dump = spawn("dump", "--bus", bus)
@@ -362,6 +365,7 @@ def test_dump_ends_quietly_when_its_reader_goes_away(spawn):
     assert "Traceback" not in stderr and "Exception" not in stderr and "BrokenPipe" not in stderr
 
 
+@pytest.mark.slow
 def test_dump_timeout_ends_an_idle_dump(spawn):
     dump = spawn("dump", "--bus", udp_bus(), "--timeout", "0.3")
     wait_listening(dump, LISTEN_WAIT_S)

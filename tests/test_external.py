@@ -141,6 +141,7 @@ def test_external_input_mistakes_are_refused_before_anything_runs(tmp_path):
 
 # -- whole runs ---------------------------------------------------------------------------------
 
+@pytest.mark.realtime
 def test_without_its_external_board_the_run_ends_in_one_line_within_the_timeout(tmp_path, reaper):
     out = tmp_path / "run"
     started = time.monotonic()
@@ -222,12 +223,14 @@ def check_external_master_ride(out, rc: int, last: str) -> dict:
     return summary
 
 
+@pytest.mark.realtime
 def test_our_own_master_started_by_hand_takes_the_seat(tmp_path, reaper):
     with seat_taken_by(tmp_path, our_master_by_hand) as (run, _, out):
         check_external_master_ride(out, *finish(run))
     assert wait_gone(reaper, 10) == []
 
 
+@pytest.mark.realtime
 def test_an_external_board_that_goes_silent_is_named_in_the_verdict(tmp_path, reaper):
     with seat_taken_by(tmp_path, our_master_by_hand) as (run, master, out):
         assert run.wait_for("plant RELEASED", 30), run.stderr
@@ -265,6 +268,7 @@ def example_master(bus: str) -> subprocess.Popen:
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
 
 
+@pytest.mark.realtime
 def test_the_example_master_balances_in_the_supervised_run(tmp_path, reaper):
     with seat_taken_by(tmp_path, example_master) as (run, master, out):
         check_external_master_ride(out, *finish(run))
@@ -276,6 +280,7 @@ def test_the_example_master_balances_in_the_supervised_run(tmp_path, reaper):
 
 
 @vcan_up
+@pytest.mark.realtime
 def test_the_example_master_takes_the_seat_on_vcan0(tmp_path, reaper):
     # Inside ../shared/bin/vcan-vm five real-time processes cannot keep even 100 Hz (see
     # test_realtime's vcan0 test): this checks the chain over the kernel's CAN stack - the

@@ -9,6 +9,7 @@ from collections import Counter
 from pathlib import Path
 
 import can
+import pytest
 
 from hil.journal import TxJournal, merge
 
@@ -93,6 +94,7 @@ def test_a_line_cut_short_by_a_kill_is_no_frame(tmp_path):
     assert lines(tmp_path / "bus.log") == [(1.0, "700#01")] and counts.in_bus_log == Counter({0x700: 1})
 
 
+@pytest.mark.slow
 def test_memory_stays_flat_however_long_the_run(tmp_path):
     def peak_bytes(n: int) -> int:
         folder = tmp_path / str(n)

@@ -153,12 +153,14 @@ def installed(tmp_path_factory):
     kill_all(str(inst.venv))  # whatever a failed test left running: by its PID
 
 
+@pytest.mark.slow
 def test_the_wheel_builds_without_deprecation_warnings(installed):
     assert "running bdist_wheel" in installed.build_log  # the backend's own output is in the log
     warned = [line for line in installed.build_log.splitlines() if "deprecat" in line.lower()]
     assert warned == []
 
 
+@pytest.mark.slow
 def test_the_wheel_carries_the_scenarios_matrices_dbc_and_license_and_only_our_packages(installed):
     names = zipfile.ZipFile(installed.wheel).namelist()
     dist_info = f"escooter_sil-{hil.__version__}.dist-info"
@@ -177,6 +179,7 @@ def test_the_wheel_carries_the_scenarios_matrices_dbc_and_license_and_only_our_p
                 if line.startswith("Requires-Dist: distributed") and "extra ==" not in line]
 
 
+@pytest.mark.slow
 def test_the_installed_tool_runs_from_anywhere_without_extras(installed):
     res = installed.escooter("--version")
     assert res.returncode == 0 and res.stdout.strip() == f"escooter-sil {hil.__version__}"
@@ -208,6 +211,7 @@ def test_the_installed_tool_runs_from_anywhere_without_extras(installed):
     assert all(msg.name in res.stdout for msg in db.messages)
 
 
+@pytest.mark.campaign
 def test_campaign_names_its_extra_until_it_is_installed_then_runs(installed):
     before = sorted(installed.work.iterdir())
     res = installed.escooter("campaign", "drop_sweep")

@@ -3,11 +3,13 @@
 import struct
 
 import numpy as np
+import pytest
 
 from hil.cli.plot import _runs, figure
 from tests.cli import escooter
 
 
+@pytest.mark.slow
 def test_plot_shows_the_states_of_a_run(lockstep_run):
     r = lockstep_run("paper_fig7")
     fig = figure(_runs(r.out))

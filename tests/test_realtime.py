@@ -76,6 +76,7 @@ def check_balanced_run(out: Path, theta0: float, jitter_deg: float) -> dict:
     return s
 
 
+@pytest.mark.realtime
 def test_multiprocess_balances_on_udp_multicast(tmp_path, reaper):
     out = tmp_path / "run"
     res = subprocess.run(run_cmd(out, udp_bus(), "--scenario", "paper_fig7", "--duration", "2.5"),
@@ -104,6 +105,7 @@ def balancing_run(out: Path, duration_s: str, launcher: tuple[str, ...] = ()) ->
     # a node shuts down cleanly on SIGTERM (exit status 0): still not this run's doing
     (signal.SIGTERM, "was stopped by SIGTERM from outside this run (exit status 0); last lines"),
 ], ids=["SIGKILL", "SIGTERM"])
+@pytest.mark.realtime
 def test_killed_board_is_reported_by_name(tmp_path, reaper, sig, how):
     out = tmp_path / "run"
     run = balancing_run(out, "30")
@@ -138,6 +140,7 @@ IGNORING_SIGINT = ("bash", "-c", 'trap "" INT; exec "$@"', "launcher")
     (signal.SIGINT, 130, "interrupted (Ctrl-C)", IGNORING_SIGINT),
     (signal.SIGTERM, 143, "terminated (SIGTERM)", ())],
     ids=["SIGINT", "SIGINT-inherited-ignored", "SIGTERM"])
+@pytest.mark.realtime
 def test_ctrl_c_or_sigterm_stops_everything_and_keeps_the_recording(tmp_path, reaper, sig, status,
                                                                     because, launcher):
     out = tmp_path / "run"
@@ -173,6 +176,7 @@ def test_ctrl_c_or_sigterm_stops_everything_and_keeps_the_recording(tmp_path, re
         run.proc.kill()
 
 
+@pytest.mark.realtime
 def test_boards_exit_when_the_orchestrator_is_killed(tmp_path, reaper):
     run = Proc(run_cmd(tmp_path / "run", udp_bus(), "--scenario", "rest_10s", "--duration", "60"))
     try:
@@ -186,6 +190,7 @@ def test_boards_exit_when_the_orchestrator_is_killed(tmp_path, reaper):
         run.proc.kill()
 
 
+@pytest.mark.realtime
 def test_dump_of_a_live_run_decodes_every_message(tmp_path, reaper):
     # Killing motor-left is an injected fault: the master times out on its status, goes to
     # FAULT and sends EMERGENCY, the right motor drops torque, the scooter falls - so every
@@ -227,6 +232,7 @@ def test_dump_of_a_live_run_decodes_every_message(tmp_path, reaper):
     assert wait_gone(reaper, 10) == []
 
 
+@pytest.mark.realtime
 def test_killed_motor_board_is_detected_by_the_master_and_rejoins_after_restart(tmp_path, reaper):
     out = tmp_path / "run"
     res = subprocess.run(run_cmd(out, udp_bus(), "--scenario", "rest_10s", "--duration", "3",
@@ -327,6 +333,7 @@ def check_kills_came(out: Path, s: dict, mode: str) -> None:
             assert 0.0 <= back < 0.1 + 1e-9, (mode, k)
 
 
+@pytest.mark.realtime
 def test_one_kill_schedule_in_lockstep_and_in_real_time(tmp_path, reaper):
     """Every kill and restart of one schedule happens in both modes: a board killed twice, one
     for good. Real time: each power cut at its time (a timer in the node, not the supervisor's
@@ -386,6 +393,7 @@ def send_junk_datagram(bus_spec: str) -> None:
         sock.sendto(b"\x00 not a CAN frame", (group, int(port)))
 
 
+@pytest.mark.realtime
 def test_malformed_frames_and_junk_datagrams_are_counted_not_fatal(tmp_path, reaper):
     # A candump log with what a live bus must survive: data with an odd number of hex digits
     # (python-can sends 3 bytes with DLC 2: no receiver can unpack it), PLANT_SENSORS with 2
@@ -452,6 +460,7 @@ def run_with_a_deaf_supervisor(out: Path, stopped_s: float, meanwhile=None):
     return rc, stdout, read_summary(out)
 
 
+@pytest.mark.realtime
 def test_bus_log_holds_every_frame_sent_while_the_supervisor_could_not_listen(tmp_path, reaper):
     out = tmp_path / "run"
     rc, stdout, s = run_with_a_deaf_supervisor(out, 4.0)
@@ -467,6 +476,7 @@ def test_bus_log_holds_every_frame_sent_while_the_supervisor_could_not_listen(tm
     assert wait_gone(reaper, 10) == []
 
 
+@pytest.mark.realtime
 def test_frames_missing_from_bus_log_make_the_evidence_incomplete_and_the_exit_status_say_so(tmp_path,
                                                                                             reaper):
     out = tmp_path / "run"
@@ -486,6 +496,7 @@ def test_frames_missing_from_bus_log_make_the_evidence_incomplete_and_the_exit_s
     assert wait_gone(reaper, 10) == []
 
 
+@pytest.mark.realtime
 def test_a_stalled_master_is_a_host_overrun_not_a_firmware_fault(tmp_path, reaper):
     # The test-only hook makes the master's process sleep 40 ms once, 1.5 s after the start
     # (1 s after release): longer than the 20 ms timeouts on its frames allow.
@@ -557,6 +568,7 @@ def test_a_missing_interface_is_refused_before_any_node_starts(tmp_path):
 
 
 @pytest.mark.skipif(socketcan_state("vcan0") == "up", reason="vcan0 exists here")
+@pytest.mark.slow
 def test_missing_socketcan_interface_names_it_and_the_fix(tmp_path):
     res = subprocess.run(escooter_cmd("node", "master", "--bus", "socketcan:vcan0"), cwd=ROOT,
                          capture_output=True, text=True, timeout=120)
@@ -565,6 +577,7 @@ def test_missing_socketcan_interface_names_it_and_the_fix(tmp_path):
 
 
 @vcan_up
+@pytest.mark.realtime
 def test_multiprocess_on_vcan0(tmp_path, reaper):
     out = tmp_path / "run"
     if not IN_VM:
@@ -604,6 +617,7 @@ def test_multiprocess_on_vcan0(tmp_path, reaper):
 
 
 @vcan_up
+@pytest.mark.slow
 def test_candump_capture_reads_back_through_replay(tmp_path, reaper):
     # A real `candump -L vcan0` capture of frames from `replay`, read back by `replay` again.
     from hil import scenario as sm

@@ -13,6 +13,7 @@ from tests.cli import escooter, refused
 EXTRA = "pip install 'escooter-sil[mf4]'"
 
 
+@pytest.mark.slow
 def test_mf4_without_asammdf_is_refused_before_anything_runs(tmp_path):
     out = tmp_path / "run"
     refused(escooter("run", "--lockstep", "--duration", "0.2", "--out", out, "--record", out / "bus.mf4",
@@ -30,6 +31,7 @@ def test_mf4_without_asammdf_is_refused_before_anything_runs(tmp_path):
     assert "not a valid" not in res.stderr
 
 
+@pytest.mark.slow
 def test_an_mf4_recording_reads_back_as_the_runs_bus_log(tmp_path):
     pytest.importorskip("asammdf", reason="the [mf4] extra is not installed")
     out = tmp_path / "run"

@@ -45,6 +45,7 @@ def test_overwrite_never_clears_a_folder_of_the_users_own(tmp_path):
     assert sorted(p.name for p in folder.iterdir()) == ["mine.txt", "notes"]  # no marker left
 
 
+@pytest.mark.slow
 def test_overwrite_of_a_run_with_a_users_file_beside_deletes_nothing(tmp_path):
     out = tmp_path / "run"
     assert short_run(out).returncode == 0
@@ -60,6 +61,7 @@ def test_overwrite_of_a_run_with_a_users_file_beside_deletes_nothing(tmp_path):
     intact({out / "logs" / "my-notes.txt": "about the master\n"})
 
 
+@pytest.mark.slow
 def test_overwrite_replaces_a_run_and_the_marker_says_which(tmp_path):
     out = tmp_path / "run"
     assert short_run(out).returncode == 0
@@ -75,6 +77,7 @@ def test_overwrite_replaces_a_run_and_the_marker_says_which(tmp_path):
     assert "--seed 7" in json.loads((out / run_folder.MARKER).read_text())["command"]
 
 
+@pytest.mark.slow
 def test_symbolic_links_are_never_followed(tmp_path):
     elsewhere = tmp_path / "elsewhere"
     files = users_files(elsewhere)
@@ -98,6 +101,7 @@ def test_symbolic_links_are_never_followed(tmp_path):
     intact(files)
 
 
+@pytest.mark.slow
 def test_an_empty_out_is_refused_and_the_current_folder_kept(tmp_path):
     work = tmp_path / "work"
     files = users_files(work)
@@ -115,6 +119,7 @@ def test_an_empty_out_is_refused_and_the_current_folder_kept(tmp_path):
     ("above-cwd", "is a folder above the current one"),
     ("repo", "holds .git"),
 ])
+@pytest.mark.slow
 def test_folders_no_run_may_ever_take_are_refused_with_or_without_overwrite(tmp_path, where, why):
     home = tmp_path / "users" / "me"
     cwd = tmp_path / "work" / "project" / "sub"
@@ -138,6 +143,7 @@ def test_the_root_folder_is_refused():
         "is the file system's root"
 
 
+@pytest.mark.slow
 def test_a_record_file_outside_the_run_is_never_overwritten(tmp_path):
     mine = tmp_path / "capture.asc"
     mine.write_text("my capture\n")
@@ -161,6 +167,7 @@ duration_s = 0.2
 """
 
 
+@pytest.mark.slow
 def test_a_sweep_folder_is_replaced_only_when_every_variant_is_ours(tmp_path):
     scenario = tmp_path / "tiny_sweep.toml"
     scenario.write_text(SWEEP)
@@ -187,6 +194,7 @@ message = "PLANT_SENSORS"
 """
 
 
+@pytest.mark.slow
 def test_campaign_overwrite_clears_only_a_campaigns_own_folder(tmp_path):
     matrix = tmp_path / "tiny.toml"
     matrix.write_text(TINY)
@@ -218,6 +226,7 @@ def test_a_campaign_run_folder_holding_a_users_file_is_an_error_row_not_a_deleti
     assert row["error"] == "" and row["verdict"] == "stayed up"
 
 
+@pytest.mark.slow
 def test_a_node_joins_a_runs_folder_but_not_a_users(tmp_path):
     files = users_files(tmp_path / "d")
     refused(escooter("node", "hmi", "--bus", "udp_multicast:[ff01::e5c0:1:2]:45017", "--out", tmp_path / "d"),

@@ -150,6 +150,7 @@ def test_after_a_gap_the_accelerometer_is_compensated_without_a_derivative_acros
 
 
 @pytest.mark.parametrize("gap_s,survives", [(0.40, True), (0.45, False)])
+@pytest.mark.slow
 def test_the_default_rides_out_what_the_campaign_says_and_no_more(tmp_path, gap_s, survives):
     """The campaign's hardest cell for the default (torque_off): the 120 kg rider, the gap at
     1.6 s during the push, seed 2. It rode out 400 ms (peak 12.4 deg) and fell at 450 ms,

@@ -61,6 +61,7 @@ def test_dump_decode_names_a_frame_longer_than_its_message():
 
 # -- where the outputs go -------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_out_that_is_a_file_under_a_file_or_unwritable(tmp_path):
     a_file = tmp_path / "file"
     a_file.write_text("mine\n")
@@ -90,6 +91,7 @@ def a_run(tmp_path_factory):
 
 
 @pytest.mark.parametrize("damage", ["truncated", "binary"])
+@pytest.mark.slow
 def test_plot_of_a_damaged_states_csv(a_run, tmp_path, damage):
     run = tmp_path / "run"
     run.mkdir()
@@ -102,6 +104,7 @@ def test_plot_of_a_damaged_states_csv(a_run, tmp_path, damage):
     assert not (run / "states.png").exists()
 
 
+@pytest.mark.slow
 def test_plot_never_overwrites_a_file_it_did_not_write(a_run, tmp_path):
     mine = tmp_path / "figure.png"
     mine.write_bytes(b"my figure")
@@ -112,11 +115,13 @@ def test_plot_never_overwrites_a_file_it_did_not_write(a_run, tmp_path):
     assert (a_run / "states.png").read_bytes()[:4] == b"\x89PNG"
 
 
+@pytest.mark.slow
 def test_plot_with_a_bad_output(a_run, tmp_path):
     refused(escooter("plot", a_run, "--output", tmp_path / "states.xyz"), "--output")
     refused(escooter("plot", a_run, "--output", tmp_path / "no" / "such" / "states.png"), "cannot write it")
 
 
+@pytest.mark.slow
 def test_plot_and_run_plot_without_matplotlib_say_how_to_install_it(a_run, tmp_path):
     refused(escooter("plot", a_run, hide="matplotlib"), "pip install 'escooter-sil[plot]'")
     out = tmp_path / "out"
@@ -154,6 +159,7 @@ def _scenario_tables(pairs) -> dict:
 
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.lists(st.tuples(scenario_keys, toml_values), max_size=8))
+@pytest.mark.slow
 def test_random_scenarios_load_or_raise_the_error_root(pairs):
     try:
         sc = scenario_mod.parse(_scenario_tables(pairs), "<random>")
@@ -173,6 +179,7 @@ candump_lines = st.one_of(
 
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(st.lists(candump_lines, min_size=1, max_size=5))
+@pytest.mark.slow
 def test_random_candump_lines_read_or_raise_the_error_root(tmp_path, lines):
     path = tmp_path / "random.log"
     path.write_text("\n".join(lines) + "\n", encoding="utf-8", errors="surrogatepass")

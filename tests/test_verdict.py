@@ -134,6 +134,7 @@ def test_lost_motor_status_does_not_change_the_torque_the_plant_applies(tmp_path
     assert master["verdict"] == STAYED_UP
 
 
+@pytest.mark.slow
 def test_lockstep_run_writes_board_logs_and_its_verdict_is_its_exit_status(tmp_path):
     out = tmp_path / "run"
     scenario = kill_scenario(tmp_path, "master", 0.5)
@@ -194,6 +195,7 @@ def test_the_last_line_names_every_receive_error():
                                  "1 undecodable datagram at hmi, 3 frames sent but not recorded in bus.log")
 
 
+@pytest.mark.slow
 def test_sigterm_stops_a_lockstep_run_with_its_summary(tmp_path):
     import signal
     import time

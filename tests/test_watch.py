@@ -96,6 +96,7 @@ def test_counts_series_and_states_are_those_of_bus_log(bus_log):
     assert state.emergencies == 0 and state.emergency_fault is None
 
 
+@pytest.mark.slow
 def test_the_truth_frame_is_the_plant_and_the_yaw_frame_follows_the_handlebar(tmp_path):
     """What the page plots beside the estimates: PLANT_TRUTH is the plant's own state (states.csv
     at the same instant), MASTER_YAW_TELEMETRY the master's yaw and its reference."""
@@ -236,6 +237,7 @@ def test_a_dbc_without_a_signal_has_no_series_of_it(bus_log):
     assert set(view.take_new()) == {"MASTER_TELEMETRY.ThetaHat"}
 
 
+@pytest.mark.slow
 def test_a_bus_feed_hands_the_view_every_frame_on_the_bus(bus_log):
     pytest.importorskip("bokeh")
     from hil.transport.spec import BusSpec, open_bus
@@ -316,6 +318,7 @@ def test_the_grid_keeps_each_bucket_s_extremes_and_breaks_a_line_that_stopped(bu
     assert not np.isnan(columns["MASTER_TELEMETRY.ThetaHat"][tt > later[0].timestamp - t0 + BUCKET_S]).any()
 
 
+@pytest.mark.slow
 def test_page_streams_only_new_rows_and_shows_the_states(bus_log):
     pytest.importorskip("bokeh")
     from bokeh.document import Document
@@ -474,6 +477,7 @@ def websocket_status(port: int, origin: str) -> str:
     return asyncio.run(attempt())
 
 
+@pytest.mark.slow
 def test_watch_serves_a_log_on_127_0_0_1_and_exits_after_its_duration(bus_log, tmp_path):
     pytest.importorskip("bokeh")
     log = tmp_path / "bus.log"  # in this test's folder: its path marks the process
@@ -498,6 +502,7 @@ def test_watch_serves_a_log_on_127_0_0_1_and_exits_after_its_duration(bus_log, t
     assert pids_with(str(tmp_path)) == []
 
 
+@pytest.mark.slow
 def test_sigterm_stops_watch_cleanly(bus_log, tmp_path):
     pytest.importorskip("bokeh")
     log = tmp_path / "bus.log"
@@ -523,11 +528,13 @@ def test_watch_without_bokeh_names_the_extra(bus_log):
     (("--log", "{log}", "--bus", "virtual:x"), "either --log or a bus"),
     (("--speed", "2"), "needs --log"),
 ])
+@pytest.mark.slow
 def test_watch_refuses_bad_input_in_one_line(bus_log, args, expect):
     pytest.importorskip("bokeh")
     refused(escooter("watch", *(a.format(log=bus_log) for a in args), "--duration", "1"), expect)
 
 
+@pytest.mark.realtime
 def test_run_watch_serves_the_page_while_the_run_goes(tmp_path):
     """run --watch: the page is served on 127.0.0.1 while the run goes, and ends with it (that
     its plots move is the browser test's to show)."""
@@ -548,12 +555,14 @@ def test_run_watch_serves_the_page_while_the_run_goes(tmp_path):
     assert pids_with(str(tmp_path)) == []
 
 
+@pytest.mark.slow
 def test_run_watch_is_for_real_time_runs(tmp_path):
     refused(escooter("run", "--lockstep", "--watch", "--out", tmp_path / "r"),
             "--watch shows a real-time run as it goes")
     assert not (tmp_path / "r").exists()
 
 
+@pytest.mark.slow
 def test_the_benchmark_reads_the_pages_counts_and_t0_as_the_page_writes_them(bus_log):
     """hil.bench.watch_keeps_up compares the page's Messages table with bus.log and measures
     from the page's t = 0: both read from the text the page shows."""
@@ -571,6 +580,7 @@ def test_the_benchmark_reads_the_pages_counts_and_t0_as_the_page_writes_them(bus
     assert float(re.search(r"timestamp ([\d.]+)", text).group(1)) == pytest.approx(frames[0].timestamp)
 
 
+@pytest.mark.realtime
 def test_run_watch_in_headless_chromium_the_plots_grow_while_the_run_goes(tmp_path):
     """The page as a user sees it: run --watch opened in a real browser (Debian's Chromium,
     headless, through selenium). The plots' data grows while the run goes (hooked in the page,
