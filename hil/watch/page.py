@@ -1,11 +1,11 @@
 """The dashboard's Bokeh document: line plots of the signals and a table of states and counts.
 
-Each browser tab is one Bokeh session with a document of its own, built by ``build_document``.
-Every ``UPDATE_MS`` a session's periodic callback asks the shared ``Grid`` for the rows it has
-not streamed yet (``Grid`` first takes what is new from ``LiveView.take_new`` and puts every
-series on one 20 ms grid, keeping each bucket's lowest and highest point), streams them into
-the page's one ColumnDataSource (``stream(..., rollover=...)``: the browser keeps the last
-window only), moves the shared x range to the newest frame, ``window_s`` wide, and every
+Each browser tab is one Bokeh session with a document of its own, a ``Page``. The server runs
+one periodic job for all of them (``Dashboard.tick``): every ``UPDATE_MS`` it advances the
+shared ``Grid`` once (``Grid`` takes what is new from ``LiveView.take_new`` and puts every series
+on one 20 ms grid, keeping each bucket's lowest and highest point), then each page streams the
+rows it has not shown into its one ColumnDataSource (``stream(..., rollover=...)``: the browser
+keeps the last window only), moves its x range to the newest frame, ``window_s`` wide, and every
 ``STATUS_EVERY`` updates rewrites the tables and the slow plots. The page is drawn to be cheap
 to repaint twelve times a second beside a real-time run on two cores: the browser gets a fifth
 of a 500 Hz line's points, one message per update, and no canvas legend.
@@ -16,16 +16,19 @@ from __future__ import annotations
 import html
 import math
 from collections import deque
+from functools import partial
 from itertools import islice
 from typing import NamedTuple
 
 from bokeh.application import Application
-from bokeh.application.handlers.function import FunctionHandler
+from bokeh.application.handlers.handler import Handler
 from bokeh.layouts import column, row
-from bokeh.models import ColumnDataSource, Div, Range1d
+from bokeh.models import BasicTicker, ColumnDataSource, Range1d
+from bokeh.models.widgets import Div
 from bokeh.palettes import Category10_10
 from bokeh.plotting import figure
 import numpy as np
+from tornado.ioloop import PeriodicCallback
 
 from hil.watch.live import LiveState, LiveView
 
@@ -118,7 +121,8 @@ class Grid:
         self._last: dict[str, tuple[float, float] | None] = dict.fromkeys(self.series)
         self._next: int | None = None  # the first bucket not yet made rows
         self.t: deque[float] = deque(maxlen=max_rows)
-        self.columns = {name: deque(maxlen=max_rows) for name in self.series}
+        self.columns: dict[str, deque[float]] = {name: deque(maxlen=max_rows)
+                                                 for name in self.series}
         self.total = 0  # rows ever made
 
     def update(self) -> LiveState:
@@ -182,7 +186,7 @@ class _Panel:
                                              **{c: np.empty(0) for c in self.column_of.values()}})
         # Set here, once per redraw: a DataRange1d following the data would be recomputed, and
         # every plot repainted, at each change of the data.
-        self.x_range = Range1d(0.0, window_s)
+        self.x_range = Range1d(start=0.0, end=window_s)
         self.window_s = window_s
         self.seen = 0  # rows of the grid streamed
 
@@ -192,7 +196,8 @@ class _Panel:
             self.source.stream({"t": t, **{c: columns[line.series] * line.scale
                                            for line, c in self.column_of.items()}},
                                rollover=grid.max_rows)
-        if t_s is not None and t_s > self.x_range.end:
+        end = self.x_range.end  # numbers here (Bokeh's type allows datetimes too)
+        if t_s is not None and isinstance(end, (int, float)) and t_s > end:
             self.x_range.update(start=t_s - self.window_s, end=t_s)
 
     def figures(self, plots, x_axis_on: int) -> list:
@@ -217,55 +222,92 @@ class _Panel:
                 fig.xaxis.axis_label = "t (s)"
             else:
                 fig.xaxis.visible = False
-            fig.yaxis.ticker.desired_num_ticks = 4
+            fig.yaxis.ticker = BasicTicker(desired_num_ticks=4)
             heading = Div(text=f"<b>{html.escape(plot.title)}</b> ({html.escape(plot.unit)}) "
                                + " ".join(legend), sizing_mode="stretch_width")
             cells.append(column(heading, fig, sizing_mode="stretch_width"))
         return cells
 
 
-def build_document(doc, grid: Grid, title: str, window_s: float = DEFAULT_WINDOW_S,
-                   faults=None) -> None:
-    """Fill one session's document: the plots, the tables, the periodic update."""
-    fast_plots = [plot for plot in PLOTS if not plot.slow]
-    slow_plots = [plot for plot in PLOTS if plot.slow]
-    fast, slow = _Panel(fast_plots, grid, window_s), _Panel(slow_plots, grid, window_s)
-    fast_cells = fast.figures(fast_plots, x_axis_on=2)
-    slow_cells = slow.figures(slow_plots, x_axis_on=len(slow_plots))
+class Page:
+    """One browser tab's document: the plots, the tables, and ``update``, which the server's one
+    job (``Dashboard.tick``) schedules with every advance of the shared grid."""
 
-    def status_text(state: LiveState) -> str:
-        if faults is None:
-            return status_html(state, grid.live)
-        return status_html(state, grid.live, faults.rows(state.t_s), faults.heading)
+    def __init__(self, doc, grid: Grid, title: str, window_s: float = DEFAULT_WINDOW_S,
+                 faults=None):
+        self.doc = doc
+        self.grid = grid
+        self.faults = faults
+        fast_plots = [plot for plot in PLOTS if not plot.slow]
+        slow_plots = [plot for plot in PLOTS if plot.slow]
+        self.fast, self.slow = _Panel(fast_plots, grid, window_s), _Panel(slow_plots, grid, window_s)
+        fast_cells = self.fast.figures(fast_plots, x_axis_on=2)
+        slow_cells = self.slow.figures(slow_plots, x_axis_on=len(slow_plots))
+        self.status = Div(text=self.status_text(grid.live.snapshot()), sizing_mode="stretch_width")
+        header = Div(text=f"<h2>escooter-sil watch</h2><p>{html.escape(title)}</p>")
+        rows = [row(fast_cells[i:i + 2], sizing_mode="stretch_width")
+                for i in range(0, len(fast_cells), 2)]
+        doc.add_root(column(header, *rows, row(slow_cells, sizing_mode="stretch_width"),
+                            self.status, sizing_mode="stretch_width"))
+        doc.title = f"escooter-sil watch: {title}"
+        # The newest frame's t at each update, last in it: the browser can tell when an update
+        # has landed and how far behind the bus it is (the benchmark reads it). Drawn by nothing.
+        self.clock = ColumnDataSource(data={"t": np.empty(0)}, name=CLOCK_SOURCE)
+        doc.add_root(self.clock)
+        self.updates = 0
 
-    status = Div(text=status_text(grid.live.snapshot()), sizing_mode="stretch_width")
-    header = Div(text=f"<h2>escooter-sil watch</h2><p>{html.escape(title)}</p>")
-    rows = [row(fast_cells[i:i + 2], sizing_mode="stretch_width")
-            for i in range(0, len(fast_cells), 2)]
-    doc.add_root(column(header, *rows, row(slow_cells, sizing_mode="stretch_width"), status,
-                        sizing_mode="stretch_width"))
-    doc.title = f"escooter-sil watch: {title}"
+    def status_text(self, state: LiveState) -> str:
+        if self.faults is None:
+            return status_html(state, self.grid.live)
+        return status_html(state, self.grid.live, self.faults.rows(state.t_s), self.faults.heading)
 
-    # The newest frame's t at each update, last in it: the browser can tell when an update has
-    # landed and how far behind the bus it is (the benchmark reads it). Drawn by nothing.
-    clock = ColumnDataSource(data={"t": np.empty(0)}, name=CLOCK_SOURCE)
-    doc.add_root(clock)
-    updates = 0
-
-    def update() -> None:
-        nonlocal updates
-        state = grid.update()
-        fast.redraw(grid, state.t_s)
-        updates += 1
-        if updates % STATUS_EVERY == 0:  # the slow plots and the tables: twice a second
-            slow.redraw(grid, state.t_s)
-            text = status_text(state)
-            if text != status.text:
-                status.text = text
+    def update(self, state: LiveState) -> None:
+        """Stream the grid's rows this page has not shown; ``state``: the grid's advance's."""
+        self.fast.redraw(self.grid, state.t_s)
+        self.updates += 1
+        if self.updates % STATUS_EVERY == 0:  # the slow plots and the tables: 2.5 Hz
+            self.slow.redraw(self.grid, state.t_s)
+            text = self.status_text(state)
+            if text != self.status.text:
+                self.status.text = text
         if state.t_s is not None:
-            clock.stream({"t": np.array([state.t_s])}, rollover=1)
+            self.clock.stream({"t": np.array([state.t_s])}, rollover=1)
 
-    doc.add_periodic_callback(update, UPDATE_MS)
+
+class Dashboard(Handler):
+    """The application's one handler: a ``Page`` per browser tab (``modify_document``), and the
+    server's one periodic job (``tick``, every ``UPDATE_MS`` from the server's start) that
+    advances the grid and hands the same state to every open page. However many tabs are
+    open, the grid moves once per update and they all stream the same rows."""
+
+    def __init__(self, grid: Grid, title: str, window_s: float = DEFAULT_WINDOW_S, faults=None):
+        super().__init__()
+        self.grid = grid
+        self.title = title
+        self.window_s = window_s
+        self.faults = faults
+        self.pages: list[Page] = []  # those of the sessions not destroyed yet
+        self._job: PeriodicCallback | None = None
+
+    def modify_document(self, doc) -> None:
+        page = Page(doc, self.grid, self.title, self.window_s, self.faults)
+        self.pages.append(page)
+        doc.on_session_destroyed(lambda _session_context: self.pages.remove(page))
+
+    def on_server_loaded(self, server_context) -> None:
+        # Called in the server's IOLoop (BokehTornado.start schedules it there).
+        self._job = PeriodicCallback(self.tick, UPDATE_MS)
+        self._job.start()
+
+    def on_server_unloaded(self, server_context) -> None:
+        if self._job is not None:
+            self._job.stop()
+
+    def tick(self) -> None:
+        state = self.grid.update()
+        for page in self.pages:
+            # A document is changed in a callback of its own, which Bokeh runs under its lock.
+            page.doc.add_next_tick_callback(partial(page.update, state))
 
 
 def _swatch(color: str, dashed: bool, label: str) -> str:
@@ -281,8 +323,7 @@ def make_application(live: LiveView, title: str, window_s: float = DEFAULT_WINDO
     """``faults``: where the fault rules' counts come from (``hil.watch.faults``), or None."""
     # What the browser keeps: the window's rows, and a quarter more.
     grid = Grid(live, math.ceil(1.25 * window_s * 2 / BUCKET_S))
-    return Application(FunctionHandler(
-        lambda doc: build_document(doc, grid, title, window_s, faults)))
+    return Application(Dashboard(grid, title, window_s, faults))
 
 
 # -- the table --------------------------------------------------------------------------------

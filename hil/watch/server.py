@@ -32,7 +32,7 @@ from tornado.httpserver import HTTPServer
 from tornado.ioloop import IOLoop
 
 from hil.errors import EscooterError
-from hil.orchestrator import BatchingNotifier
+from hil.realtime.tap import BatchingNotifier
 from hil.transport.edge import EdgeBus
 from hil.transport.spec import BusSpec, open_bus
 
@@ -42,7 +42,7 @@ POLL_S = 0.1  # how often the loop looks at the stop flag, the duration and the 
 # stop never waits long on a sleeping feed.
 MAX_GAP_S = 1.0
 CLOSE_TIMEOUT_S = 2.0
-# run --watch: the page lingers this long after the run so that its sessions' periodic updates
+# run --watch: the page lingers this long after the run so that the periodic updates
 # show the run's last frames and final states (the tables every 400 ms) before the server goes.
 FINAL_UPDATE_S = 0.5
 
