@@ -63,6 +63,9 @@ class FaultBus(can.BusABC):
                  db, clock: Callable[[], float], release: Callable[[], float | None],
                  record: FaultRecord, **kwargs):
         self.inner = inner
+        # The inner bus's drain where it has one: the lockstep's buses do (hil.lockstep checks
+        # it); the real-time EdgeBus is read with recv.
+        self._inner_drain: Callable[[], list[can.Message]] | None = getattr(inner, "drain", None)
         self.board = board
         self.clock = clock
         self.release = release
@@ -77,7 +80,8 @@ class FaultBus(can.BusABC):
         self._held_tx: list = []
         self._ready: deque[can.Message] = deque()  # rx frames due, waiting to be received
         self._order = itertools.count()
-        super().__init__(channel=getattr(inner, "channel", None), **kwargs)
+        # BusABC keeps no channel: the name it is given is only what the inner bus is.
+        super().__init__(channel=self.channel_info, **kwargs)
 
     # -- the wire ---------------------------------------------------------------------------
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
@@ -97,9 +101,11 @@ class FaultBus(can.BusABC):
 
     def drain(self) -> list[can.Message]:
         """What the board receives this tick (the in-process bus's ``drain``, faults applied)."""
+        if self._inner_drain is None:
+            raise TypeError(f"{type(self.inner).__name__} has no drain(): read it with recv")
         now = self.clock()
         out = self._due_rx(now)
-        for msg in self.inner.drain():
+        for msg in self._inner_drain():
             out.extend(self._received(msg, now))
         return out
 
@@ -164,8 +170,11 @@ class FaultBus(can.BusABC):
         kind = rule.kind
         if kind == "drop" and not self._drops(active):
             return [(msg, None)]
-        if kind == "stale" and previous is None:
-            return [(msg, None)]
+        if kind == "stale":
+            if previous is None:
+                return [(msg, None)]
+            record.inject(now, rule, self.board, direction, "stale", msg)
+            return [(_copy(previous, timestamp=msg.timestamp), None)]
         if kind in ("drop", "silence"):
             record.inject(now, rule, self.board, direction, "drop" if kind == "drop" else "silence", msg)
             return []
@@ -178,9 +187,6 @@ class FaultBus(can.BusABC):
         if kind == "duplicate":
             record.inject(now, rule, self.board, direction, "duplicate", msg)
             return [(msg, None), (_copy(msg), None)]
-        if kind == "stale":
-            record.inject(now, rule, self.board, direction, "stale", msg)
-            return [(_copy(previous, timestamp=msg.timestamp), None)]
         if kind == "corrupt":
             bad, action = self._corrupt(rule, rng, msg)
             record.inject(now, rule, self.board, direction, action, msg)
@@ -195,12 +201,14 @@ class FaultBus(can.BusABC):
                 active.burst_left -= 1
                 return True
             return False
-        if rule.gilbert_elliott:
+        good_bad, bad_good, loss_bad = rule.p_good_bad, rule.p_bad_good, rule.loss_bad
+        if good_bad is not None and bad_good is not None and loss_bad is not None:
+            # Gilbert-Elliott (a rule gives all three or none)
             if active.bad_state:
-                active.bad_state = rng.random() >= rule.p_bad_good
+                active.bad_state = rng.random() >= bad_good
             else:
-                active.bad_state = rng.random() < rule.p_good_bad
-            return active.bad_state and rng.random() < rule.loss_bad
+                active.bad_state = rng.random() < good_bad
+            return active.bad_state and rng.random() < loss_bad
         return True
 
     def _corrupt(self, rule, rng: random.Random, msg: can.Message) -> tuple[can.Message, str]:
@@ -230,21 +238,21 @@ class FaultBus(can.BusABC):
         self.inner.shutdown()
 
 
-def _copy(msg: can.Message, **changes) -> can.Message:
-    fields = {"timestamp": msg.timestamp, "arbitration_id": msg.arbitration_id,
-              "is_extended_id": msg.is_extended_id, "is_remote_frame": msg.is_remote_frame,
-              "is_error_frame": msg.is_error_frame, "channel": msg.channel, "dlc": msg.dlc,
-              "data": msg.data, "is_fd": msg.is_fd, "bitrate_switch": msg.bitrate_switch,
-              "error_state_indicator": msg.error_state_indicator}
-    fields.update(changes)
-    if "data" in changes:
-        fields["dlc"] = len(changes["data"])
-    return can.Message(**fields)
+def _copy(msg: can.Message, timestamp: float | None = None,
+          data: bytes | bytearray | None = None) -> can.Message:
+    """A new frame like ``msg``, at another ``timestamp`` or with other ``data`` (and its DLC)."""
+    return can.Message(timestamp=msg.timestamp if timestamp is None else timestamp,
+                       arbitration_id=msg.arbitration_id, is_extended_id=msg.is_extended_id,
+                       is_remote_frame=msg.is_remote_frame, is_error_frame=msg.is_error_frame,
+                       channel=msg.channel, dlc=msg.dlc if data is None else len(data),
+                       data=msg.data if data is None else data, is_fd=msg.is_fd,
+                       bitrate_switch=msg.bitrate_switch,
+                       error_state_indicator=msg.error_state_indicator)
 
 
 def _value_bit_positions(msg) -> list[int]:
     """Bit positions of a message's values (not its Counter and CRC), Intel byte order."""
-    out = []
+    out: list[int] = []
     for sig in msg.signals:
         if sig.name in E2E_SIGNALS or sig.byte_order != "little_endian":
             continue

@@ -55,7 +55,8 @@ class EdgeBus(can.BusABC):
         self.dropped_own = 0
         self.errors: Counter[str] = Counter()  # undecodable, unknown_id
         self.first_error: str | None = None
-        super().__init__(channel=getattr(inner, "channel", None), can_filters=can_filters, **kwargs)
+        # BusABC keeps no channel: the name it is given is only what the inner bus is.
+        super().__init__(channel=self.channel_info, can_filters=can_filters, **kwargs)
 
     def _apply_filters(self, filters) -> None:
         # Push the acceptance filters down (SocketCAN filters in the kernel). Interfaces that

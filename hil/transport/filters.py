@@ -11,6 +11,7 @@ import re
 from dataclasses import dataclass
 
 import can
+from can import typechecking
 
 from hil.errors import EscooterError
 
@@ -88,7 +89,7 @@ def socketcan_id(msg: can.Message) -> int:
     return can_id
 
 
-def acceptance_filters(ids) -> list[dict]:
+def acceptance_filters(ids) -> list[typechecking.CanFilter]:
     """python-can ``can_filters`` passing exactly these 11-bit IDs: a board's receive list, as a
     CAN controller's acceptance filters would hold it."""
     return [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in sorted(ids)]

@@ -57,7 +57,8 @@ class FrozenMessage(can.Message):
         msg = can.Message(timestamp, arbitration_id, is_extended_id, is_remote_frame,
                           is_error_frame, channel, dlc, data, is_fd, is_rx, bitrate_switch,
                           error_state_indicator, check)
-        msg.data = bytes(msg.data)
+        # Immutable data (python-can types it bytearray, and takes bytes as well).
+        msg.data = bytes(msg.data)  # type: ignore[assignment]
         msg.__class__ = cls  # the same slots: the message just built becomes a frozen one
         return msg
 

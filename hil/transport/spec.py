@@ -23,6 +23,7 @@ import re
 import socket
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import can
 import can.cli
@@ -199,6 +200,8 @@ def open_bus(spec: BusSpec, can_filters=None) -> can.BusABC:
                            "udp_multicast:[GROUP]:PORT); python-can's default group leaves the host")
         check_group(spec.channel)
     if spec.interface == "socketcan":
+        if not spec.channel:  # python-can would look for one in its config files
+            raise BusError("socketcan needs an interface (-c IFACE or --bus socketcan:IFACE)")
         state = socketcan_state(spec.channel)
         if state == "missing":
             raise BusError(f"socketcan:{spec.channel}: no such interface; create it with: "
@@ -206,7 +209,7 @@ def open_bus(spec: BusSpec, can_filters=None) -> can.BusABC:
         if state == "down":
             raise BusError(f"socketcan:{spec.channel}: interface is down; bring it up with: "
                            f"sudo ip link set up {spec.channel}")
-    kwargs = dict(spec.kwargs)
+    kwargs: dict[str, Any] = dict(spec.kwargs)  # the interface's own: python-can checks them
     if spec.interface == "udp_multicast":
         kwargs.setdefault("hop_limit", 1)
     try:
