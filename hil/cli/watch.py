@@ -20,6 +20,7 @@ import argparse
 import itertools
 import math
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 from hil.cli.common import add_dbc_argument, load_dbc
@@ -81,16 +82,17 @@ def main(args: argparse.Namespace) -> int:
 
     live = LiveView(db)
     faults = None
+    done_line: Callable[[LogFeed], str] | None = None  # a bus never ends
     if frames is not None:
         faults = RecordedFaults(args.log.parent / SUMMARY_JSON)  # a run folder's, if it is one
         title = f"replay of {args.log}" + (f" at {args.speed:g}x" if args.speed else ", fast")
 
-        def done_line(feed) -> str:
+        def end_of_log(feed: LogFeed) -> str:
             return f"escooter-sil watch: end of {args.log}, {feed.fed} frames"
+        done_line = end_of_log
     else:
         spec = spec_from_args(args)
         title = f"bus {spec}"
-        done_line = None
     with StopSignals() as stop:  # before the bus opens: a signal from now on ends cleanly
         feed = LogFeed(frames, live, args.speed) if frames is not None else BusFeed(spec, live)
         serve(make_application(live, title, faults=faults), feed, args.port, args.duration,

@@ -238,14 +238,15 @@ class LiveView(can.Listener):
 
     def snapshot(self) -> LiveState:
         with self._lock:
-            now = self._last_ts
-            for label, window in self._load_frames.items():  # a message that fell silent: 0
-                self._forget_old(label, window, now)
+            now, t0 = self._last_ts, self._t0
+            if now is not None:  # else no frame yet, no window
+                for label, window in self._load_frames.items():  # a message fallen silent: 0
+                    self._forget_old(label, window, now)
             load = {label: bits / self.bitrate / LOAD_WINDOW_S
                     for label, bits in self._load_bits.items()}
             return LiveState(
-                t_s=None if now is None else now - self._t0,
-                t0=self._t0,
+                t_s=None if now is None or t0 is None else now - t0,
+                t0=t0,
                 frames=dict(self._frames),
                 load=load,
                 bus_load=sum(load.values()),

@@ -75,7 +75,10 @@ class LogFeed:
         speed = self.speed
         paced = (Paced(m.timestamp / speed if speed else 0.0, m) for m in self.frames)
         try:
-            for item in can.MessageSync(paced, timestamps=speed > 0, gap=0.0, skip=MAX_GAP_S):
+            # MessageSync reads only an item's timestamp (python-can types items as Messages).
+            synced: Iterable[Paced] = can.MessageSync(  # type: ignore[assignment]
+                paced, timestamps=speed > 0, gap=0.0, skip=MAX_GAP_S)  # type: ignore[arg-type]
+            for item in synced:
                 if self._stop.is_set():
                     break
                 self.listener.on_message_received(item.message)
@@ -161,6 +164,7 @@ class ServedBeside:
         self._ready.wait()
         if self._error is not None:
             raise self._error
+        assert self.url is not None  # set before ready, when there is no error
         return self.url
 
     async def _serve(self) -> None:
