@@ -63,7 +63,7 @@ def run_direct(setup: DirectSetup) -> Trace:
     slaves = {side: MotorControl(setup.motor_control) for side in SIDES}
     u = (0.0, 0.0)
 
-    def adc_sample() -> cal.ImuSample:
+    def adc_sample(suite: SensorSuite) -> cal.ImuSample:
         raw = suite.sample(plant.x, plant.derivative(u), setup.handlebar(plant.t))
         return cal.imu_sample(raw.accel_fwd, raw.accel_up, raw.gyro, raw.handlebar)
 
@@ -73,14 +73,14 @@ def run_direct(setup: DirectSetup) -> Trace:
             delta_ref = cfg.handlebar_yaw_gain * setup.handlebar(plant.t)
             return controller.step(dt, x[0], x[1], x[4], x[5], delta_ref), x[0]
         w_l, w_r = (cal.HALL.to_si(suite.hall_counts(w)) for w in wheel_speeds(x, setup.params))
-        return control.step(dt, adc_sample(), w_l, w_r), control.theta
+        return control.step(dt, adc_sample(suite), w_l, w_r), control.theta
 
     if suite is not None:
         # Held still while the gyro offset is averaged and the filter converges (CALIBRATE).
         plant.held = True
         plant.t = -cfg.calibration_s
         while plant.t < -1e-9:
-            control.calibrate(dt, adc_sample())
+            control.calibrate(dt, adc_sample(suite))
             plant.advance(u, dt)
         plant.t = 0.0
         plant.held = False

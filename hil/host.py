@@ -23,8 +23,13 @@ import os
 import resource
 import signal
 import threading
+from collections.abc import Callable
+from types import FrameType
+from typing import Any
 
 from hil.errors import Terminated
+
+SignalHandler = Callable[[int, FrameType | None], Any] | int | None  # what signal.signal returns
 
 RT_PRIORITY = 10  # SCHED_FIFO priority of the control-rate boards (1..99; kernel threads use 50+)
 POLICY_NORMAL = "SCHED_OTHER"
@@ -111,7 +116,7 @@ class StopSignals:
     def __init__(self):
         self.stopped = False
         self.signal_name: str | None = None  # which one stopped us: SIGINT or SIGTERM
-        self._previous: dict[int, object] = {}
+        self._previous: dict[int, SignalHandler] = {}
 
     def _handler(self, signum, frame) -> None:
         self.stopped = True

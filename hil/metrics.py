@@ -146,6 +146,6 @@ class PitchFigures:
     @property
     def push_recovery_s(self) -> float | None:
         """From the first push until |theta| stays within the band (the paper's Fig. 19 sway)."""
-        if self.after_push is None or self.after_push.time is None:
+        if self.push_start is None or self.after_push is None or self.after_push.time is None:
             return None
         return self.after_push.time - self.push_start

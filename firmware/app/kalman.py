@@ -50,7 +50,7 @@ class PitchKalman:
         self._kf = kf
         self._z = np.zeros((1, 1))
         self._u = np.zeros((1, 1))
-        self._dt = None
+        self._dt: float | None = None
         self._set_dt(dt)
 
     def _set_dt(self, dt: float) -> None:

@@ -44,5 +44,6 @@ class Timeout:
         return self.last is not None
 
     def missing(self, now: float, name: str) -> str:
-        """The evidence a board logs: ``no NAME for 22 ms, limit 20 ms``."""
+        """The evidence a board logs: ``no NAME for 22 ms, limit 20 ms`` (once expired)."""
+        assert self.last is not None, "a timeout never kicked has not expired"
         return f"no {name} for {(now - self.last) * 1e3:.0f} ms, limit {self.limit_s * 1e3:.0f} ms"

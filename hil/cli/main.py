@@ -47,7 +47,8 @@ def _spare_asammdf(argv: list[str]) -> None:
     kill fault pays it again). A command line that names no .mf4 file runs as if asammdf were
     not installed: None in sys.modules fails its import, and python-can leaves MF4 out."""
     if not any(".mf4" in arg.lower() for arg in argv):
-        sys.modules.setdefault("asammdf", None)
+        # typeshed allows modules only; None is the documented way to make an import fail.
+        sys.modules.setdefault("asammdf", None)  # type: ignore[arg-type]
 
 
 def main(argv: list[str] | None = None) -> int:
