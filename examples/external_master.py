@@ -34,6 +34,7 @@ import socket
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import can
 import can.cli  # python-can >= 4.5: add_bus_arguments, create_bus_from_namespace
@@ -105,14 +106,19 @@ class Master:
         self.score_limit = {n: 4 * self.attr(n, "SilTimeoutCycles") for n in self.timeout}
         self.score = dict.fromkeys(self.timeout, 0)
         self.last_rx = dict.fromkeys(self.timeout)   # receive time of the last good frame
-        self.rx_counter, self.tx_counter = {}, {}
+        self.rx_counter: dict[str, int] = {}
+        self.tx_counter: dict[str, int] = {}
         self.state, self.fault, self.warnings, self.warned = self.S["BOOT"], self.F["NONE"], 0, 0
         self.alive = self.ticks = 0
-        self.sample, self.handlebar, self.torque_off = None, 0.0, False
+        # The newest PLANT_SENSORS in SI: (f_fwd, f_up, gyro, handlebar)
+        self.sample: tuple[float, float, float, float] | None = None
+        self.handlebar, self.torque_off = 0.0, False
         self.wheel, self.motor_faults = {"L": 0.0, "R": 0.0}, {"L": 0, "R": 0}
-        self.cal = []                                 # (gyro, tilt) while held still
+        self.cal: list[tuple[float, float]] = []      # (gyro, tilt) while held still
         self.gyro_offset = self.theta = self.rate = self.delta = self.yaw_rate = 0.0
-        self.v_prev = self.rate_prev = None           # for the accelerometer's compensation
+        # For the accelerometer's compensation: the previous speed (None: no sample yet) and rate.
+        self.v_prev: float | None = None
+        self.rate_prev = 0.0
         self.a_x = self.theta_dd = 0.0
 
     # -- DBC helpers -------------------------------------------------------------------------
@@ -244,6 +250,7 @@ class Master:
                       YawRate=self.yaw_rate)
 
     def calibrate(self):
+        assert self.sample is not None  # called on a fresh sample only
         f_fwd, f_up, gyro, _ = self.sample
         if abs(gyro) > CAL_MAX_RATE:
             return self.go("FAULT", f"CALIBRATION_MOVED: gyro {gyro:+.3f} rad/s while held still",
@@ -259,6 +266,7 @@ class Master:
     def balance(self, fresh: bool):
         dt, wl, wr = self.dt, self.wheel["L"], self.wheel["R"]
         if fresh:
+            assert self.sample is not None
             f_fwd, f_up, gyro, self.handlebar = self.sample
             rate = gyro - self.gyro_offset
             # The accelerometer feels x'' and the IMU's own h*theta'' and h*theta'^2 too (spec
@@ -330,6 +338,7 @@ class Master:
 
 
 def open_bus(args, parser) -> tuple[can.BusABC, str]:
+    kwargs: dict[str, Any]  # the interface's own, as python-can takes them
     if args.bus:
         kind, _, rest = args.bus.partition(":")
         udp = re.fullmatch(r"\[([^\]]+)\]:(\d+)", rest)

@@ -103,13 +103,16 @@ class HeadlessChromium:
         from selenium.webdriver.chrome.options import Options
         from selenium.webdriver.chrome.service import Service
 
+        chromium, driver = _which(CHROMIUM_NAMES), _which(DRIVER_NAMES)
+        if chromium is None or driver is None:
+            raise RuntimeError(missing())
         self._profile = tempfile.TemporaryDirectory(prefix="escooter-chromium-")
         options = Options()
-        options.binary_location = _which(CHROMIUM_NAMES)
+        options.binary_location = chromium
         for flag in (*FLAGS, f"--user-data-dir={self._profile.name}",
                      f"--window-size={window[0]},{window[1]}"):
             options.add_argument(flag)
-        self.driver = webdriver.Chrome(service=Service(_which(DRIVER_NAMES)), options=options)
+        self.driver = webdriver.Chrome(service=Service(driver), options=options)
 
     def __enter__(self) -> HeadlessChromium:
         return self

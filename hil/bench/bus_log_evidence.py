@@ -27,6 +27,7 @@ import tempfile
 import threading
 import time
 from pathlib import Path
+from typing import IO
 
 import can_dbc
 from hil.bench.realtime_holds import CpuHog
@@ -38,6 +39,7 @@ class Listener:
     that it never blocks on a full screen buffer."""
 
     def __init__(self, args: list[str], terminal: bool):
+        self.args = args
         env = dict(os.environ, TERM="xterm", COLUMNS="120", LINES="40")
         if terminal:
             master, slave = pty.openpty()
@@ -77,10 +79,10 @@ def listeners(group: str, port: int, tmp: Path) -> list[Listener]:
             Listener([py, "-m", "cantools", "monitor", str(can_dbc.DBC_PATH), *bus], True)]
 
 
-def starve(proc: subprocess.Popen, stop_s: float) -> None:
+def starve(proc: subprocess.Popen, stderr: IO[str], stop_s: float) -> None:
     """Stop the supervisor (the tap's process) for ``stop_s`` once the scooter is released, as
     a host too busy to run it would: its socket buffer overflows, the tap loses frames."""
-    for line in proc.stderr:
+    for line in stderr:
         if "RELEASED" in line:
             break
     proc.send_signal(signal.SIGSTOP)
@@ -90,22 +92,25 @@ def starve(proc: subprocess.Popen, stop_s: float) -> None:
 
 def one_run(out: Path, duration_s: float, with_listeners: bool, stop_s: float = 0.0) -> dict:
     spec = default_udp_spec(fresh=True)
-    port = dict(spec.kwargs)["port"]
-    attached = listeners(spec.channel, port, out.parent) if with_listeners else []
+    group, port = spec.channel, dict(spec.kwargs)["port"]
+    assert isinstance(group, str) and isinstance(port, int)  # what a fresh udp spec holds
+    attached = listeners(group, port, out.parent) if with_listeners else []
     try:
         time.sleep(3.0 if attached else 0.0)  # the listeners' own start-up (imports, curses)
-        dead = [" ".join(x.proc.args[1:4]) for x in attached if x.proc.poll() is not None]
+        dead = [" ".join(x.args[1:4]) for x in attached if x.proc.poll() is not None]
         if dead:
             raise RuntimeError(f"listener(s) ended before the run: {', '.join(dead)}")
         proc = subprocess.Popen([sys.executable, "-m", "hil.cli.main", "run", "--bus", str(spec),
                                  "--scenario", "rest_10s", "--duration", str(duration_s),
                                  "--out", str(out)], stdout=subprocess.DEVNULL,
                                 stderr=subprocess.PIPE, text=True)
+        stderr = proc.stderr
+        assert stderr is not None  # stderr=PIPE
         if stop_s:
-            starve(proc, stop_s)
-        threading.Thread(target=proc.stderr.read, daemon=True).start()  # never a full pipe
+            starve(proc, stderr, stop_s)
+        threading.Thread(target=stderr.read, daemon=True).start()  # never a full pipe
         proc.wait(duration_s + 600)
-        dead = [" ".join(x.proc.args[1:4]) for x in attached if x.proc.poll() is not None]
+        dead = [" ".join(x.args[1:4]) for x in attached if x.proc.poll() is not None]
         if dead:
             raise RuntimeError(f"listener(s) ended during the run: {', '.join(dead)}")
     finally:

@@ -60,7 +60,7 @@ def measure(n_runs: int = 12, duration: float = 5.0, workers: int | None = None)
             t1 = time.perf_counter()
             rows = [row for _, row, error in engine.completed(
                 client, functools.partial(job.execute, root=parallel_root), runs)
-                if error is None and not row["error"]]
+                if error is None and row is not None and not row["error"]]
             parallel_s = time.perf_counter() - t1
     if len(rows) != len(runs):
         raise RuntimeError("a parallel run failed")

@@ -66,7 +66,9 @@ def _per_call_us(fn, number: int = 3000) -> float:
 
 
 def _calls(stats: pstats.Stats, path_part: str, function: str) -> int:
-    return sum(ncalls for (filename, _, name), (_, ncalls, _, _, _) in stats.stats.items()
+    # Stats.stats, the raw table pstats prints from, is not in typeshed's stub.
+    table = stats.stats  # type: ignore[attr-defined]
+    return sum(ncalls for (filename, _, name), (_, ncalls, _, _, _) in table.items()
                if path_part in filename and name == function)
 
 
@@ -162,7 +164,7 @@ def measure(scenario: str = "paper_fig12", rate: float = 500.0, repeats: int = 3
         in_run = library_in_run(sc, db, Path(tmp) / "timed-calls")
     stats = pstats.Stats(prof)
     by_area: dict[str, float] = {}
-    for (filename, _, _), (_, _, tottime, _, _) in stats.stats.items():
+    for (filename, _, _), (_, _, tottime, _, _) in stats.stats.items():  # type: ignore[attr-defined]
         by_area[area_of(filename)] = by_area.get(area_of(filename), 0.0) + tottime
     periods = s["total_sim_time_s"] * rate
     floor = library_floor(db, stats, s["frames_by_message"], periods)

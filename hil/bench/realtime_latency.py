@@ -37,7 +37,7 @@ def loop_latencies(log: Path, db) -> np.ndarray:
                     sensor_t, cmd_seen = msg.timestamp, False
             elif msg.arbitration_id == ids["MASTER_TORQUE_CMD_L"] and sensor_t is not None:
                 cmd_seen = True
-            elif msg.arbitration_id == ids["MOTOR_L_STATUS"] and cmd_seen:
+            elif msg.arbitration_id == ids["MOTOR_L_STATUS"] and cmd_seen and sensor_t is not None:
                 out.append(msg.timestamp - sensor_t)
                 sensor_t, cmd_seen = None, False
     return np.array(out)

@@ -55,8 +55,9 @@ class Run:
         self.proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                                      text=True)
         self.lines: list[str] = []
-        self._pump = threading.Thread(target=lambda: self.lines.extend(self.proc.stderr),
-                                      daemon=True)
+        stderr = self.proc.stderr
+        assert stderr is not None  # stderr=PIPE
+        self._pump = threading.Thread(target=lambda: self.lines.extend(stderr), daemon=True)
         self._pump.start()
 
     def wait_for(self, text: str, timeout_s: float = 120.0) -> None:
@@ -123,7 +124,10 @@ def measure(rate: int, duration_s: float, screenshot: Path | None) -> dict:
                 rc = run.wait()
                 time.sleep(0.2)  # the page's last update (it lingers after the run) has landed
                 seen, text = browser.updates(), browser.text()
-                t0 = float(re.search(r"timestamp ([\d.]+)", text).group(1))
+                first = re.search(r"timestamp ([\d.]+)", text)  # the page's t = 0
+                if first is None:
+                    raise RuntimeError("the page shows no bus time: no frame reached it")
+                t0 = float(first.group(1))
             finally:
                 run.wait(30)
         summary = json.loads((out / "summary.json").read_text(encoding="utf-8"))
