@@ -23,23 +23,39 @@ from collections.abc import Callable
 from contextlib import ExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Protocol, runtime_checkable
 
 import can
 
+from firmware.boards.base import Board
+from firmware.boards.master import MasterBoard
 from firmware.hal.display import Display, LogDisplay
-from hil.boards import BOARD_NAMES, build_board
+from hil.boards import BOARD_NAMES, Peripherals, build_board
 from hil.errors import Terminated
+from plant.board import PlantBoard
 from hil.faults import kills
 from hil.faults.bus import FaultBus
 from hil.faults.record import FAULTS_LOG, FaultRecord, summary_of
 from hil.faults.rules import resolve
-from hil.outputs import (RunRecorder, first_push, logs_dir, receive_errors, scenario_fields,
-                         sensor_gap, summarise, write_summary)
+from hil.outputs import RunRecorder, first_push, logs_dir, receive_errors, sensor_gap, write_summary
 from hil.progress import Progress
 from hil.scenario import Scenario
+from hil.summary import RunSummary
 from hil.transport.filters import acceptance_filters
-from hil.transport.inproc import FrozenMessage
+from hil.transport.inproc import FrozenMessage, InProcessBus
 from hil.verdict import decide
+
+@runtime_checkable
+class DrainingBus(Protocol):
+    """A board's bus in lockstep: the in-process bus, or a wrapper (fault layer, edge) that
+    hands on its ``drain``: every frame queued since the last tick, at once."""
+
+    def drain(self) -> list[can.Message]: ...
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None: ...
+
+    def shutdown(self) -> None: ...
+
 
 LOCKSTEP_IFACE = "sil0"  # interface name the frames carry in bus.log
 RELEASE_TIMEOUT_S = 5.0  # simulated time after calibration for the master to start balancing
@@ -65,27 +81,40 @@ class _Bench:
         self.logs, self.edge, self.targets = logs, edge, targets
         self.fault_record, self.state = fault_record, state
         self.channel = f"lockstep-{next(_channel_ids)}"
-        self.boards: dict = {}
-        self.buses: dict[str, can.BusABC] = {}
+        self.boards: dict[str, Board] = {}
+        self.buses: dict[str, DrainingBus] = {}
         self.fault_buses: dict[str, FaultBus] = {}
 
     def attach(self, name: str) -> None:
         log = self.logs[name]
-        display = (self.display or LogDisplay(log)) if name == "hmi" else None
-        board = build_board(name, self.scenario, self.db, self.recorder.on_state, display, log)
+        board = build_board(name, self.scenario, self.db, Peripherals(
+            log=log, make_display=lambda: self.display or LogDisplay(log),
+            make_states=lambda: self.recorder.on_state))
         # Frames nobody can change: the bus hands each to every receiver, no copy per receiver.
         board.port.frame_type, board.port.frame_channel = FrozenMessage, LOCKSTEP_IFACE
-        bus = can.Bus(interface="escooter_inproc", channel=self.channel, iface=LOCKSTEP_IFACE,
-                      can_filters=acceptance_filters(board.rx_ids))
+        bus: can.BusABC = InProcessBus(channel=self.channel, iface=LOCKSTEP_IFACE,
+                                       can_filters=acceptance_filters(board.rx_ids))
         if self.edge is not None:
             bus = self.edge(name, bus)
         if any(t.board == name for t in self.targets):
-            plant = self.boards.get("plant") or board
             bus = FaultBus(bus, name, self.targets, self.scenario.seed, self.db,
-                           clock=lambda: self.state.now, release=lambda: plant.release_time,
+                           clock=lambda: self.state.now, release=lambda: self.plant.release_time,
                            record=self.fault_record)
             self.fault_buses[name] = bus
+        assert isinstance(bus, DrainingBus), f"{type(bus).__name__} has no drain()"
         self.boards[name], self.buses[name] = board, bus
+
+    @property
+    def plant(self) -> PlantBoard:
+        plant = self.boards["plant"]
+        assert isinstance(plant, PlantBoard)
+        return plant
+
+    @property
+    def master(self) -> MasterBoard:
+        master = self.boards["master"]
+        assert isinstance(master, MasterBoard)
+        return master
 
     def detach(self, name: str) -> None:
         self.buses.pop(name).shutdown()
@@ -125,7 +154,7 @@ def run_lockstep(scenario: Scenario, out_dir: Path, db, record: Path | None = No
         try:
             for name in BOARD_NAMES:
                 bench.attach(name)
-            tap = can.Bus(interface="escooter_inproc", channel=bench.channel, iface=LOCKSTEP_IFACE)
+            tap = InProcessBus(channel=bench.channel, iface=LOCKSTEP_IFACE)
             bench.buses["recorder"] = tap
             _simulate(scenario, bench, tap, progress, state)
         except KeyboardInterrupt as exc:
@@ -139,12 +168,53 @@ def run_lockstep(scenario: Scenario, out_dir: Path, db, record: Path | None = No
     return _finish(scenario, out_dir, bench, fault_record, state)
 
 
+class _Kills:
+    """The kill schedule as the simulation meets it: a board's power cut at its time, and with
+    ``restart_at_s`` a fresh board at its first tick from then."""
+
+    def __init__(self, scenario: Scenario, bench: _Bench, state: _Progress):
+        self.bench, self.state = bench, state
+        self.pending = list(scenario.outages)  # in time order
+        self.down: dict[str, tuple[kills.Outage, dict]] = {}  # board -> its outage, until back
+
+    def power_up_if_back(self, name: str, now: float) -> bool:
+        """The first tick from restart_at_s: a fresh board, as after a power cycle."""
+        if name not in self.down:
+            return False
+        outage, record = self.down.pop(name)
+        self.bench.attach(name)
+        self.bench.boards[name].log(now, f"powered up again by the scenario (fault "
+                                         f"{outage.rule.index}: {outage.rule.text})")
+        record["restarted_at_s"] = now
+        return True
+
+    def cut_if_due(self, name: str, now: float, rank: int, queue: list) -> bool:
+        """Cuts the board's power if its outage is due (and queues its restart's first tick)."""
+        release = self.bench.plant.release_time
+        outage = _due(self.pending, name, release, now)
+        if outage is None or release is None:
+            return False
+        self.pending.remove(outage)
+        board = self.bench.boards[name]
+        cut = release + outage.down_s  # its power goes at that instant
+        board.log(cut, f"killed by the scenario (fault {outage.rule.index}: "
+                       f"{outage.rule.text}): no more ticks, no more frames")
+        record = kills.record(outage, cut)
+        self.state.kills.append(record)
+        self.bench.detach(name)
+        if name == "plant":
+            self.state.stopped_because = "plant killed (injected fault)"
+        elif outage.up_s is not None:
+            self.down[name] = (outage, record)
+            first = math.ceil((release + outage.up_s) / board.period_s - board.phase - 1e-9)
+            heapq.heappush(queue, ((first + board.phase) * board.period_s, rank, first, name))
+        return True
+
+
 def _simulate(scenario: Scenario, bench: _Bench, tap, progress, state: _Progress) -> None:
-    boards, recorder = bench.boards, bench.recorder
-    plant = boards["plant"]
+    boards, recorder, plant = bench.boards, bench.recorder, bench.plant
     order = {name: i for i, name in enumerate(BOARD_NAMES)}
-    pending = list(scenario.outages)  # the kill schedule, in time order
-    down: dict[str, tuple[kills.Outage, dict]] = {}  # board -> its outage, until it is back
+    schedule = _Kills(scenario, bench, state)
     # (time, board order, tick count, name): time = (k + phase) * period, never accumulated.
     queue = [(b.phase * b.period_s, order[n], 0, n) for n, b in boards.items()]
     heapq.heapify(queue)
@@ -156,32 +226,11 @@ def _simulate(scenario: Scenario, bench: _Bench, tap, progress, state: _Progress
         while queue:
             now, rank, k, name = heapq.heappop(queue)
             state.now = now
-            board = boards[name]
-            if name in down:  # the first tick from restart_at_s: a fresh board, as after a power cycle
-                outage, record = down.pop(name)
-                bench.attach(name)
-                board = boards[name]
-                board.log(now, f"powered up again by the scenario (fault {outage.rule.index}: "
-                               f"{outage.rule.text})")
-                record["restarted_at_s"] = now
-            elif (outage := _due(pending, name, plant.release_time, now)) is not None:
-                pending.remove(outage)
-                cut = plant.release_time + outage.down_s  # its power goes at that instant
-                board.log(cut, f"killed by the scenario (fault {outage.rule.index}: "
-                               f"{outage.rule.text}): no more ticks, no more frames")
-                record = kills.record(outage, cut)
-                state.kills.append(record)
-                bench.detach(name)
-                if name == "plant":
-                    state.stopped_because = "plant killed (injected fault)"
-                    break
-                if outage.up_s is None:
-                    continue
-                down[name] = (outage, record)
-                up = plant.release_time + outage.up_s
-                first = math.ceil(up / board.period_s - board.phase - 1e-9)
-                heapq.heappush(queue, ((first + board.phase) * board.period_s, rank, first, name))
+            if not schedule.power_up_if_back(name, now) and schedule.cut_if_due(name, now, rank, queue):
+                if state.stopped_because is not None:
+                    break  # the plant was killed: the world stopped
                 continue
+            board = boards[name]
             for fault_bus in bench.fault_buses.values():
                 fault_bus.poll(now)  # frames delayed at their sender, due by now
             bus = bench.buses[name]
@@ -193,10 +242,7 @@ def _simulate(scenario: Scenario, bench: _Bench, tap, progress, state: _Progress
                 if plant.finished:  # only the plant's tick can end the scenario
                     break
             if plant.release_time is None and now > release_deadline:
-                master = boards["master"]
-                state.stopped_because = (
-                    f"the master never started balancing within {release_deadline:g} s "
-                    f"(state {master.state.name}, fault {master.fault.name}; see logs/master.log)")
+                state.stopped_because = _never_balanced(bench.master, release_deadline)
                 break
             heapq.heappush(queue, ((k + 1 + board.phase) * board.period_s, rank, k + 1, name))
             if progress is not None and name == "plant" and k % 50 == 0:
@@ -209,6 +255,11 @@ def _simulate(scenario: Scenario, bench: _Bench, tap, progress, state: _Progress
         progress.update(plant.plant.t if plant.release_time is not None else 0.0, final=True)
 
 
+def _never_balanced(master: MasterBoard, deadline: float) -> str:
+    return (f"the master never started balancing within {deadline:g} s "
+            f"(state {master.state.name}, fault {master.fault.name}; see logs/master.log)")
+
+
 def _due(pending, board: str, release: float | None, now: float) -> kills.Outage | None:
     """The outage of ``board`` whose power cut is due by ``now``, if any (none before release)."""
     if release is None:
@@ -219,21 +270,22 @@ def _due(pending, board: str, release: float | None, now: float) -> kills.Outage
 def _finish(scenario: Scenario, out_dir: Path, bench: _Bench, fault_record: FaultRecord,
             state: _Progress) -> dict:
     boards, recorder = bench.boards, bench.recorder
-    plant, master = boards.get("plant"), boards.get("master")
+    plant = bench.plant if "plant" in boards else None
+    master = bench.master if "master" in boards else None
     now, wall = state.now, state.wall_s
     completed = plant is not None and plant.finished
     fell = bool(plant is not None and plant.plant.fall.fell)
-    released = plant is not None and plant.release_time is not None
-    summary = summarise(
+    summary = RunSummary(
         recorder.figures,
         verdict=decide(completed, fell, []),
         fell=fell,
         completed=completed,
         stopped_because=state.stopped_because or ("fell" if fell else "scenario complete"),
         fall_time_s=plant.plant.fall.time_s if plant is not None else None,
-        sim_time_s=round(plant.plant.t, 9) if released else 0.0,
+        sim_time_s=round(plant.plant.t, 9) if plant is not None and plant.release_time is not None else 0.0,
         total_sim_time_s=round(now, 9),
-        release_time_s=round(plant.release_time, 9) if released else None,
+        release_time_s=(round(plant.release_time, 9)
+                        if plant is not None and plant.release_time is not None else None),
         wall_time_s=round(wall, 3) if wall else None,
         realtime_factor=round(now / wall, 2) if wall else None,
         master_state=master.state.name if master is not None else None,
@@ -245,7 +297,7 @@ def _finish(scenario: Scenario, out_dir: Path, bench: _Bench, fault_record: Faul
         injected_faults=state.kills,
         frames_by_message=recorder.frame_counts,
         mode="lockstep",
-        **scenario_fields(scenario),
-    )
+        scenario=scenario,
+    ).as_dict()
     write_summary(out_dir, summary)
     return summary

@@ -18,7 +18,6 @@ from __future__ import annotations
 import copy
 import datetime as _dt
 import json
-import math
 import operator
 from collections import Counter
 from collections.abc import Iterator
@@ -216,24 +215,6 @@ class RunRecorder:
         self.bus.stop()
         self._states.close()
 
-def summarise(figures: metrics.PitchFigures, **extra) -> dict:
-    """Figures of merit of the released part of a run (t = 0 at release)."""
-    have = figures.n > 0
-    summary = {
-        "fell": bool(extra.pop("fell", False)),
-        "max_abs_pitch_rad": figures.max_abs_pitch if have else None,
-        "final_abs_pitch_rad": figures.final_abs_pitch if have else None,
-        "settle_time_s": figures.settling.time if have else None,
-        "pitch_rms_deg": math.degrees(figures.rms) if have else None,
-        "peak_abs_torque_nm": figures.peak_abs_torque if have else None,
-        "push_recovery_s": figures.push_recovery_s,
-    }
-    if figures.gap is not None:
-        summary["sensor_gap"] = figures.gap.summary() if have else None
-    summary.update(extra)
-    return summary
-
-
 def figures_of_states(path: Path, push_start: float | None = None,
                       gap: tuple[float, float] | None = None) -> metrics.PitchFigures:
     """The summary's figures of a states.csv written by another process, read line by line."""
@@ -258,16 +239,6 @@ def sensor_gap(faults) -> tuple[float, float] | None:
                 and rule.start_s is not None and rule.end_s is not None):
             return (rule.start_s, rule.end_s)
     return None
-
-
-def scenario_fields(scenario) -> dict:
-    """What every summary says about the scenario it ran (and the paper's figures for it)."""
-    out = {"seed": scenario.seed,
-           "scenario": scenario.title,
-           "control_rate_hz": scenario.control_rate_hz}
-    if scenario.paper:
-        out["paper"] = scenario.paper
-    return out
 
 
 def write_summary(out_dir: Path, summary: dict) -> Path:

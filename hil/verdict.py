@@ -90,6 +90,8 @@ def describe(summary: dict) -> str:
         if len(summary["host_overruns"]) > 1:
             text += f" (+{len(summary['host_overruns']) - 1} more)"
         text += "; the firmware cannot be judged"
+        if summary.get("completed") is False:  # and the run did not end as planned: say why
+            text += f"; stopped: {str(summary.get('stopped_because')).splitlines()[0]}"
     elif verdict == FELL:
         text += f" at t = {summary.get('fall_time_s') or 0:.3f} s"
     elif verdict == STOPPED:  # the first line: a dead board's log tail is printed before

@@ -121,11 +121,13 @@ class PlantBoard(Board):
         events = self.drivetrain.events
         for t, side, _ in events[self._events_logged:]:
             stage = self.drivetrain.motors[side]
+            assert stage.watchdog_s is not None  # a stage without one never trips
             self.log(t, f"MOTOR_{side} power stage: no MOTOR_{side}_DRIVE for "
                         f"{stage.watchdog_s * 1e3:.0f} ms, gates off, the motor coasts")
         self._events_logged = len(events)
         fall = self.plant.fall
         if fall.fell and not self._fall_logged:
+            assert fall.theta_rad is not None and fall.time_s is not None  # set with fell
             self._fall_logged = True
             self.log(now, f"RELEASED -> FALLEN: |theta| = {abs(fall.theta_rad):.3f} rad "
                           f"({math.degrees(abs(fall.theta_rad)):.1f} deg) at t = {fall.time_s:.3f} s")
@@ -134,6 +136,19 @@ class PlantBoard(Board):
         if self.plant.fall.fell:
             return PlantState.FALLEN
         return PlantState.HELD if self.release_time is None else PlantState.RELEASED
+
+    def report_fields(self) -> dict[str, object]:
+        return {"release_time_s": self.release_time, "fell": self.fell,
+                "fall_time_s": self.plant.fall.time_s}
+
+    @property
+    def fell(self) -> bool:
+        return self.plant.fall.fell
+
+    @property
+    def scenario_time(self) -> float:
+        """Time since release (negative while held)."""
+        return self.plant.t
 
     @property
     def finished(self) -> bool:

@@ -88,7 +88,10 @@ class Board(ABC):
     def cycle_timer(self, name: str) -> Every:
         """A timer due once per the GenMsgCycleTime of message ``name`` (for the frames that
         do not go once per control period)."""
-        return Every(can_dbc.cycle_s(self.port.db.get_message_by_name(name)))
+        cycle = can_dbc.cycle_s(self.port.db.get_message_by_name(name))
+        if cycle is None:
+            raise ValueError(f"{name} has no GenMsgCycleTime in the DBC")
+        return Every(cycle)
 
     # -- hooks ------------------------------------------------------------------------------
     @abstractmethod
@@ -107,3 +110,8 @@ class Board(ABC):
     def shutdown(self, now: float) -> list[can.Message]:
         """Frames to send before the board stops (e.g. zero torque); nothing by default."""
         return []
+
+    def report_fields(self) -> dict[str, object]:
+        """What the board says about itself in the run's report when it stops (the master its
+        state and fault); nothing by default."""
+        return {}

@@ -38,7 +38,7 @@ from firmware.app.master_control import MasterControl
 from firmware.app.sensor_loss import Action
 from firmware.boards.base import Board
 from firmware.config import WHEEL_RADIUS_M, MasterConfig
-from firmware.hal.calibration import G_STANDARD, imu_sample
+from firmware.hal.calibration import G_STANDARD, ImuSample, imu_sample
 from firmware.hal.e2e import BAD_FRAME_WEIGHT
 from firmware.hal.timer import Timeout
 
@@ -89,7 +89,7 @@ class MasterBoard(Board):
         self.fault = FaultCode.NONE
         self.control = MasterControl(config)
         self._calibration_end: float | None = None
-        self._sample = None  # the last plausible sensor sample, in SI units
+        self._sample: ImuSample | None = None  # the last plausible sensor sample, in SI units
         self._fresh = False  # a new one arrived since the last period
         self._warning_bits = 0  # MasterWarning as a plain int: enum flag arithmetic is slow
         period = config.period_s
@@ -139,7 +139,7 @@ class MasterBoard(Board):
         if self._sample is not None and self.state == MasterState.CALIBRATE and fresh:
             self._calibrate(now, self._sample)
         elif self._sample is not None and self.state == MasterState.BALANCE:
-            c_left, c_right = self._balance(now, dt, fresh)
+            c_left, c_right = self._balance(now, dt, fresh, self._sample)
             if not (math.isfinite(c_left) and math.isfinite(c_right)):
                 self._enter_fault(now, FaultCode.NON_FINITE,
                                   f"the control law gave C_L = {c_left}, C_R = {c_right} "
@@ -176,7 +176,7 @@ class MasterBoard(Board):
                                                  "MasterState": int(self.state)}, now))
         return out
 
-    def _balance(self, now: float, dt: float, fresh: bool) -> tuple[float, float]:
+    def _balance(self, now: float, dt: float, fresh: bool, sample: ImuSample) -> tuple[float, float]:
         """This period's torques: from the new sample, or as the sensor-loss reaction says."""
         control, action = self.control, self._loss_action
         w_l, w_r = self._wheel_speed["L"], self._wheel_speed["R"]
@@ -189,7 +189,7 @@ class MasterBoard(Board):
                     self._torque_was_off = False
                     self.log(now, "sensor loss over: torque on, the pitch estimate set again "
                                   "from the samples")
-            cmd = control.step(dt, self._sample, w_l, w_r)
+            cmd = control.step(dt, sample, w_l, w_r)
         elif action is Action.TORQUE_OFF:
             control.coast_step(dt, w_l, w_r)
             self._torque_was_off = True
@@ -199,6 +199,9 @@ class MasterBoard(Board):
         else:  # a lost frame, or the predict and latch strategies
             cmd = control.predict_step(dt, w_l, w_r)
         return cmd.c_left, cmd.c_right
+
+    def report_fields(self) -> dict[str, object]:
+        return {"state": self.state.name, "fault": self.fault.name}
 
     def node_state(self) -> int:
         return int(self.state)
@@ -252,6 +255,7 @@ class MasterBoard(Board):
             self._loss_action = None
             self._warn(now, MasterWarning.SENSOR_LOSS, False, "")
             return False
+        assert watchdog.last is not None  # expired: it was fed once
         action = self.sensor_loss.action(now - watchdog.last, watchdog.limit_s)
         if action is Action.FAULT:
             self._loss_action = None
@@ -295,6 +299,7 @@ class MasterBoard(Board):
                               f"limit {CALIBRATION_MAX_RATE:g} rad/s")
             return
         self.control.calibrate(self.period_s, sample)
+        assert self._calibration_end is not None  # set on entering CALIBRATE
         if now >= self._calibration_end - 1e-9:
             self.control.start()
             self._transition(now, MasterState.BALANCE,

@@ -31,7 +31,7 @@ from hil.outputs import (SUMMARY_JSON, check_record, check_record_outside, forma
                          new_run_dir, record_suffixes)
 from hil.progress import Progress
 from hil.faults.rules import DIRECTIONS, KEYS as FAULT_KEYS, KINDS as FAULT_KINDS
-from hil.verdict import EXIT_SIGINT, EXIT_SIGTERM, EXIT_STATUS, STOPPED, describe, worst
+from hil.verdict import EXIT_SIGINT, EXIT_SIGTERM, EXIT_STATUS, describe, worst
 
 if TYPE_CHECKING:
     from hil.transport.spec import BusSpec
@@ -254,7 +254,8 @@ def _run_variants(args: argparse.Namespace, sc: scenario_mod.Scenario, db, spec:
             summaries.append(summary)
             if summary.get("external_missing"):  # nothing ran: the verdict's line says it all
                 break
-            if summary["verdict"] == STOPPED and interrupted is None:
+            # a stop's reason in full (a dead board's log tail), whatever else the verdict says
+            if not summary["completed"] and interrupted is None:
                 print(f"escooter-sil run: {summary['stopped_because']}", file=sys.stderr)
             print(f"\n{v.title}: {vdir}")
             print(format_table(summary))

@@ -149,6 +149,8 @@ class NodeRunner:
         self.before_power_cut = before_power_cut  # once, when the cut is the next wake-up
         self.powered_off_at: float | None = None  # board time of the power cut, once it came
         self.first_sent_at: float | None = None  # board time of the tick of its first frame
+        self._last_start: float | None = None  # clock of the last tick's start
+        self._first_error_logged = False
 
     def _power_cut(self) -> float | None:
         """Board time of the power cut, once the release it counts from is known."""
@@ -177,86 +179,30 @@ class NodeRunner:
         if len(stats.overruns) < MAX_OVERRUNS_KEPT:
             stats.overruns.append((at, gap))
             lim = self.limit
+            assert lim is not None  # without a limit no gap is an overrun
             self.board.log(at, f"host overrun: this process ran no period for {gap * 1e3:.1f} ms "
                                f"(limit {self.overrun_gap_s * 1e3:.0f} ms: {lim.message} times out "
                                f"after {lim.timeout_s * 1e3:.0f} ms); not the firmware's doing")
 
     def run(self, on_period: Callable[[], None] | None = None, parent_pid: int | None = None) -> None:
-        board, bus, clock, stats = self.board, self.bus, self.clock, self.stats
-        period, phase, epoch = board.period_s, board.phase, self.epoch
-        overrun_gap = self.overrun_gap_s
-        inbox: list[can.Message] = []
+        """Ticks at every release until ``stop``, the power cut, or the parent's exit."""
+        board, period, epoch = self.board, self.board.period_s, self.epoch
         # A replacement ticks from its first period since its power came, late by the ms its
         # set-up took; any other board started late joins at the next period, none missed.
-        since = clock() - epoch if self.power_on_at is None else self.power_on_at
-        k = max(0, math.ceil(since / period - phase - 1e-9))
-        now = 0.0
-        last_start: float | None = None
-        fault_bus = self.fault_bus
-        stall = self.stall
-        collector = self.collector
-        first_error_logged = False
+        since = self.clock() - epoch if self.power_on_at is None else self.power_on_at
+        k = max(0, math.ceil(since / period - board.phase - 1e-9))
         while not self.stop.is_set():
-            release = epoch + (k + phase) * period
-            # Sleep to the release (or to a power cut before it), then take what the transport
-            # queued meanwhile: frames are only used at ticks (time-triggered), and waking per
-            # frame would cost every process a context switch per frame on the bus.
-            while not self.stop.is_set():
-                cut = self._power_cut()
-                if cut is not None and epoch + cut < release and self.before_power_cut is not None:
-                    self.before_power_cut()  # e.g. a priority above every board's: on time
-                    self.before_power_cut = None
-                left = (release if cut is None else min(release, epoch + cut)) - clock()
-                if left <= 0:
-                    break
-                time.sleep(min(left, SLEEP_SLICE_S))
-            if self.stop.is_set():
+            release = epoch + (k + board.phase) * period
+            if not self._sleep_to(release):
                 break
-            if (cut := self._power_cut()) is not None and clock() - epoch >= cut:
-                self.powered_off_at = clock() - epoch
-                if self.on_power_off is not None:
-                    self.on_power_off(self.powered_off_at)
+            if self._cut_power_if_due():
                 return  # the power is gone: no shutdown frame
-            if stall is not None and release - epoch >= stall[0]:
-                time.sleep(stall[1])  # test hook: the host does not run us for a while
-                stall = None
-            start = clock()
-            late = start - release
-            if late > stats.longest_stall_s:
-                stats.longest_stall_s, stats.longest_stall_at_s = late, release - epoch
-            if last_start is not None:
-                gap = start - last_start
-                if gap > stats.longest_gap_s:
-                    stats.longest_gap_s, stats.longest_gap_at_s = gap, last_start - epoch
-                if gap > overrun_gap:
-                    self._overrun(last_start - epoch, gap)
-            last_start = start
-            if late >= period:  # not scheduled for whole periods: skip them, count them
-                skipped = int(late // period)
-                stats.skipped += skipped
-                stats.misses += skipped
-                k += skipped
-                release += skipped * period
-                late = start - release
-            stats.lateness.append(late)
-            now = self.now = release - epoch
-            if fault_bus is not None:
-                fault_bus.poll(now)  # frames delayed at this sender (journalled with the tick's)
-            while (msg := bus.recv(0)) is not None:
-                inbox.append(msg)
-            edge = self.edge
-            if edge.first_error is not None and not first_error_logged:
-                board.log(now, f"receive error, dropped ({edge.first_error}); further ones are counted")
-                first_error_logged = True
-            stats.frames_received += len(inbox)
-            self._send(board.tick(now, inbox))
-            inbox = []
-            left = release + period - clock()
-            if left < 0:
-                stats.misses += 1
-            elif collector is not None:
-                collector.in_slack(left)
-            stats.periods += 1
+            if self.stall is not None and release - epoch >= self.stall[0]:
+                time.sleep(self.stall[1])  # test hook: the host does not run us for a while
+                self.stall = None
+            skipped = self._measure(release)
+            k += skipped
+            self._tick(release + skipped * period)
             k += 1
             if parent_pid is not None and os.getppid() != parent_pid:
                 break  # the orchestrator is gone: nobody will ever stop us
@@ -264,8 +210,79 @@ class NodeRunner:
                 on_period()
         # Leave the bus as a real board would on power-down (motors: zero torque first); a
         # board stopped before its first period was never on it.
-        if stats.periods:
-            self._send(board.shutdown(now))
+        if self.stats.periods:
+            self._send(board.shutdown(self.now))
+
+    def _sleep_to(self, release: float) -> bool:
+        """Sleep to the release (or to a power cut before it); False when stopped meanwhile.
+        Frames are only taken at ticks (time-triggered): waking per frame would cost every
+        process a context switch per frame on the bus."""
+        clock, epoch = self.clock, self.epoch
+        while not self.stop.is_set():
+            cut = self._power_cut()
+            if cut is not None and epoch + cut < release and self.before_power_cut is not None:
+                self.before_power_cut()  # e.g. a priority above every board's: on time
+                self.before_power_cut = None
+            left = (release if cut is None else min(release, epoch + cut)) - clock()
+            if left <= 0:
+                return True
+            time.sleep(min(left, SLEEP_SLICE_S))
+        return False
+
+    def _cut_power_if_due(self) -> bool:
+        cut = self._power_cut()
+        if cut is None or self.clock() - self.epoch < cut:
+            return False
+        self.powered_off_at = self.clock() - self.epoch
+        if self.on_power_off is not None:
+            self.on_power_off(self.powered_off_at)
+        return True
+
+    def _measure(self, release: float) -> int:
+        """The host's figures of this release: lateness, the gap since the last tick, host
+        overruns; returns the whole periods skipped (not scheduled for that long)."""
+        stats, epoch, period = self.stats, self.epoch, self.board.period_s
+        start = self.clock()
+        late = start - release
+        if late > stats.longest_stall_s:
+            stats.longest_stall_s, stats.longest_stall_at_s = late, release - epoch
+        last_start, self._last_start = self._last_start, start
+        if last_start is not None:
+            gap = start - last_start
+            if gap > stats.longest_gap_s:
+                stats.longest_gap_s, stats.longest_gap_at_s = gap, last_start - epoch
+            if gap > self.overrun_gap_s:
+                self._overrun(last_start - epoch, gap)
+        skipped = 0
+        if late >= period:  # not scheduled for whole periods: skip them, count them
+            skipped = int(late // period)
+            stats.skipped += skipped
+            stats.misses += skipped
+            late -= skipped * period
+        stats.lateness.append(late)
+        return skipped
+
+    def _tick(self, release: float) -> None:
+        """One period of the board: the frames received since the last, its tick, its frames out."""
+        board, stats = self.board, self.stats
+        now = self.now = release - self.epoch
+        if self.fault_bus is not None:
+            self.fault_bus.poll(now)  # frames delayed at this sender (journalled with the tick's)
+        inbox = []
+        while (msg := self.bus.recv(0)) is not None:
+            inbox.append(msg)
+        edge = self.edge
+        if edge.first_error is not None and not self._first_error_logged:
+            board.log(now, f"receive error, dropped ({edge.first_error}); further ones are counted")
+            self._first_error_logged = True
+        stats.frames_received += len(inbox)
+        self._send(board.tick(now, inbox))
+        left = release + board.period_s - self.clock()
+        if left < 0:
+            stats.misses += 1
+        elif self.collector is not None:
+            self.collector.in_slack(left)
+        stats.periods += 1
 
     def sent_by_message(self) -> dict[str, int]:
         """Frames that reached the wire, per message (a fault at this sender already applied)."""

@@ -1,0 +1,186 @@
+"""A real-time run's summary: the nodes' reports, the merged bus.log and the plant's states.csv
+made into one ``RunSummary`` (``hil.summary``), the verdict judged on all of it."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol, TypeVar
+
+import can_dbc
+from hil.faults.record import FAULTS_LOG, add_counts, merge_logs, summary_of
+from hil.journal import MergeCounts
+from hil.outputs import STATES_CSV, figures_of_states, first_push, frame_counts, logs_dir, sensor_gap
+from hil.realtime.protocol import NodeReport, Ready, TimeoutLimitReport
+from hil.scenario import Scenario
+from hil.summary import ExternalEvidence, RealtimeEvidence, RunSummary
+from hil.verdict import decide
+
+
+@dataclass
+class RunRecord:
+    """What the orchestrator saw of a run, besides the nodes' reports."""
+    out: Path
+    scenario: Scenario
+    db: Any
+    bus: str  # the bus spec, as printed
+    stopped_because: str
+    window_s: float | None  # wall time from the start to the stop
+    wall_start: float | None  # unix time of the start
+    reports: dict[str, NodeReport | None]  # per board process last up (None: no report)
+    ready: dict[str, Ready | None]
+    exit_status: dict[str, int | None]
+    injected: list[dict]  # what the kill faults did
+    finished_fell: bool | None  # the plant's own word on a fall, when it finished
+    release_time: float | None  # board time: the plant's word, or an external plant's first drive
+    tap_undecodable: int | None  # datagrams the tap could not decode (None: no tap opened)
+    evidence: MergeCounts | str  # the bus.log merge, or why it failed
+    external: dict[str, Any] = field(default_factory=dict)  # name -> hil.external.ExternalBoard
+    external_report: dict[str, Any] = field(default_factory=dict)
+    external_missing: list[str] = field(default_factory=list)
+
+
+class _HostFigures(Protocol):
+    """What ``host_overruns`` reads of a node's report."""
+    @property
+    def timeout_limit(self) -> TimeoutLimitReport | None: ...
+
+    @property
+    def overruns(self) -> list[dict[str, float]]: ...
+
+
+def host_overruns(reports: Mapping[str, _HostFigures | None], release_time_s: float | None,
+                  duration_s: float) -> list[dict]:
+    """Every scheduling gap the nodes reported as longer than their timeouts allow, the
+    longest first, with its time after release (t_s) where the plant said when that was.
+    Gaps that began after the scenario's end (nodes shutting down) judge nothing."""
+    out = []
+    for name, r in reports.items():
+        if r is None:
+            continue
+        limit = r.timeout_limit
+        for o in r.overruns:
+            t = round(o["at_s"] - release_time_s, 4) if release_time_s is not None else None
+            if t is not None and t >= duration_s:
+                continue
+            out.append({"board": name, "gap_ms": o["gap_ms"], "at_s": o["at_s"], "t_s": t,
+                        "message": limit.message if limit else None,
+                        "timeout_ms": limit.timeout_ms if limit else None})
+    return sorted(out, key=lambda o: -o["gap_ms"])
+
+
+def summarise_realtime(run: RunRecord) -> dict[str, Any]:
+    sc, reports = run.scenario, run.reports
+    plant, master = reports.get("plant"), reports.get("master")
+    if "plant" in run.external:  # the physics is the user's: a fall is what our master saw
+        fell = master is not None and master.fault == "TILT_LIMIT"
+    elif run.finished_fell is not None:
+        fell = run.finished_fell
+    else:
+        fell = bool(plant is not None and plant.fell)
+    release_time_s = (run.release_time if "plant" in run.external
+                      else plant.release_time_s if plant is not None else None)
+    completed = run.stopped_because in ("scenario complete", "fell")
+    overruns = host_overruns(reports, release_time_s, sc.duration_s)
+    if sc.faults:
+        merge_logs(sorted(logs_dir(run.out).glob("faults-*.log")), run.out / FAULTS_LOG)
+    names = can_dbc.frame_names(run.db)
+    merged = run.evidence if isinstance(run.evidence, MergeCounts) else MergeCounts()
+    # What a board says it put on the wire and bus.log lacks: never silently.
+    not_recorded, foreign = merged.account({n: r.sent for n, r in reports.items() if r is not None},
+                                           names)
+    theirs = {m.name for b in run.external.values() for m in b.sends}
+    from_external = {m: n for m, n in foreign.items() if m in theirs}
+    foreign = {m: n for m, n in foreign.items() if m not in theirs}
+    window = run.window_s
+    figures = figures_of_states(run.out / STATES_CSV, first_push(sc.pushes), sensor_gap(sc.faults))
+    return RunSummary(
+        figures,
+        # An external board that never came: no firmware was asked anything, a host stall
+        # meanwhile judges nothing.
+        verdict=decide(completed, fell, [] if run.external_missing else overruns,
+                       evidence_complete=not not_recorded and isinstance(run.evidence, MergeCounts)),
+        fell=fell,
+        completed=completed,
+        stopped_because=run.stopped_because,
+        fall_time_s=plant.fall_time_s if plant is not None else None,
+        sim_time_s=round(figures.t_last or 0.0, 6),
+        release_time_s=release_time_s,
+        wall_time_s=round(window, 3) if window else None,
+        # simulated time the plant advanced (periods it ran) per wall second: 1.0 unless the
+        # plant process skipped periods
+        realtime_factor=round((plant.periods if plant else 0) * sc.master_config().period_s
+                              / window, 3) if window else None,
+        master_state=master.state if master is not None else None,
+        master_fault=master.fault if master is not None else None,
+        rejected_frames=_per_board(reports, lambda r: r.rejected_frames),
+        lost_frames=_per_board(reports, lambda r: r.lost_frames),
+        receive_errors=_receive_errors(run),
+        faults=summary_of(sc.faults, _fault_counts(reports), run.injected),
+        injected_faults=run.injected,
+        frames_by_message=frame_counts(names, merged.in_bus_log),
+        mode="realtime",
+        scenario=sc,
+        realtime=_evidence(run, overruns, merged, not_recorded, foreign, names),
+        external=ExternalEvidence(list(run.external), run.external_report, run.external_missing,
+                                  from_external) if run.external else None,
+    ).as_dict()
+
+
+def _evidence(run: RunRecord, overruns: list[dict], merged: MergeCounts, not_recorded: dict[str, int],
+              foreign: dict[str, int], names: dict[int, str]) -> RealtimeEvidence:
+    reports, window = run.reports, run.window_s
+    sent: dict[str, int] = {}
+    for r in reports.values():
+        for name, n in (r.sent if r is not None else {}).items():
+            sent[name] = sent.get(name, 0) + n
+    return RealtimeEvidence(
+        host_overruns=overruns,
+        scheduling={n: r.scheduling if r is not None else None for n, r in run.ready.items()},
+        deadline_misses=_per_board(reports, lambda r: r.deadline_misses),
+        lateness_ms={n: _lateness(r) for n, r in reports.items()},
+        longest_gap_ms=_per_board(reports, lambda r: r.longest_gap_ms),
+        periods=_per_board(reports, lambda r: r.periods),
+        tx_errors=_per_board(reports, lambda r: r.tx_errors),
+        exit_status=run.exit_status,
+        frames_sent_by_message=sent,
+        frames_not_recorded=not_recorded,
+        frames_from_elsewhere=foreign,
+        frames_missed_by_tap=frame_counts(names, merged.tap_missed),
+        bus_log_error=None if isinstance(run.evidence, MergeCounts) else run.evidence,
+        journal_errors={n: r.journal_errors if r is not None else None for n, r in reports.items()},
+        frame_window_s=round(window, 3) if window else None,
+        recording_started_unix=run.wall_start,
+        bus=run.bus,
+    )
+
+
+def _receive_errors(run: RunRecord) -> dict[str, dict[str, int] | None]:
+    out = _per_board(run.reports, lambda r: r.receive_errors)
+    if run.tap_undecodable is not None:  # what the recorder's own handle could not decode
+        out["recorder"] = {"undecodable": run.tap_undecodable}
+    return out
+
+
+def _fault_counts(reports: Mapping[str, NodeReport | None]) -> dict[int, dict[str, Any]]:
+    counts: dict[int, dict[str, Any]] = {}
+    for r in reports.values():
+        if r is not None:
+            add_counts(counts, r.faults)
+    return counts
+
+
+def _lateness(r: NodeReport | None) -> dict[str, float | None]:
+    if r is None:
+        return {"p50": None, "p99": None, "max": None}
+    return {"p50": r.lateness_p50_ms, "p99": r.lateness_p99_ms, "max": r.lateness_max_ms}
+
+
+T = TypeVar("T")
+
+
+def _per_board(reports: Mapping[str, NodeReport | None], get: Callable[[NodeReport], T]
+               ) -> dict[str, T | None]:
+    """One figure of every board's report; None for a board that did not report (killed)."""
+    return {n: get(r) if r is not None else None for n, r in reports.items()}
