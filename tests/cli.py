@@ -11,6 +11,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from hil.transport.spec import fresh_group, open_bus, parse_spec
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -72,6 +74,14 @@ def run_cmd(out: Path, bus: str, *extra) -> list[str]:
 def read_summary(out: Path) -> dict:
     """A run folder's summary.json."""
     return json.loads((out / "summary.json").read_text())
+
+
+def first_fast(n: int, cases: list) -> list:
+    """Parametrize cases of which the first ``n`` stay in the development tier (pytest -m "not
+    slow") and the rest are slow: each costs a process start (about a second of imports) or a
+    run, and one case shows the path works."""
+    return cases[:n] + [pytest.param(*(c if isinstance(c, tuple) else (c,)), marks=pytest.mark.slow)
+                        for c in cases[n:]]
 
 
 def refused(res: subprocess.CompletedProcess, expect: str) -> None:

@@ -41,6 +41,7 @@ def test_bench_json_has_every_figure_and_they_agree(tmp_path):
     assert any(line.startswith("lockstep") and f"{lock['period_us']:.0f} us" in line for line in text)
 
 
+@pytest.mark.slow
 def test_library_calls_timed_inside_a_run_are_every_call_and_put_back(tmp_path):
     """The in-run timing wraps the floor's calls for one run: it must see every one (a frame
     encoded and logged once each) and leave the libraries as they were for whatever runs next."""

@@ -20,7 +20,7 @@ import pytest
 from firmware.app.sensor_loss import STRATEGIES
 from hil.campaign import driver, engine, job, matrix as matrix_mod, results
 from hil.errors import ScenarioError
-from tests.cli import escooter, escooter_cmd
+from tests.cli import escooter, escooter_cmd, first_fast
 from tests.processes import reap
 
 TINY = """
@@ -91,7 +91,7 @@ def test_the_shipped_matrices_load():
     assert len(gap.runs) == 4 * 3 * 3 * 12 * 3 and gap.map_longest == "fault.duration_s"
 
 
-@pytest.mark.parametrize("text,expect", [
+@pytest.mark.parametrize("text,expect", first_fast(2, [
     ('scenario = "rest_10s"\nseedz = 3', "unknown key 'seedz'"),
     ('seeds = 3', "scenario is missing"),
     ('scenario = "rest_10s"\nseeds = 0', "seeds = 0 is out of range"),
@@ -117,7 +117,7 @@ def test_the_shipped_matrices_load():
     ('scenario = "rest_10s"\n[axes]\n"controller.sensor_loss" = ["guess"]',
      "sensor_loss = 'guess' is not allowed"),
     ('scenario = "no_such_scenario"', "cannot read scenario"),
-])
+]))
 def test_a_bad_matrix_is_refused_in_one_line_before_anything_runs(tmp_path, text, expect):
     path = tmp_path / "m.toml"
     path.write_text(text)

@@ -161,6 +161,7 @@ def test_receiving_board_rejects_flipped_bit_and_wrong_counter():
     assert master.port.stats.rejected == 3
 
 
+@pytest.mark.slow
 def test_dbc_path_names_the_file_the_boards_load(tmp_path):
     """`escooter-sil dbc --path`: where the shipped DBC is (inside the installed package), for
     tools such as `cantools decode`; a --dbc that is no DBC is refused, not printed."""

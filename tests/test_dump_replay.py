@@ -30,7 +30,7 @@ from hil.lockstep import run_lockstep
 from hil.replay import read_log, replay_into_board
 from hil.transport.spec import BusSpec, parse_spec, socketcan_state
 from hil.cli.dump import wait_listening
-from tests.cli import ROOT, escooter_cmd, send_frames, udp_bus
+from tests.cli import ROOT, escooter_cmd, first_fast, send_frames, udp_bus
 from tests.processes import IN_VM, without_network
 
 # dump starts in about 0.4 s here; in the emulated VM of the README (ESCOOTER_SLOW_MACHINE=1)
@@ -400,7 +400,7 @@ CASES = ["unknown bus spec", "group outside ff01::/16", "ipv4 group", "no vcan0"
          "missing log", "garbage log", "garbage blf", "unknown suffix", "bad record suffix"]
 
 
-@pytest.mark.parametrize("case", CASES)
+@pytest.mark.parametrize("case", first_fast(2, CASES))
 def test_bad_input_is_one_line_and_exit_2(tmp_path, case):
     if case == "no vcan0" and socketcan_state("vcan0") == "up":
         pytest.skip("vcan0 exists and is up on this machine")

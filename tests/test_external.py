@@ -128,6 +128,7 @@ def test_rules_at_emulated_receivers_act_on_the_external_boards_frames():
                          "kill board=hmi start_s=1", "corrupt message=MASTER_TORQUE_CMD_R"), DB, {"master"})
 
 
+@pytest.mark.slow
 def test_external_input_mistakes_are_refused_before_anything_runs(tmp_path):
     for args, says in [(("--external", "master", "--lockstep"), "--external needs a real-time run"),
                        (("--external", "plant", "--plot"), "--plot draws the plant's states.csv"),

@@ -18,7 +18,7 @@ from hil.errors import ScenarioError
 from hil.faults.bus import FaultBus
 from hil.faults.record import FaultRecord
 from hil.faults.rules import FaultRule, Target, cli_table
-from tests.cli import escooter, refused
+from tests.cli import escooter, first_fast, refused
 
 DB = can_dbc.default_database()
 T = 0.002
@@ -39,9 +39,9 @@ def drop_runs(result, rule: int = 1) -> list[int]:
     return runs
 
 
-@pytest.mark.parametrize("message,board", [("PLANT_SENSORS", "master"),
-                                           ("MASTER_TORQUE_CMD_L", "motor-left"),
-                                           ("MASTER_TORQUE_CMD_R", "motor-right")])
+@pytest.mark.parametrize("message,board", first_fast(1, [("PLANT_SENSORS", "master"),
+                                                         ("MASTER_TORQUE_CMD_L", "motor-left"),
+                                                         ("MASTER_TORQUE_CMD_R", "motor-right")]))
 def test_ten_percent_loss_keeps_the_scooter_up_and_the_counters_see_it(tmp_path, message, board):
     # From release on (start_s = 0): the receiver has seen the message's counter before.
     r = sil.run("rest_10s", [f"drop message={message} board={board} p=0.1 start_s=0"],
@@ -59,6 +59,7 @@ def test_ten_percent_loss_keeps_the_scooter_up_and_the_counters_see_it(tmp_path,
     assert r.summary["rejected_frames"][board] == sum(1 for m in runs if m >= 3)
 
 
+@pytest.mark.slow
 def test_fifty_ms_of_total_sensor_loss_while_riding_is_bridged(tmp_path):
     # The default ride at 4.5 s: 75 kg rider leaning 1.5 deg and turning; 25 frames lost.
     r = sil.run("default", ["drop message=PLANT_SENSORS start_s=4.5 end_s=4.55"], out=tmp_path / "run")
@@ -76,7 +77,7 @@ def test_fifty_ms_of_total_sensor_loss_while_riding_is_bridged(tmp_path):
     assert abs(gap["pitch_error_at_end_deg"]) < 0.2 and gap["back_within_s"] == 0.0
 
 
-@pytest.mark.parametrize("strategy", STRATEGIES)
+@pytest.mark.parametrize("strategy", first_fast(1, list(STRATEGIES)))
 def test_permanent_sensor_loss_faults_within_half_a_second_whatever_the_strategy(tmp_path, strategy):
     path = tmp_path / "standing.toml"  # rest_10s's rider, 3 s, the strategy under test
     path.write_text(f'duration_s = 3.0\nseed = 18\n[rider]\nmass_kg = 85.0\n'
@@ -150,6 +151,7 @@ def test_motor_board_without_commands_ramps_to_zero_within_its_documented_time(t
         in r.log("motor-left")
 
 
+@pytest.mark.slow
 def test_the_same_fault_run_twice_with_one_seed_is_identical(tmp_path):
     faults = ["drop message=PLANT_SENSORS p=0.1", "delay message=MOTOR_L_STATUS delay_ms=1 jitter_ms=2",
               "corrupt message=MASTER_TORQUE_CMD_R p=0.05", "duplicate message=MOTOR_R_STATUS p=0.1",
@@ -163,6 +165,7 @@ def test_the_same_fault_run_twice_with_one_seed_is_identical(tmp_path):
     assert all(f["injected"] > 0 for f in a.faults)
 
 
+@pytest.mark.slow
 def test_an_rx_fault_is_local_to_its_receiver(tmp_path):
     # Corrupting PLANT_SENSORS at the master's receiver: the wire (bus.log) keeps every frame
     # as sent, with a valid CRC.
@@ -262,7 +265,7 @@ def test_duration_s_gives_the_window_by_its_length():
     assert (by_length.start_s, by_length.end_s) == (by_end.start_s, by_end.end_s) == (4.5, 4.55)
 
 
-@pytest.mark.parametrize("text,expect", [
+@pytest.mark.parametrize("text,expect", first_fast(4, [
     ("teleport message=PLANT_SENSORS", "[fault] kind = 'teleport' is not allowed"),
     ("drop message=PLANT_SENSORS p=2", "p = 2 is out of range"),
     ("drop delay_ms=3", "delay_ms not allowed for a drop fault"),
@@ -281,7 +284,7 @@ def test_duration_s_gives_the_window_by_its_length():
     # no CRC to fail: the flipped bits would be taken by every receiver
     ("corrupt message=EMERGENCY", "EMERGENCY has no CRC (no E2E protection)"),
     ("corrupt message=MASTER_HEARTBEAT bits=2", "MASTER_HEARTBEAT has no CRC"),
-])
+]))
 def test_a_bad_rule_is_one_line_and_exit_2(tmp_path, text, expect):
     refused(escooter("run", "--lockstep", "--fault", text, "--out", tmp_path / "out", timeout=120), expect)
     assert not (tmp_path / "out").exists()  # refused before anything ran

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from hil.metrics import max_abs_after, rms, settle_time, value_at
-from tests.cli import escooter, refused
+from tests.cli import escooter, first_fast, refused
 
 HALF_DEG = math.radians(0.5)
 
@@ -27,13 +27,14 @@ def test_paper_fig7_fig9_through_can(lockstep_run, name, theta0):
     assert np.abs(r["theta_hat"][late] - th[late]).max() < math.radians(1.0)
 
 
+@pytest.mark.slow
 def test_rest_10s_like_fig18(lockstep_run):
     r = lockstep_run("rest_10s")
     assert r.summary["pitch_rms_deg"] < 0.15
     assert math.degrees(rms(r["theta"])) == pytest.approx(r.summary["pitch_rms_deg"])
 
 
-@pytest.mark.parametrize("name", ["start_minus3deg", "start_2p3deg"])
+@pytest.mark.parametrize("name", first_fast(1, ["start_minus3deg", "start_2p3deg"]))
 def test_starts_settle_like_fig20_21(lockstep_run, name):
     r = lockstep_run(name)
     # through CAN (ADC, quantised frames, the calibrated estimator) measured 1.36 s (-3 deg) and
@@ -52,6 +53,7 @@ def test_push_recovery_like_fig19(lockstep_run):
     assert s["paper"]["settle_time_s"] == 0.7  # reported beside ours
 
 
+@pytest.mark.slow
 def test_paper_fig11_yaw_sweep(lockstep_run):
     runs = {r.summary["scenario"].split("=")[-1].rstrip("]"): r for r in lockstep_run("paper_fig11")}
     assert set(runs) == {"0.5", "1", "2"}
@@ -71,6 +73,7 @@ def test_paper_fig11_yaw_sweep(lockstep_run):
             assert overshoot < 0.02 and value_at(t, y, t_step + 0.8) < 0.98  # slower, no overshoot
 
 
+@pytest.mark.slow
 def test_paper_fig12_ride(lockstep_run):
     r = lockstep_run("paper_fig12")
     assert not r.summary["fell"]
@@ -118,13 +121,13 @@ def test_same_seed_is_bit_identical_other_seed_differs(lockstep_run, tmp_path):
     assert (a.out / "states.csv").read_bytes() != (c.out / "states.csv").read_bytes()
 
 
-@pytest.mark.parametrize("body,expect", [
+@pytest.mark.parametrize("body,expect", first_fast(1, [
     ("duraton_s = 3\n", ["unknown key 'duraton_s'", "duration_s"]),
     ("[rider]\nmass_kg = 150\n", ["[rider] mass_kg = 150 is out of range", "0 .. 120 kg"]),
     ("seed = 'seven'\n", ["seed = 'seven' has the wrong type", "a number in"]),
     ("[sensors]\naccel_model = 'magic'\n", ["accel_model = 'magic' is not allowed", "'gravity'"]),
     ("duration_s = = 3\n", ["not valid TOML"]),
-])
+]))
 def test_invalid_scenario_rejected_before_running(tmp_path, body, expect):
     bad = tmp_path / "bad.toml"
     bad.write_text(body)
@@ -140,6 +143,7 @@ def test_cli_rate_override_out_of_range(tmp_path):
     assert res.returncode == 2 and "control_rate_hz = 50" in res.stderr and "100 .. 1000 Hz" in res.stderr
 
 
+@pytest.mark.slow
 def test_cli_run_lockstep_writes_outputs_and_record(tmp_path):
     out = tmp_path / "o"
     res = escooter("run", "--lockstep", "--scenario", "start_2p3deg", "--duration", "0.5", "--out",

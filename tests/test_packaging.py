@@ -49,6 +49,7 @@ def test_importing_the_pytest_plugin_loads_nothing_of_the_emulator(tmp_path):
     assert loaded == []
 
 
+@pytest.mark.slow
 def test_the_cli_runners_and_api_load_without_importing_dask(tmp_path):
     """Dask is the campaign extra: the CLI, the runners and the API load without it."""
     code = ("import json, sys, hil.cli.main, hil.lockstep, hil.realtime.orchestrator, hil.api; "

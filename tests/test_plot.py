@@ -25,6 +25,7 @@ def test_plot_shows_the_states_of_a_run(lockstep_run):
     assert struct.unpack(">II", png[16:24]) == (990, 1100)  # 9 x 10 in at 110 dpi
 
 
+@pytest.mark.slow
 def test_plot_overlays_every_variant_of_a_sweep(lockstep_run):
     runs = lockstep_run("paper_fig11")
     labels = [label for label, _ in _runs(runs[0].out.parent)]

@@ -27,7 +27,7 @@ from hil.metrics import max_abs_after, value_at
 from hil.outputs import read_states
 from hil.replay import read_log
 from hil.transport.spec import socketcan_state
-from tests.cli import ROOT, escooter_cmd, read_summary, run_cmd, send_frames, udp_bus
+from tests.cli import ROOT, escooter_cmd, first_fast, read_summary, run_cmd, send_frames, udp_bus
 from tests.processes import IN_VM, READY_WAIT_S, Proc, pids_with, vcan_up, wait_gone, without_network
 
 DB = can_dbc.default_database()
@@ -524,7 +524,7 @@ def test_a_stalled_master_is_a_host_overrun_not_a_firmware_fault(tmp_path, reape
     assert wait_gone(reaper, 10) == []
 
 
-@pytest.mark.parametrize("args,expect", [
+@pytest.mark.parametrize("args,expect", first_fast(2, [
     (["run", "--bus", "canbus:0"], "unknown bus spec 'canbus:0'"),
     (["run", "--bus", "udp_multicast:[ff02::1]:43000"], "only interface-local IPv6 groups"),
     (["node", "master", "--bus", "udp_multicast:[239.1.2.3]:43000"], "only interface-local"),
@@ -538,7 +538,7 @@ def test_a_stalled_master_is_a_host_overrun_not_a_firmware_fault(tmp_path, reape
     (["node", "master", "--bus", "virtual:bench"], "an in-process bus, which a node cannot use"),
     (["dump", "--bus", "virtual:"], "virtual needs a channel name"),
     (["run", "--lockstep", "--bus", "udp_multicast:[ff01::1]:43000"], "--lockstep runs every board"),
-])
+]))
 def test_bad_bus_spec_is_one_line_exit_2(args, expect):
     cmd = without_network(escooter_cmd(*args)) if "interface-local" in expect else escooter_cmd(*args)
     res = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=120)

@@ -8,7 +8,7 @@ import can
 import pytest
 from can.io import MESSAGE_READERS, MESSAGE_WRITERS
 
-from tests.cli import escooter, refused
+from tests.cli import escooter, first_fast, refused
 
 EXTRA = "pip install 'escooter-sil[mf4]'"
 
@@ -49,8 +49,8 @@ def test_an_mf4_recording_reads_back_as_the_runs_bus_log(tmp_path):
     assert res.returncode == 0 and f"replayed {len(bus_log)} frames" in res.stdout, res.stderr
 
 
-@pytest.mark.parametrize("command,suffixes", [("run", MESSAGE_WRITERS), ("dump", MESSAGE_WRITERS),
-                                              ("replay", MESSAGE_READERS)])
+@pytest.mark.parametrize("command,suffixes", first_fast(1, [
+    ("run", MESSAGE_WRITERS), ("dump", MESSAGE_WRITERS), ("replay", MESSAGE_READERS)]))
 def test_help_lists_every_suffix_the_command_takes(command, suffixes):
     res = escooter(command, "--help", timeout=60, env={"COLUMNS": "400", "PATH": ""})
     assert res.returncode == 0

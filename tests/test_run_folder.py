@@ -33,6 +33,7 @@ def intact(files: dict[Path, str]) -> None:
         assert path.read_text() == text, path
 
 
+@pytest.mark.slow
 def test_overwrite_never_clears_a_folder_of_the_users_own(tmp_path):
     folder = tmp_path / "d"
     files = users_files(folder)
