@@ -79,7 +79,7 @@ class Dashboard:
         speed = float(hmi.get("Speed", 0.0)) * 3.6
         pitch = float(hmi.get("Pitch", 0.0))
         state = str(hmi.get("State", "-"))
-        miss = " ".join(f"{k}={v}" for k, v in misses.items())
+        miss = " ".join(f"{k}={v}" for k, v in misses.items()) or "-"  # before the first status
         head = (f"t {elapsed:6.1f} s  plant {m.plant_state:<8} speed {speed:5.1f} km/h  "
                 f"pitch {pitch:+6.2f} deg  state {state:<9}  bus {fps:5.0f} frames/s "
                 f"{100 * load:4.1f} % of {m.bitrate / 1e6:g} Mbit/s")

@@ -40,4 +40,5 @@ def require(extra: str, what: str) -> None:
     module, _ = EXTRAS[extra]
     if not available(module):
         raise ExtraMissing(f"{what} needs {module}, which is not installed: "
-                           f"pip install 'escooter-sil[{extra}]'")
+                           f"pip install 'escooter-sil[{extra}]' (in a checkout: "
+                           f"pip install -e '.[{extra}]')")

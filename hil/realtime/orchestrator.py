@@ -30,7 +30,7 @@ from pathlib import Path
 from hil.boards import BOARD_NAMES
 from hil.dashboard import BusMonitor, Dashboard
 from hil.errors import RunError, Terminated
-from hil.external import DEFAULT_TIMEOUT_S, ExternalBoard, ExternalWatch, instructions
+from hil.external import DEFAULT_TIMEOUT_S, ExternalBoard, instructions
 from hil.faults import kills
 from hil.host import StopSignals
 from hil.journal import MergeCounts
@@ -39,12 +39,14 @@ from hil.outputs import logs_dir, write_summary
 from hil.realtime import protocol
 from hil.realtime.children import BoardProcesses, Child, Event
 from hil.realtime.report import RunRecord, summarise_realtime
+from hil.realtime.seats import ExternalSeats
 from hil.realtime.tap import Tap, write_bus_log
 from hil.scenario import Scenario
 from hil.transport.spec import BusSpec
 
 START_DELAY_S = 0.3  # between sending the start time and the first period
 STOP_GRACE_S = float(os.environ.get("ESCOOTER_STOP_GRACE_S", "20"))
+TAP_CATCH_UP_S = 3.0  # longest wait, after the plant's end, for the tap to hear the bus up to it
 
 
 class Orchestrator:
@@ -63,16 +65,15 @@ class Orchestrator:
         self.outages = scenario.outages
         self.status: dict[str, protocol.Status] = {}
         self.finished: protocol.Finished | None = None
+        self.finished_seen_at: float | None = None  # monotonic
         self.injected: list[dict] = []  # what the kill faults did (hil.faults.kills.record)
         self.epoch: float | None = None
         self.release_time: float | None = None  # board time, from the plant
         self.stop_signals = StopSignals()
         self.external = external or {}
         self.external_timeout_s = external_timeout_s
-        self.watch = ExternalWatch(self.external, "plant" in self.external, db)
+        self.seats = ExternalSeats(self.external, external_timeout_s, db)
         self.wall_start: float | None = None
-        self.joined_at: float | None = None  # monotonic: every external board sent a valid frame
-        self.external_missing: list[str] = []
         self.listeners = tuple(listeners)  # more of the tap's listeners (run --watch's page)
         self.summary: dict | None = None
 
@@ -96,7 +97,7 @@ class Orchestrator:
             self._spawn()
             self._wait_ready()
             self._say_scheduling()
-            tap = Tap(self.out, self.spec, self.db, [self.watch, *self.listeners])
+            tap = Tap(self.out, self.spec, self.db, [self.seats.watch, *self.listeners])
             self._start()
             stopped_because = self._supervise(tap.monitor)
         except KeyboardInterrupt as exc:
@@ -150,8 +151,8 @@ class Orchestrator:
             tap_undecodable=tap.undecodable if tap is not None else None,
             evidence=evidence,
             external=self.external,
-            external_report=self.watch.report(self.wall_start) if self.external else {},
-            external_missing=self.external_missing)
+            external_report=self.seats.report(self.wall_start) if self.external else {},
+            external_missing=self.seats.missing)
 
     def _say_scheduling(self) -> None:
         """One line when a board could not have SCHED_FIFO (the control boards' reason)."""
@@ -190,7 +191,7 @@ class Orchestrator:
         elif isinstance(event, protocol.NodeReport):
             child.report = event
         elif isinstance(event, protocol.Finished):
-            self.finished = event
+            self.finished, self.finished_seen_at = event, time.monotonic()
         elif isinstance(event, protocol.Killed):  # a kill fault: the node cut its own power
             child.killed_on_purpose = True
             outage = kills.of_board(self.outages, name)[child.instance]
@@ -259,48 +260,30 @@ class Orchestrator:
 
     # -- an external board in a seat ------------------------------------------------------------
     def _wait_external(self) -> None:
-        """Until every external board's first valid frame (the others are running: a board
-        may wait for their frames before it sends); past the timeout, the run stops."""
         if not self.external:
             return
-        deadline = time.monotonic() + self.external_timeout_s
-        while self.watch.missing():
+
+        def meanwhile() -> None:
             self.stop_signals.raise_if_stopped()
             self._handle_next(0.05)
             self._check_alive()
-            if time.monotonic() > deadline:
-                self.external_missing = self.watch.missing()
-                raise RunError(self.watch.never_came(self.external_timeout_s))
-        self.joined_at = time.monotonic()
+
+        self.seats.wait_joined(meanwhile)
         self._say(f"external {', '.join(self.external)} joined; the run goes on")
 
     def _check_external(self, epoch: float) -> str | None:
-        """The release, when the plant is external (its first gates-on drive frame, board
-        time); a silent external board stops the run. Returns "scenario complete" once an
-        external plant's scenario time is over."""
+        """The release, when the plant is external; a silent external board stops the run.
+        Returns "scenario complete" once an external plant's scenario time is over."""
         assert self.wall_start is not None
-        if "plant" in self.external and self.release_time is None and self.watch.release_at:
-            self.release_time = round(self.watch.release_at - self.wall_start, 6)
-            self._tell_release()
-        silent = self.watch.silent()
-        if silent is not None:
-            board, last = silent
-            limit = self.external[board].silence_s
-            raise RunError(f"the external {board} went silent at t = {self._after_release(last)}: "
-                           f"no valid frame for over {limit * 1e3:g} ms, the longest timeout on its "
-                           "frames (its doing, not the emulator's)")
-        if ("plant" in self.external and self.release_time is not None
+        if self.release_time is None:
+            self.release_time = self.seats.release_time(self.wall_start)
+            if self.release_time is not None:
+                self._tell_release()
+        self.seats.check_silence(self.wall_start, self.release_time)
+        if (self.seats.plant and self.release_time is not None
                 and time.monotonic() > epoch + self.release_time + self.sc.duration_s):
             return "scenario complete"
         return None
-
-    def _after_release(self, wall: float) -> str:
-        """A wall time as the summary's t (after release), or before release."""
-        assert self.wall_start is not None
-        board_time = wall - self.wall_start
-        if self.release_time is None or board_time < self.release_time:
-            return f"{board_time:.3f} s after the start (before release)"
-        return f"{board_time - self.release_time:.3f} s"
 
     # -- supervision ----------------------------------------------------------------------------
     def _supervise(self, monitor: BusMonitor) -> str:
@@ -309,7 +292,7 @@ class Orchestrator:
         epoch = self.epoch
         dashboard = Dashboard(monitor, self.stream)
         # An external board may calibrate from when it joined, not from our start.
-        held_from = self.joined_at if self.joined_at is not None else epoch
+        held_from = self.seats.joined_at if self.seats.joined_at is not None else epoch
         hold_limit = held_from + self.sc.master_config().calibration_s + RELEASE_TIMEOUT_S
         next_draw = 0.0
         while True:
@@ -333,13 +316,25 @@ class Orchestrator:
             ended = self._check_external(epoch)
             if ended is not None:
                 return ended
-        # A fall while an external board is quiet waits for its silence limit to tell.
-        if self.finished is not None and not (self.external and self.watch.quiet()):
+        if self.finished is not None and not (self.external and self._external_may_be_why()):
             return "fell" if self.finished.fell else "scenario complete"
         plant = self.boards.up.get("plant")
         if plant is not None and plant.killed_on_purpose and plant.proc.poll() is not None:
             return "plant killed (injected fault)"  # the world stopped: nothing more to see
         return None
+
+    def _external_may_be_why(self) -> bool:
+        """A fall while an external board is quiet waits for its silence limit to tell; and
+        until the tap has heard the bus up to the plant's end (a tap behind on a busy host
+        has not heard the silence yet), for at most TAP_CATCH_UP_S."""
+        assert self.finished is not None and self.wall_start is not None
+        if self.seats.quiet():
+            return True
+        if self.release_time is None or self.finished_seen_at is None:
+            return False
+        ended_wall = self.wall_start + self.release_time + self.finished.t
+        return (not self.seats.heard_up_to(ended_wall)
+                and time.monotonic() < self.finished_seen_at + TAP_CATCH_UP_S)
 
     def _check_progress(self, now: float, epoch: float, hold_limit: float) -> None:
         """The master must start balancing, and the plant finish, in time."""
