@@ -39,9 +39,10 @@ def drop_runs(result, rule: int = 1) -> list[int]:
     return runs
 
 
-@pytest.mark.parametrize("message,board", first_fast(1, [("PLANT_SENSORS", "master"),
-                                                         ("MASTER_TORQUE_CMD_L", "motor-left"),
-                                                         ("MASTER_TORQUE_CMD_R", "motor-right")]))
+@pytest.mark.slow  # 10 s rides; examples/test_dropped_frames.py rides out 10 % sensor loss in the fast tier
+@pytest.mark.parametrize("message,board", [("PLANT_SENSORS", "master"),
+                                           ("MASTER_TORQUE_CMD_L", "motor-left"),
+                                           ("MASTER_TORQUE_CMD_R", "motor-right")])
 def test_ten_percent_loss_keeps_the_scooter_up_and_the_counters_see_it(tmp_path, message, board):
     # From release on (start_s = 0): the receiver has seen the message's counter before.
     r = sil.run("rest_10s", [f"drop message={message} board={board} p=0.1 start_s=0"],

@@ -42,6 +42,7 @@ def test_starts_settle_like_fig20_21(lockstep_run, name):
     assert r.summary["settle_time_s"] is not None and r.summary["settle_time_s"] <= 1.7
 
 
+@pytest.mark.slow
 def test_push_recovery_like_fig19(lockstep_run):
     r = lockstep_run("push_recovery")
     s = r.summary
