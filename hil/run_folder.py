@@ -23,6 +23,7 @@ import shlex
 import sys
 import time
 from pathlib import Path
+from typing import TypeAlias, Union
 
 from hil.errors import OutputError
 
@@ -34,12 +35,13 @@ _KIND_WORDS = {RUN: "a run", SWEEP: "a sweep's runs", CAMPAIGN: "a campaign"}
 # (a folder that is itself a run's, with its own marker).
 FILE = "file"
 MARKED_RUN = "marked run"
-RUN_LAYOUT = {
+Layout: TypeAlias = dict[str, Union[str, "Layout"]]
+RUN_LAYOUT: Layout = {
     "bus.log": FILE, "states.csv": FILE, "summary.json": FILE, "faults.log": FILE,
     "states.png": FILE, "node-*.json": FILE,
     "logs": {"*.log": FILE},  # the boards' debug ports, the tx journals, the fault logs
 }
-LAYOUTS = {
+LAYOUTS: dict[str, Layout] = {
     RUN: RUN_LAYOUT,
     SWEEP: {"summary.json": FILE, "states.png": FILE, "*": MARKED_RUN},
     CAMPAIGN: {"campaign.json": FILE, "matrix.toml": FILE, "results.csv": FILE,
@@ -64,7 +66,7 @@ def claim(path: str | Path, kind: str = RUN, overwrite: bool = False, *, resume:
             raise OutputError(f"{option} {folder}: holds files that are not escooter-sil's "
                               f"(first: {_first_entry(folder)}); give a new or empty folder")
         if marker.get("kind") != kind:
-            what = _KIND_WORDS.get(marker.get("kind"), "another kind of output")
+            what = _KIND_WORDS.get(str(marker.get("kind")), "another kind of output")
             raise OutputError(f"{option} {folder}: holds {what}"
                               f", not {_KIND_WORDS[kind]}; give a new folder")
         if overwrite:
@@ -172,7 +174,7 @@ def foreign_entry(folder: Path, kind: str) -> str | None:
     return _foreign(Path(folder), LAYOUTS[kind], tuple(marker.get("also") or ()), Path(), True)
 
 
-def _foreign(folder: Path, layout: dict, also: tuple[str, ...], rel: Path, marked: bool) -> str | None:
+def _foreign(folder: Path, layout: Layout, also: tuple[str, ...], rel: Path, marked: bool) -> str | None:
     for entry in sorted(os.scandir(folder), key=lambda e: e.name):
         name, where = entry.name, str(rel / entry.name)
         if entry.is_symlink():  # no run makes one: never followed, never ours
@@ -190,7 +192,7 @@ def _foreign(folder: Path, layout: dict, also: tuple[str, ...], rel: Path, marke
                 return where
             found = _foreign(Path(entry.path), RUN_LAYOUT, tuple(sub.get("also") or ()),
                              rel / name, True)
-        elif role != FILE:
+        elif isinstance(role, dict):
             found = _foreign(Path(entry.path), role, (), rel / name, False)
         else:
             found = None
@@ -199,7 +201,7 @@ def _foreign(folder: Path, layout: dict, also: tuple[str, ...], rel: Path, marke
     return None
 
 
-def _role(layout: dict, name: str):
+def _role(layout: Layout, name: str) -> str | Layout | None:
     for pattern, role in layout.items():
         if fnmatch.fnmatchcase(name, pattern):
             return role
@@ -217,7 +219,7 @@ def clear(folder: Path, kind: str, option: str = "--out") -> None:
     _remove_ours(Path(folder), LAYOUTS[kind], tuple(marker.get("also") or ()))
 
 
-def _remove_ours(folder: Path, layout: dict, also: tuple[str, ...]) -> None:
+def _remove_ours(folder: Path, layout: Layout, also: tuple[str, ...]) -> None:
     for entry in list(os.scandir(folder)):
         name = entry.name
         if name == MARKER:
@@ -234,7 +236,7 @@ def _remove_ours(folder: Path, layout: dict, also: tuple[str, ...]) -> None:
             sub = read_marker(path) or {}
             _remove_ours(path, RUN_LAYOUT, tuple(sub.get("also") or ()))
             (path / MARKER).unlink(missing_ok=True)
-        else:
+        elif isinstance(role, dict):
             _remove_ours(path, role, ())
         try:
             path.rmdir()

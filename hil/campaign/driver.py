@@ -16,12 +16,16 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from hil.campaign import job
 from hil.campaign.engine import completed
 from hil.campaign.matrix import Matrix, Run
 from hil.campaign.results import RESULTS_CSV, Cell, ResultsFile, as_text, cells
 from hil.errors import CampaignError
+
+if TYPE_CHECKING:
+    from tqdm import tqdm
 
 CAMPAIGN_JSON = "campaign.json"
 MATRIX_COPY = "matrix.toml"
@@ -59,7 +63,7 @@ def open_folder(matrix: Matrix, out: Path) -> ResultsFile:
         marker.write_text(json.dumps({"name": matrix.name, "matrix": str(matrix.path),
                                       "fingerprint": matrix.fingerprint,
                                       "runs": len(matrix.runs)}, indent=2) + "\n", encoding="utf-8")
-        (out / MATRIX_COPY).write_bytes(Path(matrix.path).read_bytes())
+        (out / MATRIX_COPY).write_bytes(matrix.path.read_bytes())
     except OSError as exc:
         raise CampaignError(f"--out {out}: cannot write there ({exc.strerror or exc})") from None
     return ResultsFile(out / RESULTS_CSV, matrix)
@@ -80,6 +84,7 @@ def run(matrix: Matrix, out: Path, client, progress=None) -> Outcome:
         for item, row, error in completed(client, execute, todo):
             if error is not None:
                 row = _error_row(item, error)
+            assert row is not None  # completed: a row where there is no error
             text = as_text(row, matrix)
             results.append(text)
             rows.append(text)
@@ -105,7 +110,7 @@ class CampaignProgress:
     def __init__(self, label: str, stream=None):
         self.label = label
         self.stream = stream or sys.stderr
-        self._bar = None
+        self._bar: tqdm | None = None
 
     def start(self, total: int, rows: list[dict[str, str]]) -> None:
         self.total, self.done = total, len(rows)

@@ -16,6 +16,7 @@ import signal
 import threading
 from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
+from typing import TypeVar
 
 from hil.errors import ClusterError
 
@@ -84,7 +85,12 @@ def _sigint_ignored():
         signal.signal(signal.SIGINT, previous)
 
 
-def completed(client, fn: Callable, items: Iterable) -> Iterator[tuple[object, object, BaseException | None]]:
+Item = TypeVar("Item")
+Result = TypeVar("Result")
+
+
+def completed(client, fn: Callable[[Item], Result],
+              items: Iterable[Item]) -> Iterator[tuple[Item, Result | None, BaseException | None]]:
     """Submit ``fn(item)`` for every item; yield ``(item, result, error)`` as each finishes.
 
     ``error`` is what ended a task that raised, or whose worker died (Dask retries a task whose

@@ -49,7 +49,10 @@ class ReactionWatch(can.Listener):
                         for n in ("MOTOR_L_STATUS", "MOTOR_R_STATUS")}
         emergency = db.get_message_by_name("EMERGENCY")
         self._emergency_id = emergency.frame_id
-        self._emergency_cycle = can_dbc.cycle_s(emergency, control_rate_hz)
+        cycle = can_dbc.cycle_s(emergency, control_rate_hz)
+        if cycle is None:
+            raise ValueError("the DBC's EMERGENCY has no cycle time: its episodes cannot be told apart")
+        self._emergency_cycle = cycle
         self.reactions: list[tuple[float, str]] = []  # (t, what) at each change
         self.fault_episodes: list[list[float]] = []  # [first, last] EMERGENCY of each
         self._faults: dict[int, int] = {}
@@ -128,10 +131,12 @@ def outcome(summary: dict, watch: ReactionWatch, logged: list[tuple[float, str]]
     firsts = [f["first_at_s"] for f in summary.get("faults", []) if f.get("first_at_s") is not None]
     injected = sum(f["injected"] for f in summary.get("faults", []))
     first_fault = min(firsts) if firsts else None
-    reaction = None
+    reaction, time_to_detect = None, None
     if first_fault is not None:
         after = [r for r in watch.reactions + logged if r[0] >= first_fault - 1e-9]
         reaction = min(after, default=None)
+        if reaction is not None:
+            time_to_detect = round(reaction[0] - first_fault, 6)
     fall = summary.get("fall_time_s")
     pitch = summary.get("max_abs_pitch_rad")
     gap = summary.get("sensor_gap") or {}
@@ -140,7 +145,7 @@ def outcome(summary: dict, watch: ReactionWatch, logged: list[tuple[float, str]]
         "fell": summary["fell"],
         "max_abs_pitch_deg": math.degrees(pitch) if pitch is not None else None,
         "fall_time_s": fall,
-        "time_to_detect_s": round(reaction[0] - first_fault, 6) if reaction else None,
+        "time_to_detect_s": time_to_detect,
         "first_reaction": reaction[1] if reaction else "",
         "time_in_fault_s": round(watch.time_in_fault_s(summary["total_sim_time_s"]), 6),
         "master_fault": summary.get("master_fault") or "",

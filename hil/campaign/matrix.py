@@ -142,9 +142,10 @@ def parse(data: dict, path: Path | Traversable, raw: bytes = b"") -> Matrix:
 
 def _scenario_path(name: str, matrix_path: Path | Traversable) -> Path | Traversable:
     """The base scenario: a shipped one's bare name, or a file relative to the matrix (whether
-    the matrix is shipped or the user's). ``parent`` is there on both kinds of file a package's
-    resources can be, pathlib.Path and zipfile.Path."""
-    return scenario_mod.shipped_file(name) or matrix_path.parent / name
+    the matrix is the user's or shipped: a resource that is no pathlib.Path, in a zip, is one
+    of SHIPPED's)."""
+    folder = matrix_path.parent if isinstance(matrix_path, Path) else SHIPPED
+    return scenario_mod.shipped_file(name) or folder / name
 
 
 def _seeds(value, where: str) -> tuple[int, ...]:
@@ -214,22 +215,21 @@ def _map_axes(table, axes: list[tuple[str, tuple]], where: str) -> tuple[tuple[s
 
 
 def _build_runs(matrix: Matrix) -> list[Run]:
-    runs = []
+    runs: list[Run] = []
     names = matrix.axis_names
     for combo in itertools.product(*(values for _, values in matrix.axes)):
         cell = ",".join(f"{n}={_cell_spelling(v)}" for n, v in zip(names, combo)) or "all"
         where = f"{matrix.path} (cell {cell})"
-        scenario_keys = {}
-        fault = dict(matrix.fault) if matrix.fault is not None else None
+        scenario_keys, fault_keys = {}, {}  # fault.KEY axes exist only beside a [fault] (_axes)
         for name, value in zip(names, combo):
             section, _, key = name.rpartition(".")
             if section == "fault":
-                fault[key] = value
+                fault_keys[key] = value
             else:
                 scenario_keys[(section, key)] = value
         sc = matrix.base.with_values(scenario_keys, where)
-        if fault is not None:
-            sc = sc.with_faults([fault_text(fault)], where)
+        if matrix.fault is not None:
+            sc = sc.with_faults([fault_text({**matrix.fault, **fault_keys})], where)
         try:
             resolve(sc.faults, can_dbc.default_database(), BOARD_NAMES)
         except ScenarioError as exc:

@@ -147,7 +147,8 @@ class Cell:
         ranked = sorted(self.gap_backs, key=lambda v: math.inf if v is None else v)
         n = len(ranked)
         middle = ranked[(n - 1) // 2: n // 2 + 1]
-        return None if None in middle else statistics.fmean(middle)
+        back = [v for v in middle if v is not None]
+        return statistics.fmean(back) if len(back) == len(middle) else None
 
     def row(self) -> dict[str, str]:
         low, high = self.interval
@@ -252,7 +253,7 @@ def longest_survived(matrix: Matrix, summary: list[Cell]) -> dict[tuple[str, str
     if axis is None:
         return {}
     lengths = [cell_text(v) for v in dict(matrix.axes)[axis]]
-    x, y = (list(matrix.map_axes) + [None, None])[:2]
+    x, y = (list(matrix.map_axes) + ["", ""])[:2]  # "": no such axis, every cell's value ""
     pooled: dict[tuple[str, str], dict[str, list[Cell]]] = {}
     for c in summary:
         values = dict(c.values)

@@ -22,6 +22,8 @@ import sys
 from pathlib import Path
 
 from hil import run_folder
+from hil.campaign.matrix import SHIPPED
+from hil.scenario import shipped_names
 from hil.errors import EscooterError, Terminated
 from hil.extras import require
 
@@ -32,7 +34,7 @@ EXIT_RUNS_FAILED = 4
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("matrix", metavar="MATRIX", help="campaign matrix TOML, or the name of a "
-                   "shipped one (drop_sweep, sensor_loss)")
+                   f"shipped one ({', '.join(shipped_names(SHIPPED))})")
     p.add_argument("--out", metavar="DIR", default=None,
                    help="output folder; the same folder again resumes (default: "
                         "campaigns/<matrix name>)")

@@ -12,6 +12,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from cantools.database import Message
+
 import can_dbc
 from firmware.config import DEFAULT_CONTROL_RATE_HZ, check_control_rate
 from hil.busload import bus_load
@@ -63,10 +65,11 @@ def main(args: argparse.Namespace) -> int:
           f"{'cycle ms':>8} {'timeout':>7} {'frames/s':>8} {'bits':>5} {'load %':>7}  E2E")
     for r in rows:
         m = r.msg
+        assert isinstance(m, Message)  # hil.busload types it as object
         e2e = "CRC8+ctr" if {"Counter", "CRC"} <= {s.name for s in m.signals} else ""
         cycle = f"{r.period_s * 1e3:g}" if r.period_s else "-"
-        timeout = can_dbc.timeout_s(m, args.rate)
-        timeout = f"{timeout * 1e3:g}" if timeout else "-"
+        timeout_s = can_dbc.timeout_s(m, args.rate)
+        timeout = f"{timeout_s * 1e3:g}" if timeout_s else "-"
         print(f"0x{m.frame_id:03X}  {m.name:<20} {can_dbc.role(m):<7} {','.join(m.senders):<8} "
               f"{','.join(sorted(m.receivers)):<20} {m.length:>3} {cycle:>8} {timeout:>7} "
               f"{r.frames_per_s:>8.0f} {r.bits:>5} {100 * r.bits_per_s / bitrate:>7.2f}  {e2e}")

@@ -14,13 +14,15 @@ from __future__ import annotations
 
 from collections import Counter
 from pathlib import Path
-from typing import TextIO
+from typing import Any, TextIO
 
 import can
 
 from hil.candump import format_log_frame
 
 FAULTS_LOG = "faults.log"
+# Per rule index: {"matched": int, "injected": int, "first_at_s": float | None}.
+Counts = dict[int, dict[str, Any]]
 
 
 class FaultRecord:
@@ -42,13 +44,13 @@ class FaultRecord:
             self.stream.write(f"{now:.6f} rule {rule.index} {board} {direction} {action} "
                               f"{format_log_frame(msg, self.iface)}\n")
 
-    def counts(self) -> dict[int, dict]:
+    def counts(self) -> Counts:
         return {i: {"matched": self.matched[i], "injected": self.injected[i],
                     "first_at_s": self.first_at.get(i)}
                 for i in sorted(set(self.matched) | set(self.injected))}
 
 
-def summary_of(rules, counts: dict[int, dict[str, int]], kills=()) -> list[dict]:
+def summary_of(rules, counts: Counts, kills=()) -> list[dict]:
     """summary.json's ``faults``: each rule as written, with what it did. ``kills``: what the
     kill faults did (``hil.faults.kills.record``); a kill rule acts once."""
     counts = dict(counts)
@@ -59,7 +61,7 @@ def summary_of(rules, counts: dict[int, dict[str, int]], kills=()) -> list[dict]
              "first_at_s": counts.get(r.index, {}).get("first_at_s")} for r in rules]
 
 
-def add_counts(total: dict[int, dict[str, int]], more: dict) -> None:
+def add_counts(total: Counts, more: dict) -> None:
     for key, c in (more or {}).items():
         t = total.setdefault(int(key), {"matched": 0, "injected": 0, "first_at_s": None})
         t["matched"] += c["matched"]
