@@ -88,6 +88,18 @@ def test_two_tabs_stream_the_same_rows_of_one_advance_per_tick():
     assert (list(dashboard.pages[0].fast.source.data["t"])
             == list(dashboard.pages[1].fast.source.data["t"]))
 
+    # A busy host: two ticks before the pages' redraws run give each page one redraw, which
+    # shows the newest state; redraws never pile up.
+    for _ in range(2):
+        master.send(0.1)
+        dashboard.tick()
+    assert len(first.session_callbacks) == len(second.session_callbacks) == 1
+    assert run_next_tick_callbacks(first) == run_next_tick_callbacks(second) == 1
+    newest = view.snapshot().t_s
+    for page in dashboard.pages:
+        assert list(page.fast.source.data["t"]) == list(grid.t)
+        assert page.clock.data["t"].tolist() == [newest]
+
     # A tab whose session is gone gets no more updates; the other still does.
     for callback in list(second.session_destroyed_callbacks):
         callback(None)
@@ -95,7 +107,7 @@ def test_two_tabs_stream_the_same_rows_of_one_advance_per_tick():
     master.send(0.1)
     dashboard.tick()
     assert run_next_tick_callbacks(second) == 0 and run_next_tick_callbacks(first) == 1
-    assert view.takes == 4
+    assert view.takes == 6
 
 
 def test_the_server_advances_the_grid_by_itself_from_its_start_to_its_stop():

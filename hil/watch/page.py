@@ -277,8 +277,12 @@ class Page:
 class Dashboard(Handler):
     """The application's one handler: a ``Page`` per browser tab (``modify_document``), and the
     server's one periodic job (``tick``, every ``UPDATE_MS`` from the server's start) that
-    advances the grid and hands the same state to every open page. However many tabs are
-    open, the grid moves once per update and they all stream the same rows."""
+    advances the grid and has every open page redraw from it. However many tabs are open, the
+    grid moves once per update and they all stream the same rows.
+
+    A page redraws in a callback of its own document, which Bokeh runs under that document's
+    lock; one whose redraw has not run yet (a busy host) is given no second one, and takes the
+    newest state when it runs: redraws never pile up behind a slow page."""
 
     def __init__(self, grid: Grid, title: str, window_s: float = DEFAULT_WINDOW_S, faults=None):
         super().__init__()
@@ -287,12 +291,18 @@ class Dashboard(Handler):
         self.window_s = window_s
         self.faults = faults
         self.pages: list[Page] = []  # those of the sessions not destroyed yet
+        self.state = grid.live.snapshot()  # the newest advance's
+        self._due: set[Page] = set()  # pages whose redraw is scheduled and has not run
         self._job: PeriodicCallback | None = None
 
     def modify_document(self, doc) -> None:
         page = Page(doc, self.grid, self.title, self.window_s, self.faults)
         self.pages.append(page)
-        doc.on_session_destroyed(lambda _session_context: self.pages.remove(page))
+        doc.on_session_destroyed(lambda _session_context: self._forget(page))
+
+    def _forget(self, page: Page) -> None:
+        self.pages.remove(page)
+        self._due.discard(page)
 
     def on_server_loaded(self, server_context) -> None:
         # Called in the server's IOLoop (BokehTornado.start schedules it there).
@@ -304,10 +314,15 @@ class Dashboard(Handler):
             self._job.stop()
 
     def tick(self) -> None:
-        state = self.grid.update()
+        self.state = self.grid.update()
         for page in self.pages:
-            # A document is changed in a callback of its own, which Bokeh runs under its lock.
-            page.doc.add_next_tick_callback(partial(page.update, state))
+            if page not in self._due:
+                self._due.add(page)
+                page.doc.add_next_tick_callback(partial(self._redraw, page))
+
+    def _redraw(self, page: Page) -> None:
+        self._due.discard(page)
+        page.update(self.state)
 
 
 def _swatch(color: str, dashed: bool, label: str) -> str:
