@@ -52,7 +52,7 @@ class ScooterParams:
     # Body inertia about its own CoG. None -> M_B L^2 / 3, which turns the general pitch equation
     # into the paper's (4/3) M_B L^2 form of eq. (18).
     body_inertia_cog: float | None = None
-    rider_mass: float = 0.0  # 0..120 kg
+    rider_mass: float = 0.0  # kg; 0: no rider
     rider_cog_height: float = 0.9  # rider's CoG above the axle when standing upright
     rider_gyration_radius: float = 0.3  # rider's radius of gyration about own CoG (pitch)
     # Rider lean relative to the platform (rad, + forward), quasi-static: it moves the combined
