@@ -452,44 +452,14 @@ def _check_table(table: Any, section: str, where: str) -> dict[tuple[str, str], 
 def parse(data: dict, where: str = "<scenario>", path: Path | Traversable | None = None) -> Scenario:
     values: dict[tuple[str, str], Any] = {}
     pushes: list[Push] = []
-    faults: list[FaultRule] = []
+    faults: list[FaultRule] = []  # [[fault]] and [[kill]] in the file's order: their indices
     sweep: list[tuple[tuple[str, str], tuple[Any, ...]]] = []
     top = {}
     for key, value in data.items():
         if key == "sweep":
-            if not isinstance(value, dict):
-                raise ScenarioError(f"{where}: [sweep] must be a table of 'section.key' = [values]")
-            for dotted, options in value.items():
-                section, _, name = dotted.rpartition(".")
-                if section not in SCHEMA or section in SECTIONS_AS_ARRAY or name not in SCHEMA[section]:
-                    raise ScenarioError(f"{where}: [sweep] key {dotted!r} is not a scenario key "
-                                        "(write it as 'section.key', e.g. 'controller.yaw_zeta')")
-                if not isinstance(options, list) or not options:
-                    raise ScenarioError(f"{where}: [sweep] {dotted} must be a non-empty list of values")
-                checked = tuple(_check_value(SCHEMA[section][name], section, name, v, where)
-                                for v in options)
-                sweep.append(((section, name), checked))
+            sweep = _sweep(value, where)
         elif key in SECTIONS_AS_ARRAY:
-            if not isinstance(value, list):
-                raise ScenarioError(f"{where}: '{key}' must be an array of tables ([[{key}]])")
-            for i, item in enumerate(value):
-                entry = _check_table(item, key, f"{where} ([[{key}]] #{i + 1})")
-                g = {k: v for (_, k), v in entry.items()}
-                if key == "fault":
-                    faults.append(fault_rules.from_values(g, len(faults) + 1, fault_text(g),
-                                                          f"{where} ([[fault]] #{i + 1})"))
-                    continue
-                required = ("t_s", "force_n") if key == "push" else ("board", "t_s")
-                missing = [k for k in required if k not in g]
-                if missing:
-                    raise ScenarioError(f"{where}: [[{key}]] #{i + 1} lacks {', '.join(missing)}")
-                if key == "push":
-                    pushes.append(Push(g["t_s"], g.get("duration_s", SCHEMA["push"]["duration_s"].default),
-                                       g["force_n"], g.get("height_m")))
-                else:
-                    kill = {"kind": "kill", "board": g["board"], "start_s": g["t_s"]}
-                    faults.append(fault_rules.from_values(kill, len(faults) + 1, fault_text(kill),
-                                                          where))
+            _add_array(key, value, where, pushes, faults)
         elif key in SCHEMA and key != "":
             values.update(_check_table(value, key, where))
         else:
@@ -505,6 +475,48 @@ def parse(data: dict, where: str = "<scenario>", path: Path | Traversable | None
     for variant in scenario.variants():
         _check_fields(variant, where)
     return scenario
+
+
+def _sweep(table: Any, where: str) -> list[tuple[tuple[str, str], tuple[Any, ...]]]:
+    """[sweep]: each 'section.key' with its values, each value checked like the file's."""
+    if not isinstance(table, dict):
+        raise ScenarioError(f"{where}: [sweep] must be a table of 'section.key' = [values]")
+    sweep = []
+    for dotted, options in table.items():
+        section, _, name = dotted.rpartition(".")
+        if section not in SCHEMA or section in SECTIONS_AS_ARRAY or name not in SCHEMA[section]:
+            raise ScenarioError(f"{where}: [sweep] key {dotted!r} is not a scenario key "
+                                "(write it as 'section.key', e.g. 'controller.yaw_zeta')")
+        if not isinstance(options, list) or not options:
+            raise ScenarioError(f"{where}: [sweep] {dotted} must be a non-empty list of values")
+        checked = tuple(_check_value(SCHEMA[section][name], section, name, v, where)
+                        for v in options)
+        sweep.append(((section, name), checked))
+    return sweep
+
+
+def _add_array(key: str, tables: Any, where: str, pushes: list[Push], faults: list[FaultRule]) -> None:
+    """[[push]], [[fault]] or [[kill]] tables, appended to ``pushes`` or ``faults`` (a kill is
+    a kill fault)."""
+    if not isinstance(tables, list):
+        raise ScenarioError(f"{where}: '{key}' must be an array of tables ([[{key}]])")
+    for i, item in enumerate(tables):
+        entry = _check_table(item, key, f"{where} ([[{key}]] #{i + 1})")
+        g = {k: v for (_, k), v in entry.items()}
+        if key == "fault":
+            faults.append(fault_rules.from_values(g, len(faults) + 1, fault_text(g),
+                                                  f"{where} ([[fault]] #{i + 1})"))
+            continue
+        required = ("t_s", "force_n") if key == "push" else ("board", "t_s")
+        missing = [k for k in required if k not in g]
+        if missing:
+            raise ScenarioError(f"{where}: [[{key}]] #{i + 1} lacks {', '.join(missing)}")
+        if key == "push":
+            pushes.append(Push(g["t_s"], g.get("duration_s", SCHEMA["push"]["duration_s"].default),
+                               g["force_n"], g.get("height_m")))
+        else:
+            kill = {"kind": "kill", "board": g["board"], "start_s": g["t_s"]}
+            faults.append(fault_rules.from_values(kill, len(faults) + 1, fault_text(kill), where))
 
 
 def _check_fields(scenario: Scenario, where: str) -> None:
