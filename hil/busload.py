@@ -11,6 +11,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from cantools.database.can import Message
+
 import can_dbc
 from can_dbc import cycle_s
 
@@ -24,7 +26,7 @@ def frame_bits(dlc: int, worst_case_stuffing: bool = True) -> int:
 
 @dataclass(frozen=True)
 class MessageLoad:
-    msg: object
+    msg: Message
     period_s: float | None
     bits: int
 

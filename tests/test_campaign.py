@@ -99,7 +99,7 @@ def test_the_shipped_matrices_load():
     ('scenario = "rest_10s"\n[fault]\nkind = "drop"\n[axes]\n"fault.q" = [0.1]',
      "'q' is not a fault key"),
     ('scenario = "rest_10s"\n[fault]\nkind = "drop"\n[axes]\n"fault.p" = [0.1, 2.0]',
-     "(cell fault.p=2): [fault] p = 2 is out of range"),
+     "(cell fault.p=2): [fault] p = 2.0 is out of range"),
     ('scenario = "rest_10s"\n[axes]\n"rider.mass_kg" = [60, 900]', "mass_kg = 900 is out of range"),
     ('scenario = "rest_10s"\n[axes]\n"rider.weight" = [60]', "neither fault.KEY nor a scenario key"),
     ('scenario = "rest_10s"\n[fault]\nkind = "drop"\n[axes]\n"fault.message" = ["NOPE"]',

@@ -324,7 +324,7 @@ def test_page_streams_only_new_rows_and_shows_the_states(bus_log):
     from bokeh.document import Document
     from bokeh.models import ColumnDataSource, Div
 
-    from hil.watch.page import CLOCK_SOURCE, PLOTS, STATUS_EVERY, UPDATE_MS, Grid, build_document
+    from hil.watch.page import CLOCK_SOURCE, PLOTS, STATUS_EVERY, UPDATE_MS, Grid, Page
 
     frames = read_frames(bus_log)
     view = fed(frames)
@@ -337,10 +337,13 @@ def test_page_streams_only_new_rows_and_shows_the_states(bus_log):
             len(p.lines) for p in PLOTS if p.slow))
 
     doc = Document()
-    build_document(doc, grid, "test")
-    (update,) = doc.session_callbacks
-    assert update.period == UPDATE_MS <= 100  # at least ten updates a second
-    update.callback()
+    page = Page(doc, grid, "test")
+    assert UPDATE_MS <= 100  # at least ten updates a second
+
+    def update(page=page):  # what the server's one job does for each page (Dashboard.tick)
+        page.update(grid.update())
+
+    update()
     fast, slow = sources(doc)
     (clock,) = doc.select({"name": CLOCK_SOURCE})
     assert clock.data["t"].tolist() == [view.snapshot().t_s]
@@ -348,7 +351,7 @@ def test_page_streams_only_new_rows_and_shows_the_states(bus_log):
     assert len(fast.data) == 1 + len(fast_lines) and len(fast.data["t"]) == grid.total > 0
     assert len(slow.data["t"]) == 0  # the slow plots wait for the tables' turn
     for _ in range(STATUS_EVERY - 1):
-        update.callback()
+        update()
     assert len(slow.data["t"]) == grid.total
     (status,) = [d for d in doc.select({"type": Div}) if "Boards" in d.text]
     assert "BALANCE" in status.text and "MASTER_TORQUE_CMD_L" in status.text
@@ -358,20 +361,23 @@ def test_page_streams_only_new_rows_and_shows_the_states(bus_log):
                        equal_nan=True)
 
     rows = len(fast.data["t"])
-    update.callback()  # nothing new on the bus: nothing streamed again
+    update()  # nothing new on the bus: nothing streamed again
     assert len(fast.data["t"]) == rows
 
     # A second tab opened now starts with the same rows; then both get what is new.
     late = Document()
-    build_document(late, grid, "test")
-    (late_update,) = late.session_callbacks
-    late_update.callback()
+    late_page = Page(late, grid, "test")
+
+    def late_update(page=late_page):
+        page.update(grid.update())
+
+    late_update()
     late_fast, _ = sources(late)
     assert len(late_fast.data["t"]) == rows
     hmi_length = DB.get_message_by_name("MASTER_HMI").length
     view.on_message_received(frame("MASTER_HMI", bytes(hmi_length), frames[-1].timestamp + 0.1))
     for callback, src in ((update, fast), (late_update, late_fast)):
-        callback.callback()
+        callback()
         assert len(src.data["t"]) > rows  # the buckets up to the new frame
 
 

@@ -12,7 +12,6 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from cantools.database import Message
 
 import can_dbc
 from firmware.config import DEFAULT_CONTROL_RATE_HZ, check_control_rate
@@ -65,7 +64,6 @@ def main(args: argparse.Namespace) -> int:
           f"{'cycle ms':>8} {'timeout':>7} {'frames/s':>8} {'bits':>5} {'load %':>7}  E2E")
     for r in rows:
         m = r.msg
-        assert isinstance(m, Message)  # hil.busload types it as object
         e2e = "CRC8+ctr" if {"Counter", "CRC"} <= {s.name for s in m.signals} else ""
         cycle = f"{r.period_s * 1e3:g}" if r.period_s else "-"
         timeout_s = can_dbc.timeout_s(m, args.rate)
