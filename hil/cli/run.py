@@ -79,8 +79,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--plot", action="store_true",
                    help="also draw states.png in the output folder (default: off; see `plot`)")
     p.add_argument("--record", metavar="FILE", type=Path, default=None,
-                   help="also record the bus to FILE, a new file (in --out, or a sweep's: in each "
-                        "variant's folder); its suffix picks python-can's writer: "
+                   help="also record the bus to FILE, a new file (a path like any other, e.g. "
+                        "--out R --record R/run.blf; a sweep writes FILE's name in each variant's "
+                        "folder); its suffix picks python-can's writer: "
                         f"{record_suffixes()}; .log is candump (default: only bus.log)")
     p.add_argument("--watch", action="store_true",
                    help="serve the live dashboard (escooter-sil watch) beside the run, fed by its "
