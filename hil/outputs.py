@@ -51,9 +51,11 @@ def logs_dir(out_dir: Path) -> Path:
 def receive_errors(stats, transport: dict | None = None) -> dict[str, int]:
     """What a board received but could not use, by kind: datagrams that were no CAN frame and
     IDs not in the DBC (seen by the transport edge), frames of a DBC message with the wrong
-    length, and decoded values the firmware rejects (counted by the CAN port and the board)."""
+    length or that cantools cannot decode, and decoded values the firmware rejects (counted by
+    the CAN port and the board)."""
     transport = transport or {}
-    return {"undecodable": transport.get("undecodable", 0), "unknown_id": transport.get("unknown_id", 0),
+    return {"undecodable": transport.get("undecodable", 0) + stats.undecodable,
+            "unknown_id": transport.get("unknown_id", 0),
             "wrong_dlc": stats.wrong_dlc, "bad_value": stats.bad_values}
 
 
