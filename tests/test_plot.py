@@ -5,14 +5,14 @@ import struct
 import numpy as np
 import pytest
 
-from hil.cli.plot import _runs, figure
+from hil.cli.plot import figure, runs_in
 from tests.cli import escooter
 
 
 @pytest.mark.slow
 def test_plot_shows_the_states_of_a_run(lockstep_run):
     r = lockstep_run("paper_fig7")
-    fig = figure(_runs(r.out))
+    fig = figure(runs_in(r.out))
     pitch, torque, adapt, yaw = fig.axes[:4]
     assert np.allclose(pitch.lines[0].get_ydata(), np.degrees(r["theta"]))
     assert np.allclose(pitch.lines[1].get_ydata(), np.degrees(r["theta_hat"]))
@@ -28,7 +28,7 @@ def test_plot_shows_the_states_of_a_run(lockstep_run):
 @pytest.mark.slow
 def test_plot_overlays_every_variant_of_a_sweep(lockstep_run):
     runs = lockstep_run("paper_fig11")
-    labels = [label for label, _ in _runs(runs[0].out.parent)]
+    labels = [label for label, _ in runs_in(runs[0].out.parent)]
     assert len(labels) == 3 and all("yaw_zeta" in lbl for lbl in labels)
 
 

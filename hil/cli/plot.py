@@ -29,7 +29,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "RUN_DIR/states.png, replaced when a run wrote it)")
 
 
-def _runs(folder: Path) -> list[tuple[str, dict[str, np.ndarray]]]:
+def runs_in(folder: Path) -> list[tuple[str, dict[str, np.ndarray]]]:
     """(label, columns) of the run in folder, or of every variant of a sweep."""
     dirs = [folder] if (folder / STATES_CSV).exists() else sorted(
         d for d in folder.iterdir() if (d / STATES_CSV).exists())
@@ -90,7 +90,7 @@ def main(args: argparse.Namespace) -> int:
     require("plot", "plotting")  # the missing extra first, before the folder is looked at
     if not args.run.is_dir():
         raise EscooterError(f"{args.run}: no such run folder")
-    runs = _runs(args.run)
+    runs = runs_in(args.run)
     out = args.output or args.run / STATES_PNG
     if not (out.name == STATES_PNG and read_marker(out.parent) is not None):
         check_new_file(out, "--output")  # only a run's own states.png is ever replaced
