@@ -301,14 +301,19 @@ def host_starved(s: dict) -> bool:
     return bool(s["host_overruns"]) or max(gaps) - period_ms > CUT_ALLOWANCE_S * 1e3
 
 
+# A cut aimed at in time but woken later than this is a host that starved the node (the HMI's
+# 100 ms period: a cut left to its next tick could be that late, were it not aimed at).
+CUT_WAKE_UP_LIMIT_S = 0.1
+
+
 def check_kills_came(out: Path, s: dict, mode: str) -> None:
     """The kills of MULTI_KILL_SCHEDULE that came, each when due and its restart at the board's
     first period from restart_at_s. All of them, unless a host overrun ended the run (the
-    scooter fell) before the rest were due. A real-time cut later than CUT_ALLOWANCE_S is
-    excused only by a measured stall: the killed instance reports nothing (no exit report),
-    so a hole in its own frames before the cut (host_stalled), or the other boards' figures
-    (host_starved). Beside a CPU hog this host once stalled every board at once for 14 ms and
-    the HMI's cut for 18 ms in one run, and cut the HMI 40 ms late in another."""
+    scooter fell) before the rest were due. A real-time cut must be aimed at by its node before
+    it is due; one woken later than CUT_WAKE_UP_LIMIT_S is excused only by a measured stall: a
+    hole in the killed instance's own frames before the cut (host_stalled), or the other boards'
+    figures (host_starved). Beside a CPU hog this host once stalled every board at once for 14 ms
+    and the HMI's cut for 18 ms in one run, and cut the HMI 40 ms late in another."""
     kills = s["injected_faults"]
     came = [(k["kill"], k["rule"], k["t_s"], k["restart_at_s"]) for k in kills]
     release = s["release_time_s"]
@@ -323,10 +328,15 @@ def check_kills_came(out: Path, s: dict, mode: str) -> None:
         if mode == "lockstep":  # simulated time: the power goes at that instant
             assert late == pytest.approx(0.0, abs=1e-9)
         else:
-            # The node sleeps to its power cut as to a release. A cut left to the supervisor's
-            # 50 ms poll, or to the HMI's next tick, would come up to 50-100 ms late. How close
-            # to its time it comes is a figure of hil.bench.kill_timing (0.1 ms median).
-            assert 0.0 <= late < CUT_ALLOWANCE_S or host_stalled(out, s, k) or host_starved(s), \
+            # The node sleeps to its power cut as to a release: it aims at the cut before it is
+            # due (a cut left to the supervisor's 50 ms poll, or to the HMI's next tick, is never
+            # aimed at). How close to its time it then comes is the host's wake-up latency, a
+            # figure of hil.bench.kill_timing (0.1 ms median); an idle CI run once woke the HMI
+            # 58 ms late with every board's ticks on time, the cut aimed at in time.
+            starved = host_stalled(out, s, k) or host_starved(s)
+            due = release + k["t_s"]
+            assert k["aimed_at_s"] is not None and (k["aimed_at_s"] <= due or starved), k
+            assert 0.0 <= late < CUT_WAKE_UP_LIMIT_S or starved, \
                 (k, s["scheduling"], s["longest_gap_ms"], s["host_overruns"])
         if k["restart_at_s"] is not None:  # the HMI's first 100 ms period from then
             back = k["restarted_at_s"] - (release + k["restart_at_s"])

@@ -196,10 +196,10 @@ class Orchestrator:
             child.killed_on_purpose = True
             outage = kills.of_board(self.outages, name)[child.instance]
             record = kills.record(outage, event.at_s)
-            # how late the cut came, and the board's longest scheduling gap before it: a late
-            # cut beside a host that starved the board is the host's doing, and says so
+            # how late the cut came, when the node began to sleep to it (in time: a late cut is
+            # a wake-up the host made late), and its longest scheduling gap before it
             record.update(late_ms=round((event.at_s - event.due_s) * 1e3, 3),
-                          longest_gap_ms=event.longest_gap_ms)
+                          aimed_at_s=event.aimed_at_s, longest_gap_ms=event.longest_gap_ms)
             self.injected.append(record)
             self._say(f"injected fault: killed {name} at t = {outage.down_s:g} s")
         elif isinstance(event, protocol.Joined):  # a replacement is up: its first frame went out

@@ -148,6 +148,9 @@ class NodeRunner:
         self.power_on_at = power_on_at  # board time a replacement's power came (its first period)
         self.before_power_cut = before_power_cut  # once, when the cut is the next wake-up
         self.powered_off_at: float | None = None  # board time of the power cut, once it came
+        # board time the loop began to sleep to the cut: a cut that comes later than due, aimed
+        # at in time, is a wake-up the host made late
+        self.aimed_at_cut_s: float | None = None
         self.first_sent_at: float | None = None  # board time of the tick of its first frame
         self._last_start: float | None = None  # clock of the last tick's start
         self._first_error_logged = False
@@ -220,9 +223,11 @@ class NodeRunner:
         clock, epoch = self.clock, self.epoch
         while not self.stop.is_set():
             cut = self._power_cut()
-            if cut is not None and epoch + cut < release and self.before_power_cut is not None:
-                self.before_power_cut()  # e.g. a priority above every board's: on time
-                self.before_power_cut = None
+            if cut is not None and epoch + cut < release and self.aimed_at_cut_s is None:
+                # the cut is the next wake-up: from now on the loop sleeps to it
+                self.aimed_at_cut_s = clock() - epoch
+                if self.before_power_cut is not None:
+                    self.before_power_cut()  # e.g. a priority above every board's: on time
             left = (release if cut is None else min(release, epoch + cut)) - clock()
             if left <= 0:
                 return True
