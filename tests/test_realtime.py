@@ -304,6 +304,7 @@ def host_starved(s: dict) -> bool:
 # A cut aimed at in time but woken later than this is a host that starved the node (the HMI's
 # 100 ms period: a cut left to its next tick could be that late, were it not aimed at).
 CUT_WAKE_UP_LIMIT_S = 0.1
+TICK_S = 0.005  # the longest an HMI tick takes on a busy host, with room
 
 
 def check_kills_came(out: Path, s: dict, mode: str) -> None:
@@ -335,7 +336,11 @@ def check_kills_came(out: Path, s: dict, mode: str) -> None:
             # 58 ms late with every board's ticks on time, the cut aimed at in time.
             starved = host_stalled(out, s, k) or host_starved(s)
             due = release + k["t_s"]
-            assert k["aimed_at_s"] is not None and (k["aimed_at_s"] <= due or starved), k
+            assert k["aimed_at_s"] is not None, k
+            # In time, or at its first wake-up after the due time: its last tick's release woke
+            # late by as much (an idle CI run woke the HMI 35 ms late there), plus the tick.
+            aim_late = k["aimed_at_s"] - due
+            assert aim_late <= 0.0 or aim_late <= k["last_release_late_ms"] / 1e3 + TICK_S or starved, k
             assert 0.0 <= late < CUT_WAKE_UP_LIMIT_S or starved, \
                 (k, s["scheduling"], s["longest_gap_ms"], s["host_overruns"])
         if k["restart_at_s"] is not None:  # the HMI's first 100 ms period from then

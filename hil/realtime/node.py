@@ -217,8 +217,10 @@ class _Node:
             runner = self.runner
             due = (runner.release_time or 0.0) + self.ends.down_s
             aimed = runner.aimed_at_cut_s
+            late = runner.stats.lateness
             _emit(protocol.Killed(self.ends.rule.index, round(at_s, 6), round(due, 6),
                                   round(aimed, 6) if aimed is not None else None,
+                                  round(late[-1] * 1e3, 3) if late else 0.0,
                                   round(runner.stats.longest_gap_s * 1e3, 3)))
         for stream in (self.journal, self.states, self.fault_log):
             if stream is not None:

@@ -199,7 +199,9 @@ class Orchestrator:
             # how late the cut came, when the node began to sleep to it (in time: a late cut is
             # a wake-up the host made late), and its longest scheduling gap before it
             record.update(late_ms=round((event.at_s - event.due_s) * 1e3, 3),
-                          aimed_at_s=event.aimed_at_s, longest_gap_ms=event.longest_gap_ms)
+                          aimed_at_s=event.aimed_at_s,
+                          last_release_late_ms=event.last_release_late_ms,
+                          longest_gap_ms=event.longest_gap_ms)
             self.injected.append(record)
             self._say(f"injected fault: killed {name} at t = {outage.down_s:g} s")
         elif isinstance(event, protocol.Joined):  # a replacement is up: its first frame went out

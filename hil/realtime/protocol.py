@@ -57,13 +57,15 @@ class Status:
 @dataclass(frozen=True)
 class Killed:
     """A kill fault cut the node's power at board time ``at_s`` (due at ``due_s``). The node
-    slept to the cut from ``aimed_at_s`` (None: it never aimed at it, it came upon it);
-    ``longest_gap_ms``: the longest time between two of its ticks up to then."""
+    slept to the cut from ``aimed_at_s`` (None: it never aimed at it, it came upon it), after
+    its last tick, whose release woke ``last_release_late_ms`` late; ``longest_gap_ms``: the
+    longest time between two of its ticks up to then."""
     kind: ClassVar[str] = "killed"
     rule: int
     at_s: float
     due_s: float
     aimed_at_s: float | None
+    last_release_late_ms: float
     longest_gap_ms: float
 
 
