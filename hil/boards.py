@@ -27,7 +27,7 @@ class Peripherals:
 
     log: TextIO | None = None
     make_display: Callable[[], Display] | None = None
-    make_states: Callable[[], Callable[[tuple], None]] | None = None
+    make_states: Callable[[], Callable[[tuple], None] | None] | None = None
 
     def display(self) -> Display | None:
         return self.make_display() if self.make_display is not None else None

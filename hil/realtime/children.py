@@ -64,7 +64,7 @@ class Child:
         return f"board {self.name} {how}{tail}"
 
 
-Event = tuple[Child, protocol.Event | protocol.Garbled | protocol.Ended]
+Event = tuple[Child, protocol.Event | protocol.Garbled]
 
 
 class BoardProcesses:
@@ -119,7 +119,6 @@ class BoardProcesses:
             event = protocol.decode(line)
             if event is not None:
                 self.events.put((child, event))
-        self.events.put((child, protocol.Ended()))
 
     def stop(self, grace_s: float) -> None:
         """SIGTERM to every process still running (they shut down cleanly), SIGKILL past

@@ -20,7 +20,8 @@ import signal
 import sys
 import threading
 import time
-from contextlib import ExitStack, closing
+from collections.abc import Callable, Iterator
+from contextlib import ExitStack, closing, contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol, TextIO, runtime_checkable
@@ -111,7 +112,7 @@ class _Node:
         interactive = sys.stdout.isatty() and not self.supervised
         return TerminalDisplay(sys.stdout) if interactive else LogDisplay(sys.stderr)
 
-    def _states(self):
+    def _states(self) -> Callable[[tuple], None] | None:
         if self.setup.out is None:
             return None
         self.states = self.files.enter_context(closing(StatesWriter(self.setup.out / STATES_CSV)))
@@ -304,25 +305,21 @@ def _emit(event: protocol.Event) -> None:
     sys.stdout.flush()
 
 
-class _profiled:
+@contextmanager
+def _profiled(board: str) -> Iterator[None]:
     """ESCOOTER_PROFILE_DIR=DIR: developers see where a node's time goes (DIR/<board>.prof)."""
-
-    def __init__(self, board: str):
-        self.board = board
-        self.dir = os.environ.get("ESCOOTER_PROFILE_DIR")
-        self.profiler: cProfile.Profile | None = None
-
-    def __enter__(self):
-        if self.dir:
-            self.profiler = cProfile.Profile()
-            self.profiler.enable()
-        return self
-
-    def __exit__(self, *exc) -> None:
-        if self.profiler is not None and self.dir:
-            self.profiler.disable()
-            Path(self.dir).mkdir(parents=True, exist_ok=True)
-            self.profiler.dump_stats(str(Path(self.dir) / f"{self.board}.prof"))
+    folder = os.environ.get("ESCOOTER_PROFILE_DIR")
+    if not folder:
+        yield
+        return
+    profiler = cProfile.Profile()
+    profiler.enable()
+    try:
+        yield
+    finally:
+        profiler.disable()
+        Path(folder).mkdir(parents=True, exist_ok=True)
+        profiler.dump_stats(str(Path(folder) / f"{board}.prof"))
 
 
 class SupervisorLink:

@@ -75,7 +75,6 @@ class Orchestrator:
         self.seats = ExternalSeats(self.external, external_timeout_s, db)
         self.wall_start: float | None = None
         self.listeners = tuple(listeners)  # more of the tap's listeners (run --watch's page)
-        self.summary: dict | None = None
 
     # -- life cycle ---------------------------------------------------------------------------
     def run(self) -> dict:
@@ -117,7 +116,6 @@ class Orchestrator:
             if tap is not None:
                 tap.shutdown()
             write_summary(self.out, summary)
-            self.summary = summary
         return summary
 
     def _start(self) -> None:
@@ -179,7 +177,7 @@ class Orchestrator:
         self.boards.tell_all(protocol.release_line(self.release_time))
 
     # -- what the nodes say ---------------------------------------------------------------------
-    def _handle(self, child: Child, event: protocol.Event | protocol.Garbled | protocol.Ended) -> None:
+    def _handle(self, child: Child, event: protocol.Event | protocol.Garbled) -> None:
         name = child.name
         if isinstance(event, protocol.Ready):
             child.ready = event

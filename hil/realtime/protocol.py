@@ -10,7 +10,7 @@ was written on the other.
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, fields
 from typing import Any, ClassVar
 
 PREFIX = "@escooter"  # marks the protocol's lines on a node's stdout
@@ -157,13 +157,6 @@ class Garbled:
     """A protocol line that did not parse (a node's bug): kept whole for the error."""
     kind: ClassVar[str] = "garbled"
     line: str
-
-
-@dataclass(frozen=True)
-class Ended:
-    """The node's stdout closed: it exited, or is about to."""
-    kind: ClassVar[str] = "eof"
-    extra: dict = field(default_factory=dict)
 
 
 def encode(event: Event) -> str:

@@ -235,12 +235,12 @@ class NodeRunner:
         return False
 
     def _cut_power_if_due(self) -> bool:
-        cut = self._power_cut()
-        if cut is None or self.clock() - self.epoch < cut:
+        cut, now = self._power_cut(), self.clock() - self.epoch
+        if cut is None or now < cut:
             return False
-        self.powered_off_at = self.clock() - self.epoch
+        self.powered_off_at = now
         if self.on_power_off is not None:
-            self.on_power_off(self.powered_off_at)
+            self.on_power_off(now)
         return True
 
     def _measure(self, release: float) -> int:
