@@ -2,7 +2,13 @@
 
 ``read_log`` wraps python-can's ``LogReader`` (any format it reads, chosen by the suffix: a
 lockstep ``bus.log``, a real ``candump -l`` file, .asc, .blf, .csv...) so that a missing,
-unreadable or garbled file is one ``LogReadError`` naming the file and the problem.
+unreadable or garbled file is one ``LogReadError`` naming the file and the problem. It reads
+strictly: a frame is what its line says or the file is refused. python-can's candump reader
+takes ``080#F8979`` (an odd number of data digits) as the three bytes F8 97 09 with a DLC of 2,
+so every line of a candump file is checked against candump's own syntax first, and it is
+refused naming its line; a frame of any format whose DLC, data length or ID is no CAN frame's
+is refused naming its place in the file. A frame that is a CAN frame is read as written, though
+the DBC call it malformed (a wrong length for its message, a bad CRC, an ID it does not know).
 
 ``replay_into_board`` runs one board against a recording on the lockstep schedule, without the
 other boards: the recording stands in for them. Replaying a lockstep ``bus.log`` into a fresh
@@ -11,12 +17,17 @@ master reproduces the torque commands of the run, frame for frame.
 
 from __future__ import annotations
 
+import gzip
 import itertools
+import re
 from collections.abc import Iterable, Iterator
 from pathlib import Path
+from typing import TextIO, cast
 
 import can
 import can.io
+from can.io.canutils import CanutilsLogReader
+from can.io.generic import MessageReader
 
 from firmware.boards.base import Board
 from hil.errors import LogReadError
@@ -56,7 +67,11 @@ def read_log(path: str | Path) -> Iterator[can.Message]:
     """
     path = check_log_path(path)
     try:
-        reader = can.LogReader(path)
+        reader: MessageReader
+        if log_suffix(path) == ".log":  # a file-like object python-can reads by iterating its lines
+            reader = CanutilsLogReader(cast(TextIO, CandumpLines(path)))
+        else:
+            reader = can.LogReader(path)
     except OSError as exc:
         raise LogReadError(f"{path}: cannot read ({exc.strerror or exc})") from None
     except Exception as exc:  # a reader that checks a header: BLFParseError, struct.error...
@@ -70,7 +85,12 @@ def _frames(path: Path, reader) -> Iterator[can.Message]:
         try:
             for msg in reader:
                 count += 1
+                problem = frame_problem(msg)
+                if problem is not None:
+                    raise LogReadError(f"{path}: frame {count} is no CAN frame as read ({problem})")
                 yield msg
+        except LogReadError:
+            raise
         except OSError as exc:
             raise LogReadError(f"{path}: read failed after {count} frames "
                                f"({exc.strerror or exc})") from None
@@ -79,6 +99,84 @@ def _frames(path: Path, reader) -> Iterator[can.Message]:
                                f"({_detail(exc)})") from None
     if count == 0:
         raise LogReadError(f"{path}: no CAN frames in this {log_suffix(path)} file")
+
+
+# candump -L / -l's frame, as candump writes it (lib.c, sprint_canframe): ID#DATA, ID#R[LEN],
+# or ID##FLAGS DATA for CAN FD; a 3-digit ID is standard, 8 digits extended (or an error frame).
+CANDUMP_FRAME = re.compile(r"(?P<id>[0-9A-Fa-f]{3}|[0-9A-Fa-f]{8})#"
+                           r"(?:(?P<remote>[Rr])(?P<rlen>[0-9A-Fa-f]?)|#(?P<flags>[0-9A-Fa-f])(?P<fd>\S*)"
+                           r"|(?P<data>\S*))")
+CANDUMP_LINE = re.compile(r"\(-?\d+(?:\.\d*)?\)\s+\S+\s+(?P<frame>\S+)(?:\s+[RTrt])?")
+FD_LENGTHS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
+CAN_ERR_FLAG, CAN_SFF_MAX, CAN_EFF_MAX = 0x20000000, 0x7FF, 0x1FFFFFFF
+
+
+def candump_problem(line: str) -> str | None:
+    """Why one line of a candump log is no frame as written, or None (a blank line is none)."""
+    text = line.strip()
+    if not text:
+        return None
+    whole = CANDUMP_LINE.fullmatch(text)
+    if whole is None:
+        return "not '(TIME) IFACE ID#DATA', as candump -L writes a frame"
+    frame = CANDUMP_FRAME.fullmatch(whole["frame"])
+    if frame is None:
+        return f"{whole['frame']!r} is not ID#DATA with a 3- or 8-digit hexadecimal ID"
+    ident = int(frame["id"], 16)
+    if len(frame["id"]) == 3 and ident > CAN_SFF_MAX:
+        return f"ID {frame['id']} is above 7FF, the largest 11-bit ID"
+    if len(frame["id"]) == 8 and ident > CAN_EFF_MAX and not ident & CAN_ERR_FLAG:
+        return f"ID {frame['id']} is above 1FFFFFFF, the largest 29-bit ID"
+    if frame["remote"] is not None:
+        return None if int(frame["rlen"] or "0", 16) <= 8 else f"remote frame length {frame['rlen']} above 8"
+    digits, limit = (frame["fd"], 64) if frame["flags"] is not None else (frame["data"], 8)
+    if not re.fullmatch(r"[0-9A-Fa-f]*", digits):
+        return f"data {digits!r} is not hexadecimal"
+    if len(digits) % 2:
+        return f"data {digits!r} has an odd number of hexadecimal digits ({len(digits)}): not whole bytes"
+    if len(digits) // 2 > limit or (limit == 64 and len(digits) // 2 not in FD_LENGTHS):
+        kind = "a CAN FD frame" if limit == 64 else "a classic CAN frame (8 at most)"
+        return f"{len(digits) // 2} data bytes cannot be {kind}"
+    return None
+
+
+class CandumpLines:
+    """A candump log's lines for python-can's reader, each checked first: a line that is no
+    frame as written is refused with its number, never read as another frame."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        self.file = gzip.open(path, "rt") if path.suffix.lower() == ".gz" else open(path)
+
+    def __iter__(self) -> Iterator[str]:
+        for number, line in enumerate(self.file, 1):
+            problem = candump_problem(line)
+            if problem is not None:
+                raise LogReadError(f"{self.path}, line {number}: no CAN frame as written: "
+                                   f"{line.strip()!r}: {problem}")
+            yield line
+
+    def close(self) -> None:
+        self.file.close()
+
+
+def frame_problem(msg: can.Message) -> str | None:
+    """Why a frame as a reader made it is no CAN frame (its DLC not its data length, too much
+    data, an ID out of range), or None."""
+    if msg.is_error_frame:
+        return None
+    if msg.arbitration_id > (CAN_EFF_MAX if msg.is_extended_id else CAN_SFF_MAX):
+        return f"ID {msg.arbitration_id:X} out of range for a {29 if msg.is_extended_id else 11}-bit ID"
+    if msg.is_remote_frame:
+        return None
+    n = len(msg.data)
+    if msg.is_fd:
+        return None if n in FD_LENGTHS else f"{n} data bytes is no CAN FD length"
+    if n > 8:
+        return f"{n} data bytes in a classic CAN frame (8 at most)"
+    if msg.dlc != n:
+        return f"DLC {msg.dlc} with {n} data bytes"
+    return None
 
 
 def _detail(exc: Exception) -> str:

@@ -389,7 +389,7 @@ def bad_input_cases(tmp_path: Path):
         "no vcan0": (["dump", "--bus", "socketcan:vcan0"], "vcan0"),
         "bad filter": (["dump", "--bus", udp, "10G:7FF"], "ID:MASK"),
         "missing log": (["replay", tmp_path / "nope.log", "--bus", udp], "no such file"),
-        "garbage log": (["replay", garbage, "--bus", udp], "not a valid .log file"),
+        "garbage log": (["replay", garbage, "--bus", udp], "garbage.log, line 1: no CAN frame as written"),
         "garbage blf": (["replay", binary, "--bus", udp], "not a valid .blf file"),
         "unknown suffix": (["replay", unknown, "--bus", udp], "unknown log format '.xyz'"),
         "bad record suffix": (["dump", "--bus", udp, "--record", tmp_path / "x.foo"], "--record"),
@@ -423,9 +423,79 @@ def test_garbled_log_is_refused_before_any_frame_is_sent(tmp_path):
     channel = f"dr-{random.randrange(1 << 30)}"
     args = cli.build_parser().parse_args(["replay", str(path), "--bus", f"virtual:{channel}"])
     with can.Bus(interface="virtual", channel=channel) as rx:
-        with pytest.raises(LogReadError, match=r"half\.log: not a valid \.log file, at frame 3"):
+        with pytest.raises(LogReadError, match=r"half\.log, line 3: no CAN frame as written"):
             args._main(args)
         assert rx.recv(0.1) is None
+
+
+MALFORMED = [  # (line, what the refusal says): no CAN frame as written, whatever python-can reads
+    ("(0.000000) sil0 080#F8979", "odd number of hexadecimal digits (5)"),  # read as F8 97 09, DLC 2
+    ("(0.000000) sil0 080#F8979 R", "odd number of hexadecimal digits (5)"),
+    ("(0.000000) sil0 080#000102030405060708", "9 data bytes cannot be a classic CAN frame"),
+    ("(0.000000) sil0 800#00", "ID 800 is above 7FF"),
+    ("(0.000000) sil0 080#F8G9", "is not hexadecimal"),
+    ("(0.000000) sil0 80#F8", "3- or 8-digit hexadecimal ID"),
+    ("(0.000000) sil0 123##1" + "AB" * 9, "9 data bytes cannot be a CAN FD frame"),
+]
+
+
+@pytest.mark.parametrize("line,says", MALFORMED)
+def test_a_line_that_is_no_frame_as_written_refuses_the_log_before_anything_is_sent(tmp_path, line,
+                                                                                 says):
+    # Before: replay sent '080#F8979' as F8 97 09 with exit 0 and no word.
+    path = tmp_path / "bus.log"
+    path.write_text(f"(0.000000) sil0 123#01\n{line}\n(0.002000) sil0 123#02\n")
+    channel = f"dr-{random.randrange(1 << 30)}"
+    with can.Bus(interface="virtual", channel=channel) as rx:
+        args = cli.build_parser().parse_args(["replay", str(path), "--fast", "--bus", f"virtual:{channel}"])
+        with pytest.raises(LogReadError) as refusal:
+            args._main(args)
+        assert rx.recv(0.1) is None  # not even the good frame before it
+    text = str(refusal.value)
+    assert text.startswith(f"{path}, line 2: no CAN frame as written: {line!r}: ") and says in text, text
+    assert text.endswith("; nothing was sent") and "\n" not in text
+
+
+def test_the_refusal_is_one_line_and_exit_2_from_the_command_line(tmp_path):
+    path = tmp_path / "odd.log"
+    path.write_text("(0.000000) sil0 080#F8979\n")
+    r = subprocess.run(escooter_cmd("replay", path, "--bus", "virtual:odd"), cwd=ROOT,
+                       capture_output=True, text=True, timeout=60)
+    assert (r.returncode, r.stdout) == (2, "")
+    assert r.stderr.splitlines() == [f"escooter-sil replay: error: {path}, line 1: no CAN frame as "
+                                     "written: '(0.000000) sil0 080#F8979': data 'F8979' has an odd "
+                                     "number of hexadecimal digits (5): not whole bytes; nothing was sent"]
+
+
+def test_frames_malformed_for_the_dbc_are_sent_exactly_as_written(tmp_path):
+    # The way to test a board's receive checks: a CAN frame the DBC calls malformed goes out
+    # byte for byte: PLANT_SENSORS 3 bytes long (DLC 8 in the DBC), the same 8 bytes with a CRC
+    # one off, an ID the DBC lacks, a remote frame, an empty frame.
+    good = "004897F505800568"
+    lines = ["080#F89709", f"080#{good[:-2]}69", "7AB#DEADBEEF", "080#R8", "080#"]
+    path = tmp_path / "malformed.log"
+    path.write_text("".join(f"({i / 1000:.6f}) sil0 {x} R\n" for i, x in enumerate(lines)))
+    channel = f"dr-{random.randrange(1 << 30)}"
+    with can.Bus(interface="virtual", channel=channel) as rx:
+        assert cli.main(["replay", str(path), "--fast", "--bus", f"virtual:{channel}"]) == 0
+        got = []
+        while (m := rx.recv(0.2)) is not None:
+            got.append(m)
+    assert [(m.arbitration_id, m.is_remote_frame, m.dlc, bytes(m.data).hex().upper()) for m in got] == [
+        (0x080, False, 3, "F89709"), (0x080, False, 8, good[:-2] + "69"), (0x7AB, False, 4, "DEADBEEF"),
+        (0x080, True, 8, ""), (0x080, False, 0, "")]
+
+
+def test_a_frame_of_another_format_that_is_no_can_frame_is_refused_at_its_place(tmp_path):
+    # python-can's ASC reader takes "d 8 01 02 03" as a DLC of 8 with 3 bytes, and an 11-bit 923.
+    path = tmp_path / "x.asc"
+    path.write_text("date Mon Dec 21 05:00:00.000 pm 2026\nbase hex  timestamps absolute\n"
+                    "Begin Triggerblock Mon Dec 21 05:00:00.000 pm 2026\n"
+                    "   0.000000 1  123             Rx   d 2 01 02\n"
+                    "   0.001000 1  123             Rx   d 8 01 02 03\nEnd TriggerBlock\n")
+    refusal = r"x\.asc: frame 2 is no CAN frame as read \(DLC 8 with 3 data bytes\)"
+    with pytest.raises(LogReadError, match=refusal):
+        list(read_log(path))
 
 
 # -- SocketCAN, when this machine has it ------------------------------------------------------

@@ -9,6 +9,12 @@ bus.log), .asc, .blf, .csv, .db, .trc, also gzipped. The selected frames are rea
 the bus opens, so a missing or garbled log is refused before anything is sent. FILTERs and
 --skip-ids use candump's syntax, as in ``escooter-sil dump``: ID:MASK passes when
 frame_id & MASK == ID & MASK, ID~MASK when it differs, several OR'ed. Error frames are not sent.
+
+A frame is sent as written or not at all: a line that is no CAN frame as written (``080#F8979``,
+an odd number of data digits; nine data bytes; an 11-bit ID above 7FF) refuses the whole log,
+naming the file and the line, exit 2, before anything is sent. To test a board's receive checks
+with malformed frames, write them as the CAN frames they are: a wrong length for the message
+(``080#F897``), a bad CRC, an ID not in the DBC, a remote frame are sent exactly as written.
 """
 
 from __future__ import annotations
@@ -22,13 +28,13 @@ import can
 
 from hil.cli.dump import positive_int
 from hil.transport.filters import parse_filters, passes
-from hil.errors import BusError
+from hil.errors import BusError, LogReadError
 from hil.outputs import record_suffixes
 from hil.replay import check_log_path, read_log
 from hil.transport.spec import add_bus_arguments, open_bus, spec_from_args
 
 NAME = "replay"
-HELP = "play a recorded log (bus.log, candump -l, .asc, .blf...) onto a bus"
+HELP = "play a recorded log (bus.log, candump -l, .asc, .blf...) onto a bus, every frame as written"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -68,8 +74,12 @@ def main(args: argparse.Namespace) -> int:
     keep, skip = parse_filters(args.filters), parse_filters(args.skip_ids)
     spec = spec_from_args(args)
     path = check_log_path(args.log)
-    # A dry pass through what will be sent: a garbled log fails here, before the bus opens.
-    total = sum(1 for _ in selection(read_log(path), keep, skip, args.count))
+    # A dry pass through the whole log: a garbled line anywhere fails here, before the bus opens.
+    try:
+        total = sum(1 for _ in selection(read_log(path), keep, skip, None))
+    except LogReadError as exc:
+        raise LogReadError(f"{exc}; nothing was sent") from None
+    total = min(total, args.count) if args.count is not None else total
     sent = 0
     t0 = time.perf_counter()
     with open_bus(spec) as bus:
