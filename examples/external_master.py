@@ -64,6 +64,9 @@ CAL_S, CAL_MAX_RATE = 0.5, 0.2       # gyro calibration time (s); a rate above t
 # PLANT_SENSORS silent: predict on the gyro, after 0.1 s torque off (Enable = 0), after 0.45 s
 # FAULT (within 0.5 s of the last sample even at 100 Hz). A sample back before that resumes.
 LOSS_TORQUE_OFF_S, LOSS_FAULT_S = 0.1, 0.45
+# SCHED_FIFO priority once set up (see main): below the emulated boards' 10 (the HMI's 9), so
+# this program preempts every normal process on the host but never holds off an emulated board.
+RT_PRIORITY = 8
 MOTOR_FAULT_MASK = 0x03               # over-speed, over-temperature: that wheel cannot hold torque
 SENSORS, STATUS = "PLANT_SENSORS", ("MOTOR_L_STATUS", "MOTOR_R_STATUS")
 
@@ -387,6 +390,9 @@ def main() -> int:
     parser.add_argument("--dbc", type=Path,
                         default=Path(__file__).resolve().parent.parent / "can_dbc" / "escooter.dbc")
     parser.add_argument("--rate", type=float, default=500.0, help="control rate, Hz (default 500)")
+    parser.add_argument("--rt-priority", type=int, default=RT_PRIORITY, metavar="N",
+                        help="SCHED_FIFO priority taken once set up, where permitted "
+                             f"(default {RT_PRIORITY}; 0: stay at normal priority)")
     can.cli.add_bus_arguments(parser)  # python-can's own -i/-c/-b/--bus-kwargs
     args = parser.parse_args()
     stop = []  # Ctrl-C, SIGTERM: leave the loop, command zero torque, close the bus, exit 0
@@ -400,14 +406,18 @@ def main() -> int:
     assert frame_crc(0x080, bytes.fromhex("004897F505800500")) == 0x68  # the contract's example
     db = cantools.database.load_file(args.dbc)
     bus, where = open_bus(args, parser)
-    try:  # like the project's nodes: real-time priority where permitted, else a busy host starves us
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
-        sched = "SCHED_FIFO 10"
-    except (AttributeError, OSError) as exc:
-        sched = f"normal scheduling ({getattr(exc, 'strerror', None) or exc})"
+    master = Master(bus, db, args.rate)
     gc.collect()
     gc.freeze()  # what exists now is never collected: shorter GC pauses in the loop
-    master = Master(bus, db, args.rate)
+    # Real-time priority where permitted (beside boards under SCHED_FIFO, a busy host starves a
+    # normal process), and only now that the set-up is done: imports, the DBC and the first
+    # collection at SCHED_FIFO would compete with the emulated boards before the ride begins.
+    try:
+        if args.rt_priority:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(args.rt_priority))
+        sched = f"SCHED_FIFO {args.rt_priority}" if args.rt_priority else "normal scheduling"
+    except (AttributeError, OSError) as exc:
+        sched = f"normal scheduling ({getattr(exc, 'strerror', None) or exc})"
     print(f"external master: bus {where}, {args.rate:g} Hz (period {1e3 / args.rate:g} ms), "
           f"{sched}, dbc {args.dbc}", file=sys.stderr, flush=True)
     try:

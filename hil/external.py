@@ -27,10 +27,12 @@ from firmware.hal.can_port import BAD_CRC, UNDECODABLE, WRONG_LENGTH, FrameCheck
 from hil.boards import BOARD_NAMES
 from hil.errors import ScenarioError
 from hil.faults.rules import resolve
-from hil.host import RT_PRIORITY
+from hil.host import GUEST_PRIORITY, RT_PRIORITY
 
 DEFAULT_TIMEOUT_S = 30.0  # for the first valid frame: time to start a program or power an ECU
 CONTRACT = "docs/board-contract.md (or: escooter-sil dbc --contract)"
+# What a program of the user's on this host calls once it is set up, beside boards under SCHED_FIFO.
+RAISE_PRIORITY = f"os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param({GUEST_PRIORITY}))"
 DRIVE_MESSAGES = ("MOTOR_L_DRIVE", "MOTOR_R_DRIVE")  # gates on = the plant's release
 
 
@@ -113,8 +115,15 @@ def instructions(boards: dict[str, ExternalBoard], spec, rate_hz: float, timeout
         lines += [_frame_line(m, rate_hz, "from " + ", ".join(m.senders)) for m in b.receives]
     lines.append(f"  the contract: {CONTRACT}")
     if fifo:
-        lines.append(f"  the emulated boards run under SCHED_FIFO (priority {RT_PRIORITY}): a program on "
-                     f"this host should too (chrt -f {RT_PRIORITY} ...), or they starve it")
+        lines += [f"  the emulated boards run under SCHED_FIFO (priority {RT_PRIORITY}, the HMI "
+                  f"{RT_PRIORITY - 1}). A program on this host:",
+                  "  start it at normal priority and, once its set-up is done (bus open, DBC loaded), "
+                  "raise it",
+                  f"  to {GUEST_PRIORITY}, below every emulated board, as examples/external_master.py does:",
+                  f"      {RAISE_PRIORITY}",
+                  "  not under chrt: at real-time priority from its first instruction, its imports and "
+                  "set-up",
+                  "  compete with the boards before the ride begins (docs/external-board.md)"]
     names = ", ".join(boards)
     lines.append(f"waiting up to {timeout_s:g} s for the first valid frame of {names} ...")
     return "\n".join(lines)

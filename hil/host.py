@@ -32,6 +32,9 @@ from hil.errors import Terminated
 SignalHandler = Callable[[int, FrameType | None], Any] | int | None  # what signal.signal returns
 
 RT_PRIORITY = 10  # SCHED_FIFO priority of the control-rate boards (1..99; kernel threads use 50+)
+# A program of the user's on the same host (run --external): below every emulated board (the HMI
+# is RT_PRIORITY - 1), so it preempts every normal process yet can never hold a board off.
+GUEST_PRIORITY = RT_PRIORITY - 2
 POLICY_NORMAL = "SCHED_OTHER"
 GEN0_THRESHOLD = gc.get_threshold()[0]  # CPython's own trigger (700 container allocations)
 SCHEDULING_CHOICES = ("fifo", "normal")

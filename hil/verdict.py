@@ -90,6 +90,12 @@ def describe(summary: dict) -> str:
         if len(summary["host_overruns"]) > 1:
             text += f" (+{len(summary['host_overruns']) - 1} more)"
         text += "; the firmware cannot be judged"
+        joining = overruns_before_joining(summary)
+        if joining is not None:
+            names, joined_s = joining
+            text += (f"; every host overrun came before the external {names}'s first valid frame "
+                     f"({joined_s:.2f} s after the start): its start-up held the boards off "
+                     "(docs/external-board.md, on one host)")
         if summary.get("completed") is False:  # and the run did not end as planned: say why
             text += f"; stopped: {str(summary.get('stopped_because')).splitlines()[0]}"
     elif verdict == FELL:
@@ -109,6 +115,20 @@ def describe(summary: dict) -> str:
     if problems:
         text += "; " + ", ".join(problems)
     return text
+
+
+def overruns_before_joining(summary: dict) -> tuple[str, float] | None:
+    """(the external boards, when the last of them sent its first valid frame) when every host
+    overrun of the run began before that: the user's program was starting up (importing,
+    loading, at a priority that took a core from the boards), not running the scenario."""
+    overruns = summary.get("host_overruns") or []
+    joined = [b.get("first_valid_frame_s") for b in (summary.get("external_boards") or {}).values()]
+    if not overruns or not joined or None in joined:
+        return None
+    joined_s = max(joined)
+    if all(o["at_s"] < joined_s for o in overruns):
+        return " and ".join(summary["external_boards"]), joined_s
+    return None
 
 
 def problem_counts(summary: dict) -> list[str]:

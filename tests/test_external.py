@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import json
 import math
+import os
 import signal
 import subprocess
 import sys
@@ -24,6 +25,7 @@ from firmware.hal import e2e
 from hil.errors import ScenarioError
 from hil.external import ExternalBoard, ExternalWatch, boards_of, refuse_control
 from hil.faults.rules import cli_table, from_values
+from hil.verdict import overruns_before_joining
 from tests.cli import ROOT, escooter, escooter_cmd, read_summary, refused, run_cmd, udp_bus
 from tests.processes import IN_VM, READY_WAIT_S, Proc, vcan_up, wait_gone
 
@@ -277,6 +279,55 @@ def test_the_example_master_balances_in_the_supervised_run(tmp_path, reaper):
         assert master.wait(30) == 0
         log = master.stderr.read()
         assert "CALIBRATE -> BALANCE" in log and "stopped" in log.splitlines()[-1]
+    assert wait_gone(reaper, 10) == []
+
+
+def printed_advice(block: str) -> str:
+    """The lines of the printed block that tell a program on this host how to start."""
+    if "the emulated boards run under SCHED_FIFO" not in block:
+        pytest.skip("the boards could not have SCHED_FIFO here, so no advice is printed: "
+                    + block.splitlines()[0])
+    start = block.index("the emulated boards run under SCHED_FIFO")
+    return " ".join(line.strip() for line in block[start:].split("waiting up to")[0].splitlines())
+
+
+@pytest.mark.realtime
+def test_the_printed_advice_followed_word_for_word_keeps_the_run_up(tmp_path, reaper):
+    # The advice before ("a program on this host should too (chrt -f 10 ...)") voided the run:
+    # a program started under chrt imports and loads at real-time priority, and the boards
+    # went unscheduled for 55-106 ms before the release (host overrun).
+    def as_advised(bus: str) -> subprocess.Popen:
+        advice = printed_advice(run.stderr)
+        assert "start it at normal priority and, once its set-up is done" in advice, advice
+        assert "raise it to 8, below every emulated board" in advice, advice
+        assert "chrt -f" not in advice, advice  # no command line that starts it under SCHED_FIFO
+        call = advice.split("examples/external_master.py does: ")[1].split(" not under chrt")[0]
+        assert call == "os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(8))", call
+        return example_master(bus)  # at normal priority: this process's own
+
+    out, bus = tmp_path / "run", udp_bus()
+    run = Proc(run_cmd(out, bus, "--external", "master", "--external-timeout", str(READY_WAIT_S),
+                       "--scenario", "rest_10s"))
+    master = None
+    try:
+        assert run.wait_for("waiting up to", READY_WAIT_S), run.stderr
+        master = as_advised(bus)
+        assert run.wait_for("external master joined", READY_WAIT_S + 30), run.stderr
+        # ... and, set up, it made that call: it runs at the priority the block names.
+        assert os.sched_getscheduler(master.pid) == os.SCHED_FIFO
+        assert os.sched_getparam(master.pid).sched_priority == 8
+        rc, last = finish(run)
+        summary = read_summary(out)
+        # What the advice is for: no overrun while the program started (measured: 0 in 10 runs
+        # started as advised, 3 of 10 under chrt -f 10; docs/external-board.md).
+        assert overruns_before_joining(summary) is None, last
+        assert summary["host_overruns"] == [] and rc == 0, last  # and the ride stayed up
+        check_external_master_ride(out, rc, last)
+    finally:
+        if master is not None:
+            master.kill()
+            master.wait()
+        run.proc.kill()
     assert wait_gone(reaper, 10) == []
 
 

@@ -187,6 +187,27 @@ def test_host_overruns_are_judged_up_to_the_scenario_end():
     assert decide(False, False, []) == STOPPED and decide(True, False, []) == STAYED_UP
 
 
+def test_the_verdict_says_when_every_host_overrun_came_before_the_external_board_joined():
+    # The user's program took a core from the boards while it started (chrt -f 10 from its
+    # first import): the overrun is the host's, and the last line says it was that start-up.
+    overrun = {"board": "motor-left", "gap_ms": 55.0, "at_s": 1.2, "t_s": None,
+               "message": "MASTER_TORQUE_CMD_L", "timeout_ms": 20.0}
+    summary = {"verdict": HOST_OVERRUN, "host_overruns": [overrun],
+               "external_boards": {"master": {"first_valid_frame_s": 1.9}}}
+    assert describe(summary) == (
+        "verdict: host overrun: motor-left not scheduled for 55 ms at 1.20 s after the start (before "
+        "release); MASTER_TORQUE_CMD_L times out after 20 ms; the firmware cannot be judged; every "
+        "host overrun came before the external master's first valid frame (1.90 s after the start): "
+        "its start-up held the boards off (docs/external-board.md, on one host)")
+    # One overrun after it joined: the ride itself was held off, and nothing is said of start-up.
+    later = dict(overrun, at_s=4.0, gap_ms=30.0)
+    assert "start-up" not in describe(dict(summary, host_overruns=[overrun, later]))
+    # No external board, or one that never sent a valid frame: nothing to say either.
+    assert "start-up" not in describe(dict(summary, external_boards={}))
+    never = {"master": {"first_valid_frame_s": None}}
+    assert "start-up" not in describe(dict(summary, external_boards=never))
+
+
 def test_the_last_line_names_every_receive_error():
     summary = {"verdict": STAYED_UP, "receive_errors": {"master": {"undecodable": 0, "wrong_dlc": 3},
                                                         "hmi": {"undecodable": 1}},
