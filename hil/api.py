@@ -28,11 +28,12 @@ import can
 import numpy as np
 
 import can_dbc
-from hil import run_folder
-from hil import scenario as scenario_mod
+from hil import scenarios as scenario_mod
+from hil.evidence import run_folder
+from hil.evidence.run_folder import BUS_LOG, LOGS_DIR, STATES_CSV
+from hil.evidence.states import read_states
 from hil.faults.record import FAULTS_LOG
-from hil.lockstep import run_lockstep
-from hil.outputs import BUS_LOG, LOGS_DIR, STATES_CSV, read_states
+from hil.running.lockstep import run_lockstep
 from plant.board import STATE_COLUMNS
 
 
@@ -101,7 +102,7 @@ def run(scenario: str | Path = "default", faults=(), *, seed: int | None = None,
         overwrite: bool = False) -> Result:
     """Run a scenario (a shipped name or a TOML file) in lockstep with fault rules, into ``out``
     (new or empty; with ``overwrite``, a folder an earlier run wrote) or a new temporary folder."""
-    from hil.cli.common import load_dbc
+    from hil.running.boards import load_dbc
 
     sc = scenario_mod.load(scenario)
     sc = sc.with_overrides(seed=seed, duration_s=duration_s, control_rate_hz=rate_hz)

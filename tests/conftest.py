@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 import can_dbc
-from hil import scenario as scenario_mod
-from hil.lockstep import run_lockstep
+from hil import scenarios as scenario_mod
+from hil.running.lockstep import run_lockstep
 from tests.processes import kill_all
 
 

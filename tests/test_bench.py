@@ -11,9 +11,8 @@ import sys
 import pytest
 
 from hil.cli.bench import table
-from hil.verdict import EXIT_STATUS
+from hil.evidence.verdict import EXIT_STATUS
 from tests.cli import escooter, read_summary
-
 
 
 @pytest.mark.slow
@@ -46,8 +45,8 @@ def test_library_calls_timed_inside_a_run_are_every_call_and_put_back(tmp_path):
     """The in-run timing wraps the floor's calls for one run: it must see every one (a frame
     encoded and logged once each) and leave the libraries as they were for whatever runs next."""
     import can_dbc
+    from hil import scenarios as scenario
     from hil.bench import lockstep_rtf
-    from hil import scenario
 
     before = [cls.__dict__[name] for _, cls, name in lockstep_rtf.library_calls()]
     sc = scenario.load("rest_10s").with_overrides(duration_s=0.5)

@@ -6,11 +6,11 @@ import can
 import pytest
 
 import can_dbc
+from firmware.app.master_control import MasterControl
+from firmware.app.sensor_loss import SensorLossConfig
 from firmware.boards.hmi import HmiBoard
 from firmware.boards.master import FaultCode, MasterBoard, MasterState, MasterWarning
 from firmware.boards.motor import FAULT_COMMAND_TIMEOUT, MotorBoard
-from firmware.app.master_control import MasterControl
-from firmware.app.sensor_loss import SensorLossConfig
 from firmware.config import MasterConfig
 from firmware.hal.calibration import imu_sample
 from firmware.hal.can_port import CanPort

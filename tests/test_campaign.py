@@ -18,7 +18,8 @@ import can
 import pytest
 
 from firmware.app.sensor_loss import STRATEGIES
-from hil.campaign import driver, engine, job, matrix as matrix_mod, results
+from hil.campaign import driver, engine, job, results
+from hil.campaign import matrix as matrix_mod
 from hil.errors import ScenarioError
 from tests.cli import escooter, escooter_cmd, first_fast
 from tests.processes import reap

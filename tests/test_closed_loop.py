@@ -13,9 +13,9 @@ import pytest
 
 from firmware.app.kalman import FIRMWARE_TUNING, PAPER_TUNING
 from firmware.config import MasterConfig
+from hil.evidence.metrics import max_abs_after, rms, settle_time, value_at
+from hil.running.direct import DirectSetup, run_direct
 from plant.drivetrain import HubMotorParams
-from hil.direct import DirectSetup, run_direct
-from hil.metrics import max_abs_after, rms, settle_time, value_at
 from plant.params import ScooterParams
 from plant.profiles import Profile
 from plant.sensors import SensorConfig

@@ -2,16 +2,16 @@
 
 from pathlib import Path
 
-import cantools
 import can
+import cantools
 import pytest
 
 import can_dbc
 from firmware.boards.master import FaultCode, MasterBoard, MasterState
-from firmware.hal.can_port import CanPort, is_protected
 from firmware.hal.calibration import GYRO
+from firmware.hal.can_port import CanPort, is_protected
 from firmware.hal.e2e import crc8_sae_j1850
-from hil.busload import bus_load, frame_bits
+from hil.transport.busload import bus_load, frame_bits
 from tests.cli import escooter
 
 DB = cantools.database.load_file(str(can_dbc.DBC_PATH), strict=True)
@@ -179,7 +179,7 @@ def test_dbc_path_names_the_file_the_boards_load(tmp_path):
 def test_the_board_contract_in_docs_is_what_the_dbc_and_the_firmware_say():
     """docs/board-contract.md is generated (escooter-sil dbc --contract): a DBC or firmware
     change that alters it without regenerating the file fails here."""
-    from hil.contract import render
+    from hil.tools.contract import render
 
     text = (Path(__file__).resolve().parents[1] / "docs" / "board-contract.md").read_text(encoding="utf-8")
     assert text == render(DB)
@@ -190,7 +190,7 @@ def test_the_contract_worked_example_is_a_frame_our_receivers_accept():
     the contract would be rejected here."""
     import re
 
-    from hil.contract import render
+    from hil.tools.contract import render
 
     frame_text = re.search(r"on the bus \(candump\): `([0-9A-F]{3})#([0-9A-F]+)`", render(DB))
     port = CanPort(DB, "MASTER")

@@ -7,7 +7,7 @@ import pytest
 
 from firmware.app.motor_control import MotorControlConfig
 from firmware.config import CALIBRATION_S_RANGE, MasterConfig
-from hil import scenario as scenario_mod
+from hil import scenarios as scenario_mod
 from hil.errors import ScenarioError
 from hil.faults import rules
 from hil.faults.rules import cli_table, fault_text

@@ -4,8 +4,13 @@ import math
 
 import pytest
 
-from firmware.app.motor_control import (FAULT_COMMAND_TIMEOUT, FAULT_OVERSPEED, FAULT_OVERTEMP,
-                                        MotorControl, MotorControlConfig)
+from firmware.app.motor_control import (
+    FAULT_COMMAND_TIMEOUT,
+    FAULT_OVERSPEED,
+    FAULT_OVERTEMP,
+    MotorControl,
+    MotorControlConfig,
+)
 from firmware.app.torque_split import split_torque
 from plant.drivetrain import Drivetrain, HubMotorParams
 from plant.dynamics import f, paper_coefficients

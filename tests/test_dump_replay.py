@@ -17,19 +17,25 @@ import can
 import pytest
 
 import can_dbc
-from hil import scenario as scenario_mod
-from hil.boards import build_board
+from hil import scenarios as scenario_mod
 from hil.cli import main as cli
-from hil.candump import format_frame, format_log_frame, iface_label
-from hil.cli.dump import Decoder
-from hil.transport.filters import (CAN_EFF_FLAG, CanFilter, FilterError, bus_filters, parse_filter,
-                                   parse_filters, passes)
 from hil.cli.replay import outgoing
 from hil.errors import EscooterError, LogReadError
-from hil.lockstep import run_lockstep
-from hil.replay import read_log, replay_into_board
+from hil.running.boards import build_board
+from hil.running.lockstep import run_lockstep
+from hil.tools.dump import Decoder, wait_listening
+from hil.tools.replay import read_log, replay_into_board
+from hil.transport.candump import format_frame, format_log_frame, iface_label
+from hil.transport.filters import (
+    CAN_EFF_FLAG,
+    CanFilter,
+    FilterError,
+    bus_filters,
+    parse_filter,
+    parse_filters,
+    passes,
+)
 from hil.transport.spec import BusSpec, parse_spec, socketcan_state
-from hil.cli.dump import wait_listening
 from tests.cli import ROOT, escooter_cmd, first_fast, send_frames, udp_bus
 from tests.processes import IN_VM, without_network
 

@@ -23,9 +23,9 @@ import pytest
 import can_dbc
 from firmware.hal import e2e
 from hil.errors import ScenarioError
-from hil.external import ExternalBoard, ExternalWatch, boards_of, refuse_control
+from hil.evidence.verdict import overruns_before_joining
 from hil.faults.rules import cli_table, from_values
-from hil.verdict import overruns_before_joining
+from hil.running.realtime.external import ExternalBoard, ExternalWatch, boards_of, refuse_control
 from tests.cli import ROOT, escooter, escooter_cmd, read_summary, refused, run_cmd, udp_bus
 from tests.processes import IN_VM, READY_WAIT_S, Proc, vcan_up, wait_gone
 

@@ -9,11 +9,11 @@ import can
 import pytest
 
 import can_dbc
+from firmware.app.sensor_loss import STRATEGIES
 from firmware.boards.master import MasterBoard
 from firmware.hal.can_port import CanPort
-from firmware.app.sensor_loss import STRATEGIES
 from hil import api as sil
-from hil import scenario as scenario_mod
+from hil import scenarios as scenario_mod
 from hil.errors import ScenarioError
 from hil.faults.bus import FaultBus
 from hil.faults.record import FaultRecord
@@ -184,7 +184,7 @@ def test_cli_and_toml_spell_the_same_rule(tmp_path):
     scenario = tmp_path / "s.toml"
     scenario.write_text('[[fault]]\nkind = "drop"\nmessage = "PLANT_SENSORS"\np = 0.1\n'
                         '[[kill]]\nboard = "hmi"\nt_s = 2.0\n')
-    from hil import scenario as sm
+    from hil import scenarios as sm
 
     sc = sm.load(scenario).with_faults(["delay message=0x110 delay_ms=2 board=master"])
     drop, kill, delay = sc.faults
@@ -195,7 +195,7 @@ def test_cli_and_toml_spell_the_same_rule(tmp_path):
 
 
 def test_a_second_kill_of_a_board_must_wait_until_it_is_back():
-    from hil import scenario as sm
+    from hil import scenarios as sm
 
     sc = sm.default().with_faults(["kill board=hmi start_s=0.5 restart_at_s=1.0",
                                    "kill board=hmi start_s=2.0 restart_at_s=2.5",
@@ -223,8 +223,8 @@ def test_a_window_with_only_an_end_opens_at_start_up():
 
 
 def test_corrupt_without_a_message_flips_only_frames_a_crc_protects():
-    from hil.boards import BOARD_NAMES
     from hil.faults.rules import resolve
+    from hil.running.boards import BOARD_NAMES
 
     db = can_dbc.default_database()
 
@@ -259,7 +259,7 @@ def test_two_rules_that_differ_draw_independently_and_one_rule_always_the_same()
 
 
 def test_duration_s_gives_the_window_by_its_length():
-    from hil import scenario as sm
+    from hil import scenarios as sm
 
     by_length, by_end = sm.default().with_faults(["drop message=PLANT_SENSORS start_s=4.5 duration_s=0.05",
                                                   "drop message=PLANT_SENSORS start_s=4.5 end_s=4.55"]).faults
@@ -323,7 +323,7 @@ OPEN_BUSES: list = []
 
 
 def fault_bus(text: str, direction: str = "rx", ids=(0x080,), seed: int = 1):
-    from hil import scenario as sm
+    from hil import scenarios as sm
 
     rule = sm.parse({}).with_faults([text]).faults[0]
     clock = {"now": 0.0}
@@ -422,9 +422,9 @@ def test_silence_and_tx_faults_act_before_the_wire():
 
 
 def test_a_rule_without_a_message_spares_the_bench_io():
-    from hil import scenario as sm
-    from hil.boards import BOARD_NAMES
+    from hil import scenarios as sm
     from hil.faults.rules import resolve
+    from hil.running.boards import BOARD_NAMES
 
     sc = sm.parse({}).with_faults(["drop board=master p=0.5"])
     (target,) = resolve(sc.faults, DB, BOARD_NAMES)

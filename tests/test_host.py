@@ -3,7 +3,7 @@
 import gc
 import os
 
-from hil import host
+from hil.running.realtime import host
 
 
 def test_fifo_where_permitted_else_normal_with_the_reason(monkeypatch):

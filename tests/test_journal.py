@@ -1,5 +1,6 @@
 """bus.log of a real-time run, merged from the boards' journals and the supervisor's tap
-(``hil.journal``): every journalled frame, the tapped ones no journal holds, in time order."""
+(``hil.running.realtime.journal``): every journalled frame, the tapped ones no journal holds, in
+time order."""
 
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ from pathlib import Path
 import can
 import pytest
 
-from hil.journal import TxJournal, merge
+from hil.running.realtime.journal import TxJournal, merge
 
 NAMES = {0x080: "PLANT_SENSORS", 0x100: "MASTER_TORQUE_CMD_L", 0x700: "MASTER_HEARTBEAT"}
 

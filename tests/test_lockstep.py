@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from hil.metrics import max_abs_after, rms, settle_time, value_at
+from hil.evidence.metrics import max_abs_after, rms, settle_time, value_at
 from tests.cli import escooter, first_fast, refused
 
 HALF_DEG = math.radians(0.5)
@@ -111,8 +111,8 @@ def test_same_seed_is_bit_identical_other_seed_differs(lockstep_run, tmp_path):
     a = lockstep_run("start_2p3deg", duration_s=1.0)
     b_out = tmp_path / "again"
     import can_dbc
-    from hil import scenario as sm
-    from hil.lockstep import run_lockstep
+    from hil import scenarios as sm
+    from hil.running.lockstep import run_lockstep
 
     run_lockstep(sm.load("start_2p3deg").with_overrides(duration_s=1.0), b_out, can_dbc.default_database())
     for f in ("bus.log", "states.csv"):
@@ -189,7 +189,7 @@ def test_cli_bad_dbc(tmp_path):
 def test_streamed_figures_equal_those_of_the_whole_trace(seed):
     """The summary's figures are kept row by row (memory flat for any run length): the same
     as the array functions give over the whole trace, pushes and settling included."""
-    from hil.metrics import PitchFigures
+    from hil.evidence.metrics import PitchFigures
 
     rng = np.random.default_rng(seed)
     t = np.arange(2000) * 0.002
@@ -211,7 +211,7 @@ def test_streamed_figures_equal_those_of_the_whole_trace(seed):
 
 @pytest.mark.parametrize("values", [[0.0, 0.001, 0.0], [0.1, 0.0, 0.1], [0.1, 0.0, 0.0], []])
 def test_streamed_settling_at_its_edges(values):
-    from hil.metrics import Settling
+    from hil.evidence.metrics import Settling
 
     s = Settling()
     t = [0.5 + 0.1 * i for i in range(len(values))]

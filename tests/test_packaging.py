@@ -24,7 +24,7 @@ import cantools
 import pytest
 
 import hil
-from hil import scenario as scenario_mod
+from hil import scenarios as scenario_mod
 from hil.campaign import matrix as matrix_mod
 from hil.errors import ScenarioError
 from tests.cli import ROOT
@@ -32,7 +32,7 @@ from tests.processes import kill_all, wait_gone
 
 TOP_LEVEL = {"firmware", "plant", "hil", "can_dbc"}
 # What the pytest plugin must not import at start-up: it loads into every pytest run.
-EMULATOR_MODULES = ("hil.api", "hil.lockstep", "firmware", "plant", "can_dbc", "numpy", "can",
+EMULATOR_MODULES = ("hil.api", "hil.running.lockstep", "firmware", "plant", "can_dbc", "numpy", "can",
                     "cantools", "filterpy")
 BUILD_TIMEOUT_S = 300
 INSTALL_TIMEOUT_S = 600
@@ -52,7 +52,8 @@ def test_importing_the_pytest_plugin_loads_nothing_of_the_emulator(tmp_path):
 @pytest.mark.slow
 def test_the_cli_runners_and_api_load_without_importing_dask(tmp_path):
     """Dask is the campaign extra: the CLI, the runners and the API load without it."""
-    code = ("import json, sys, hil.cli.main, hil.lockstep, hil.realtime.orchestrator, hil.api; "
+    code = ("import json, sys, hil.cli.main, hil.running.lockstep, hil.running.realtime.orchestrator, "
+            "hil.api; "
             "print(json.dumps(sorted(sys.modules)))")
     res = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True,
                          text=True, timeout=120)
@@ -63,7 +64,7 @@ def test_the_cli_runners_and_api_load_without_importing_dask(tmp_path):
 def test_a_bare_name_is_the_shipped_file_whatever_the_working_folder_holds(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     (tmp_path / "push_recovery").mkdir()  # a folder of that name (a run's --out, say)
-    assert scenario_mod.resolve("push_recovery") == scenario_mod.SHIPPED / "push_recovery.toml"
+    assert scenario_mod.scenario_path("push_recovery") == scenario_mod.SHIPPED / "push_recovery.toml"
     assert scenario_mod.default().path == scenario_mod.SHIPPED / "default.toml"
     assert matrix_mod.load("drop_sweep").path == matrix_mod.SHIPPED / "drop_sweep.toml"
     with pytest.raises(ScenarioError) as info:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import io
 
-from hil.progress import Progress
+from hil.running.progress import Progress
 
 
 class FakeClock:

@@ -8,10 +8,10 @@ import json
 import pytest
 
 import can_dbc
-from hil import scenario as sm
-from hil.boards import Peripherals, build_board
-from hil.realtime import protocol
-from hil.summary import KEY_ORDER
+from hil import scenarios as sm
+from hil.evidence.summary import KEY_ORDER
+from hil.running.boards import Peripherals, build_board
+from hil.running.realtime import protocol
 
 REPORT = dict(
     board="plant", periods=1260, deadline_misses=1, skipped_periods=0, misses_per_10k=7.94,

@@ -23,9 +23,9 @@ import pytest
 
 import can_dbc
 from hil.cli.replay import outgoing
-from hil.metrics import max_abs_after, value_at
-from hil.outputs import read_states
-from hil.replay import read_log
+from hil.evidence.metrics import max_abs_after, value_at
+from hil.evidence.states import read_states
+from hil.tools.replay import read_log
 from hil.transport.spec import socketcan_state
 from tests.cli import ROOT, escooter_cmd, first_fast, read_summary, run_cmd, send_frames, udp_bus
 from tests.processes import IN_VM, READY_WAIT_S, Proc, pids_with, vcan_up, wait_gone, without_network
@@ -635,8 +635,8 @@ def test_multiprocess_on_vcan0(tmp_path, reaper):
 @pytest.mark.slow
 def test_candump_capture_reads_back_through_replay(tmp_path, reaper):
     # A real `candump -L vcan0` capture of frames from `replay`, read back by `replay` again.
-    from hil import scenario as sm
-    from hil.lockstep import run_lockstep
+    from hil import scenarios as sm
+    from hil.running.lockstep import run_lockstep
 
     run_lockstep(sm.load("paper_fig7").with_overrides(duration_s=0.2), tmp_path / "ls", DB)
     capture = tmp_path / "candump.log"

@@ -3,7 +3,6 @@ the [mf4] extra) refused early, in one line, where its package is missing."""
 
 from __future__ import annotations
 
-
 import can
 import pytest
 from can.io import MESSAGE_READERS, MESSAGE_WRITERS

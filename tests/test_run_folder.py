@@ -13,9 +13,11 @@ from pathlib import Path
 
 import pytest
 
-from hil import __version__, run_folder
-from hil.campaign import job, matrix as matrix_mod
+from hil import __version__
+from hil.campaign import job
+from hil.campaign import matrix as matrix_mod
 from hil.errors import OutputError
+from hil.evidence import run_folder
 from tests.cli import escooter, read_summary, refused, short_run
 
 

@@ -11,10 +11,12 @@ import pytest
 from firmware.app.kalman import FIRMWARE_TUNING, PitchKalman
 from firmware.app.pitch_estimator import PitchEstimator
 from firmware.app.sensor_loss import MAX_LIMIT_S, Action, SensorLossConfig
-from hil import api as sil, metrics
-from hil.campaign import heatmap, matrix as matrix_mod, results
-from hil import scenario as scenario_mod
-from hil.outputs import sensor_gap
+from hil import api as sil
+from hil import scenarios as scenario_mod
+from hil.campaign import heatmap, results
+from hil.campaign import matrix as matrix_mod
+from hil.evidence import metrics
+from hil.evidence.states import sensor_gap
 
 TIMEOUT = 0.02  # PLANT_SENSORS: 10 cycles at 500 Hz
 

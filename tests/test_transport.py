@@ -234,7 +234,7 @@ def test_can_port_builds_the_frame_type_it_is_given():
     db = can_dbc.default_database()
     port = CanPort(db, "MASTER")
     frame = port.encode("MASTER_TORQUE_CMD_L", {"TorqueCmd": 1.0, "Enable": 1}, timestamp=0.5)
-    # Real time stamps the frames a board sends (hil.realtime): by default they can be changed.
+    # Real time stamps the frames a board sends (hil.running.realtime): by default they can be changed.
     assert type(frame) is can.Message and frame.channel is None
     port.frame_type, port.frame_channel = FrozenMessage, "sil0"
     frozen = port.encode("MASTER_TORQUE_CMD_L", {"TorqueCmd": 1.0, "Enable": 1}, timestamp=0.5)

@@ -12,12 +12,11 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import can_dbc
-from hil import scenario as scenario_mod
-from hil.cli.dump import Decoder
+from hil import scenarios as scenario_mod
 from hil.errors import EscooterError
-from hil.replay import read_log
+from hil.tools.dump import Decoder
+from hil.tools.replay import read_log
 from tests.cli import escooter, refused, short_run
-
 
 # -- inputs that are not what they claim ----------------------------------------------------
 

@@ -8,15 +8,14 @@ from types import SimpleNamespace
 
 import can
 import numpy as np
-
 import pytest
 
 import can_dbc
-from hil import scenario as sm
-from hil.lockstep import run_lockstep
-from hil.realtime.protocol import TimeoutLimitReport
-from hil.realtime.report import host_overruns
-from hil.verdict import FELL, HOST_OVERRUN, STAYED_UP, STOPPED, decide, describe, tightest_timeouts
+from hil import scenarios as sm
+from hil.evidence.verdict import FELL, HOST_OVERRUN, STAYED_UP, STOPPED, decide, describe, tightest_timeouts
+from hil.running.lockstep import run_lockstep
+from hil.running.realtime.protocol import TimeoutLimitReport
+from hil.running.realtime.report import host_overruns
 from tests.cli import escooter, escooter_cmd, read_summary
 from tests.conftest import RunResult
 
@@ -168,7 +167,7 @@ def test_tightest_timeout_per_board_comes_from_the_dbc():
 
 def test_host_overruns_are_judged_up_to_the_scenario_end():
     limit = TimeoutLimitReport("PLANT_SENSORS", timeout_ms=20.0, overrun_gap_ms=18.0)
-    reports = {  # the two fields of a node's report (hil.realtime.protocol.NodeReport) it reads
+    reports = {  # the two fields of a node's report (hil.running.realtime.protocol.NodeReport) it reads
         "master": SimpleNamespace(timeout_limit=limit, overruns=[{"at_s": 1.774, "gap_ms": 42.0}]),
         "plant": SimpleNamespace(timeout_limit=limit,
                                  overruns=[{"at_s": 0.2, "gap_ms": 25.0}, {"at_s": 9.0, "gap_ms": 90.0}]),

@@ -1,6 +1,6 @@
 """Everything the master computes from SI inputs, without I/O: gyro calibration, the pitch
 estimate, yaw odometry and the control law. The master board adds CAN and the state machine;
-the direct testbench (``hil.direct``) drives the same object without CAN.
+the direct testbench (``hil.running.direct``) drives the same object without CAN.
 """
 
 from __future__ import annotations

@@ -16,8 +16,14 @@ from enum import IntEnum
 
 import cantools
 
-from firmware.app.motor_control import (FAULT_BAD_FRAMES, FAULT_COMMAND_TIMEOUT, FAULT_OVERSPEED,
-                                        FAULT_OVERTEMP, MotorControl, MotorControlConfig)
+from firmware.app.motor_control import (
+    FAULT_BAD_FRAMES,
+    FAULT_COMMAND_TIMEOUT,
+    FAULT_OVERSPEED,
+    FAULT_OVERTEMP,
+    MotorControl,
+    MotorControlConfig,
+)
 from firmware.boards.base import Board
 from firmware.hal import calibration as cal
 from firmware.hal.timer import Timeout

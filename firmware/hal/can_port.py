@@ -11,7 +11,7 @@ rejected before any decoding. All of it is counted in ``stats``, never raised.
 
 ``FrameCheck`` is the one judge of a received frame's payload (length, CRC, decoding, counter):
 the boards' ports, the live dashboard (``hil.watch.live``) and the external-board watch
-(``hil.external``) each count its verdicts their own way.
+(``hil.running.realtime.external``) each count its verdicts their own way.
 """
 
 from __future__ import annotations

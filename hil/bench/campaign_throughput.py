@@ -20,7 +20,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from hil import scenario as scenario_mod
+from hil import scenarios as scenario_mod
 from hil.campaign import engine, job
 from hil.campaign.matrix import Run
 from hil.extras import ExtraMissing, require

@@ -29,10 +29,11 @@ import threading
 from pathlib import Path
 
 from hil.bench.realtime_holds import fresh_bus
-from hil.host import RT_PRIORITY
-from hil.metrics import max_abs_after
-from hil.outputs import STATES_CSV, read_states
-from hil.verdict import overruns_before_joining
+from hil.evidence.metrics import max_abs_after
+from hil.evidence.run_folder import STATES_CSV
+from hil.evidence.states import read_states
+from hil.evidence.verdict import overruns_before_joining
+from hil.running.realtime.host import RT_PRIORITY
 
 EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "external_master.py"
 SETTLED_S = 0.5  # s after release

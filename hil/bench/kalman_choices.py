@@ -13,9 +13,9 @@ import math
 
 from firmware.app.kalman import FIRMWARE_TUNING, PAPER_TUNING
 from firmware.config import MasterConfig
+from hil.evidence.metrics import rms, settle_time
+from hil.running.direct import DirectSetup, run_direct
 from plant.drivetrain import HubMotorParams
-from hil.direct import DirectSetup, run_direct
-from hil.metrics import rms, settle_time
 from plant.sensors import SensorConfig
 
 CHOICES = {

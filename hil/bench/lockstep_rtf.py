@@ -31,8 +31,8 @@ from pathlib import Path
 import can
 
 import can_dbc
-from hil import scenario as scenario_mod
-from hil.lockstep import run_lockstep
+from hil import scenarios as scenario_mod
+from hil.running.lockstep import run_lockstep
 
 AREAS = (  # (label, substring of the code path), first match wins
     ("cantools encode/decode", "/cantools/"),
@@ -100,6 +100,7 @@ def library_floor(db, stats: pstats.Stats, frames_by_message: dict[str, int], pe
 def library_calls():
     """(what, class, method) of the floor's calls, as the run makes them."""
     import cantools
+
     from firmware.app.kalman import PitchKalman
     return (("cantools Message.encode", cantools.database.can.Message, "encode"),
             ("cantools Message.decode", cantools.database.can.Message, "decode"),

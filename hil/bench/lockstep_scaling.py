@@ -21,8 +21,8 @@ ONE_RUN = """
 import json, resource, sys, tempfile
 from pathlib import Path
 import can_dbc
-from hil import scenario as scenario_mod
-from hil.lockstep import run_lockstep
+from hil import scenarios as scenario_mod
+from hil.running.lockstep import run_lockstep
 rate, duration = float(sys.argv[1]), float(sys.argv[2])
 sc = scenario_mod.load("rest_10s").with_overrides(control_rate_hz=rate, duration_s=duration)
 with tempfile.TemporaryDirectory() as tmp:

@@ -29,7 +29,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from hil.host import RT_PRIORITY
+from hil.running.realtime.host import RT_PRIORITY
 from hil.transport.spec import default_udp_spec
 
 BOARDS = ("plant", "master", "motor-left", "motor-right", "hmi")

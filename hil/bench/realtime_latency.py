@@ -25,7 +25,6 @@ import can_dbc
 from hil.transport.spec import default_udp_spec
 
 
-
 def loop_latencies(log: Path, db) -> np.ndarray:
     ids = {n: db.get_message_by_name(n).frame_id
            for n in ("PLANT_SENSORS", "MASTER_TORQUE_CMD_L", "MOTOR_L_STATUS")}

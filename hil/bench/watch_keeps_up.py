@@ -39,7 +39,7 @@ import can
 import can_dbc
 from hil.bench import browser as chromium
 from hil.bench.realtime_holds import fresh_bus
-from hil.outputs import frame_counts
+from hil.evidence.recorder import frame_counts
 
 URL = re.compile(r"live view: (http://127\.0\.0\.1:\d+/)")
 GOALS = "goals: at least 10 updates/s, at most 200 ms behind, no frame lost"

@@ -44,7 +44,7 @@ class Outcome:
 
 
 def open_folder(matrix: Matrix, out: Path) -> ResultsFile:
-    """The campaign's folder (claimed by ``hil.run_folder``: new, or a campaign's), new to
+    """The campaign's folder (claimed by ``hil.evidence.run_folder``: new, or a campaign's), new to
     campaigns or one this matrix started; refuses one another matrix started."""
     out = Path(out)
     if out.exists() and not out.is_dir():

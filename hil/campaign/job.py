@@ -24,10 +24,10 @@ import can
 
 import can_dbc
 from firmware.boards.base import DEBUG_LINE
-from hil import run_folder
 from hil.campaign.matrix import Run
-from hil.lockstep import run_lockstep
-from hil.outputs import LOGS_DIR
+from hil.evidence import run_folder
+from hil.evidence.run_folder import LOGS_DIR
+from hil.running.lockstep import run_lockstep
 
 # A total sensor gap's figures (summary.json sensor_gap): empty in a run without one.
 GAP_COLUMNS = ("gap_max_abs_pitch_deg", "gap_pitch_error_deg", "gap_back_within_s")

@@ -38,10 +38,10 @@ from pathlib import Path
 from typing import Any
 
 import can_dbc
-from hil import scenario as scenario_mod
-from hil.boards import BOARD_NAMES
+from hil import scenarios as scenario_mod
 from hil.errors import ScenarioError
 from hil.faults.rules import fault_text, resolve, spell
+from hil.running.boards import BOARD_NAMES
 
 SHIPPED = resources.files("hil.scenarios.campaigns")  # installed with the package
 TOP_KEYS = ("name", "description", "scenario", "seeds", "fault", "axes", "map")
@@ -89,7 +89,7 @@ class Matrix:
 
 def load(path: str | Path) -> Matrix:
     """Read and check a matrix; a bare name (``drop_sweep``) is a shipped one."""
-    p = scenario_mod.resolve(path, SHIPPED)
+    p = scenario_mod.scenario_path(path, SHIPPED)
     try:
         raw = p.read_bytes()
         text = raw.decode("utf-8")

@@ -19,7 +19,7 @@ from pathlib import Path
 
 from hil.campaign.job import COLUMNS, WALL_COLUMNS
 from hil.campaign.matrix import Matrix
-from hil.verdict import STOPPED
+from hil.evidence.verdict import STOPPED
 
 RESULTS_CSV = "results.csv"
 SUMMARY_CSV = "summary.csv"

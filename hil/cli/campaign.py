@@ -21,11 +21,11 @@ import argparse
 import sys
 from pathlib import Path
 
-from hil import run_folder
 from hil.campaign.matrix import SHIPPED
-from hil.scenario import shipped_names
 from hil.errors import EscooterError, Terminated
+from hil.evidence import run_folder
 from hil.extras import require
+from hil.scenarios.files import shipped_names
 
 NAME = "campaign"
 HELP = "run a fault campaign over a matrix of scenarios, faults and seeds (Dask)"
@@ -51,7 +51,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     require("campaign", "a campaign")  # Dask is an extra: refused before any folder is made
-    from hil.campaign import driver, engine, heatmap, matrix as matrix_mod, results
+    from hil.campaign import driver, engine, heatmap, results
+    from hil.campaign import matrix as matrix_mod
 
     if args.workers is not None and args.scheduler is not None:
         raise EscooterError("--workers sizes the local cluster; with --scheduler the cluster's "

@@ -12,12 +12,12 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-
 import can_dbc
 from firmware.config import DEFAULT_CONTROL_RATE_HZ, check_control_rate
-from hil.busload import bus_load
-from hil.cli.common import add_dbc_argument, load_dbc
+from hil.cli.common import add_dbc_argument
 from hil.errors import EscooterError
+from hil.running.boards import load_dbc
+from hil.transport.busload import bus_load
 
 NAME = "dbc"
 HELP = "print the CAN matrix and the nominal bus load"
@@ -54,7 +54,7 @@ def main(args: argparse.Namespace) -> int:
         raise EscooterError(f"--bitrate {args.bitrate}: give a bus bitrate in 1000 .. 20000000 bit/s")
     db = load_dbc(args.dbc, for_boards=False)
     if args.contract:
-        from hil.contract import render
+        from hil.tools.contract import render
 
         print(render(db, args.rate), end="")
         return 0

@@ -55,7 +55,7 @@ def main(argv: list[str] | None = None) -> int:
     _spare_asammdf(sys.argv[1:] if argv is None else argv)
     parser = build_parser()
     args = parser.parse_args(argv)
-    # What a run's folder says made it (hil.run_folder's marker).
+    # What a run's folder says made it (hil.evidence.run_folder's marker).
     args.command_line = shlex.join(["escooter-sil", *(sys.argv[1:] if argv is None else argv)])
     if not getattr(args, "_main", None):
         parser.print_help()

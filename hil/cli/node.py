@@ -1,10 +1,10 @@
 """``escooter-sil node BOARD``: run one board as an OS process in real time (the same board
-code as lockstep; ``hil.realtime.node`` is its life, this module its command line).
+code as lockstep; ``hil.running.realtime.node`` is its life, this module its command line).
 
 The board's debug port (its state transitions with cause and evidence) is this process's
 stderr, which `run` writes to logs/<board>.log. The node runs under SCHED_FIFO where it may
-(``hil.host``) and says in one line when it may not. SIGINT/SIGTERM stop a node cleanly: motor
-slaves command zero torque first, logs are flushed.
+(``hil.running.realtime.host``) and says in one line when it may not. SIGINT/SIGTERM stop a
+node cleanly: motor slaves command zero torque first, logs are flushed.
 
 Test-only: ESCOOTER_TEST_STALL=BOARD@T:MS makes that board's process sleep MS milliseconds once,
 at board time T s (seconds since the start), like a host that did not schedule it.
@@ -16,14 +16,14 @@ import argparse
 import os
 import signal
 
-from hil import run_folder
-from hil.boards import BOARD_NAMES
-from hil.cli.common import add_dbc_argument, load_dbc
+from hil.cli.common import add_dbc_argument
 from hil.cli.run import add_scenario_arguments, load_scenario
 from hil.errors import EscooterError
+from hil.evidence import run_folder
 from hil.faults import kills
-from hil.host import add_scheduling_argument
-from hil.realtime.node import NodeSetup, run_node
+from hil.running.boards import BOARD_NAMES, load_dbc
+from hil.running.realtime.host import add_scheduling_argument
+from hil.running.realtime.node import NodeSetup, run_node
 from hil.transport.spec import add_bus_arguments, check_for_processes, spec_from_args
 
 NAME = "node"

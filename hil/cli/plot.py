@@ -12,9 +12,9 @@ from pathlib import Path
 import numpy as np
 
 from hil.errors import EscooterError
+from hil.evidence.run_folder import STATES_CSV, SUMMARY_JSON, check_new_file, read_marker
+from hil.evidence.states import read_states
 from hil.extras import require
-from hil.outputs import STATES_CSV, SUMMARY_JSON, read_states
-from hil.run_folder import check_new_file, read_marker
 from plant.board import STATE_COLUMNS
 
 NAME = "plot"

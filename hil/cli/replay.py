@@ -27,10 +27,10 @@ from pathlib import Path
 import can
 
 from hil.cli.dump import positive_int
-from hil.transport.filters import parse_filters, passes
 from hil.errors import BusError, LogReadError
-from hil.outputs import record_suffixes
-from hil.replay import check_log_path, read_log
+from hil.evidence.recorder import record_suffixes
+from hil.tools.replay import check_log_path, read_log
+from hil.transport.filters import parse_filters, passes
 from hil.transport.spec import add_bus_arguments, open_bus, spec_from_args
 
 NAME = "replay"

@@ -21,22 +21,25 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from firmware.config import CONTROL_RATE_RANGE_HZ, DEFAULT_CONTROL_RATE_HZ
-from hil import scenario as scenario_mod
-from hil.boards import BOARD_NAMES
-from hil.cli.common import add_dbc_argument, load_dbc
+from hil import scenarios as scenario_mod
+from hil.cli.common import add_dbc_argument
 from hil.errors import BusError, EscooterError, Terminated
+from hil.evidence import run_folder
+from hil.evidence.recorder import check_record, check_record_outside, record_suffixes
+from hil.evidence.run_folder import SUMMARY_JSON, logs_dir, new_run_dir
+from hil.evidence.summary import format_table
+from hil.evidence.verdict import EXIT_SIGINT, EXIT_SIGTERM, EXIT_STATUS, describe, worst
 from hil.extras import require
-from hil import run_folder
-from hil.outputs import (SUMMARY_JSON, check_record, check_record_outside, format_table, logs_dir,
-                         new_run_dir, record_suffixes)
-from hil.progress import Progress
-from hil.faults.rules import DIRECTIONS, KEYS as FAULT_KEYS, KINDS as FAULT_KINDS
-from hil.verdict import EXIT_SIGINT, EXIT_SIGTERM, EXIT_STATUS, describe, worst
+from hil.faults.rules import DIRECTIONS
+from hil.faults.rules import KEYS as FAULT_KEYS
+from hil.faults.rules import KINDS as FAULT_KINDS
+from hil.running.boards import BOARD_NAMES, load_dbc
+from hil.running.progress import Progress
 
 if TYPE_CHECKING:
     from hil.transport.spec import BusSpec
 
-EXTERNAL_TIMEOUT_S = 30.0  # hil.external.DEFAULT_TIMEOUT_S, without importing it for --help
+EXTERNAL_TIMEOUT_S = 30.0  # hil.running.realtime.external.DEFAULT_TIMEOUT_S, without importing it for --help
 NAME = "run"
 HELP = "run a scenario (real time, or --lockstep on a simulated clock)"
 
@@ -97,7 +100,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="how long to wait for the external boards' first valid frame, s "
                         f"(default: {EXTERNAL_TIMEOUT_S:g})")
     add_dbc_argument(p)
-    from hil.host import add_scheduling_argument
+    from hil.running.realtime.host import add_scheduling_argument
     from hil.transport.spec import add_bus_arguments
 
     add_scheduling_argument(p)
@@ -186,8 +189,8 @@ def main(args: argparse.Namespace) -> int:
 
 def _refuse_impossible(args: argparse.Namespace, sc: scenario_mod.Scenario, db) -> None:
     """Options that cannot work together, and fault rules that do not fit the DBC."""
-    from hil.external import refuse_control
     from hil.faults.rules import resolve
+    from hil.running.realtime.external import refuse_control
 
     external = set(args.external)
     for v in sc.variants():
@@ -242,7 +245,7 @@ def _run_variants(args: argparse.Namespace, sc: scenario_mod.Scenario, db, spec:
             record = vdir / record_name if record_name else args.record
             try:
                 if spec is None:
-                    from hil.lockstep import run_lockstep
+                    from hil.running.lockstep import run_lockstep
 
                     summary = run_lockstep(v, vdir, db, record, Progress(v.duration_s, v.title))
                 else:
@@ -272,8 +275,8 @@ def _run_real_time(args: argparse.Namespace, v: scenario_mod.Scenario, variant: 
                    db, spec: BusSpec, record: Path | None, live, faults) -> dict:
     """One variant as five board processes on ``spec`` (fewer: --external), fed to the page's
     live view and fault list when --watch serves one."""
-    from hil.external import boards_of
-    from hil.realtime.orchestrator import Orchestrator
+    from hil.running.realtime.external import boards_of
+    from hil.running.realtime.orchestrator import Orchestrator
 
     print(f"{v.title}: real time on {spec}, output in {vdir}", file=sys.stderr)
     orchestrator = Orchestrator(

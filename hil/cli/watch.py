@@ -23,12 +23,14 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
-from hil.cli.common import add_dbc_argument, load_dbc
+from hil.cli.common import add_dbc_argument
 from hil.errors import EscooterError
+from hil.evidence.recorder import record_suffixes
+from hil.evidence.run_folder import SUMMARY_JSON
 from hil.extras import require
-from hil.host import StopSignals
-from hil.outputs import SUMMARY_JSON, record_suffixes
-from hil.replay import read_log
+from hil.running.boards import load_dbc
+from hil.signals import StopSignals
+from hil.tools.replay import read_log
 from hil.transport.spec import add_bus_arguments, spec_from_args
 
 NAME = "watch"

@@ -63,7 +63,7 @@ class FaultBus(can.BusABC):
                  db, clock: Callable[[], float], release: Callable[[], float | None],
                  record: FaultRecord, **kwargs):
         self.inner = inner
-        # The inner bus's drain where it has one: the lockstep's buses do (hil.lockstep checks
+        # The inner bus's drain where it has one: the lockstep's buses do (hil.running.lockstep checks
         # it); the real-time EdgeBus is read with recv.
         self._inner_drain: Callable[[], list[can.Message]] | None = getattr(inner, "drain", None)
         self.board = board

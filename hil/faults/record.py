@@ -18,7 +18,7 @@ from typing import Any, TextIO
 
 import can
 
-from hil.candump import format_log_frame
+from hil.transport.candump import format_log_frame
 
 FAULTS_LOG = "faults.log"
 # Per rule index: {"matched": int, "injected": int, "first_at_s": float | None}.

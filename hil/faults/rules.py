@@ -7,7 +7,7 @@ read (``cli_table``) and written (``fault_text``) here.
     message = "PLANT_SENSORS"
     p = 0.1
 
-A rule's keys are validated by the scenario schema (``hil.scenario.SCHEMA["fault"]``); which
+A rule's keys are validated by the scenario schema (``hil.scenarios.schema.SCHEMA["fault"]``); which
 keys a kind takes, and which it needs, is here. ``resolve`` then checks a rule against the DBC
 (the message exists, the board sends or receives it) and says, per board and direction, which
 frame IDs it looks at: every vehicle message when no message is named; an I/O frame (bench

@@ -14,7 +14,7 @@
   subtracting ``clock_offset``, as a CAN controller's timestamp counter runs on its board's clock;
 - stamps every frame it sends with the wall-clock time it goes on the wire, counts it per ID
   (``sent``: what reached the wire, after any fault at the sender) and writes it to the board's
-  ``journal`` (``hil.journal.TxJournal``), which bus.log is merged from.
+  ``journal`` (``hil.running.realtime.journal.TxJournal``), which bus.log is merged from.
 
 The fault layer (``hil.faults.bus.FaultBus``) stacks on top of it.
 """

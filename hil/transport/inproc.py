@@ -10,7 +10,7 @@ touched. Received copies carry ``is_rx`` True, or False for a bus hearing its ow
 The exception is a ``FrozenMessage`` that carries its channel: nobody can change one (no
 attribute can be set, ``data`` is ``bytes``), so the bus hands that one instance to every other
 receiver instead of copying it (a bus hearing its own frame still gets a copy, marked sent). The
-lockstep's boards send those (``hil.lockstep``), which spares a copy per frame and receiver in
+lockstep's boards send those (``hil.running.lockstep``), which spares a copy per frame and receiver in
 its hot path.
 
 Acceptance filters are applied at send time, as a CAN controller's hardware filters would, so a

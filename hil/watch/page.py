@@ -20,6 +20,7 @@ from functools import partial
 from itertools import islice
 from typing import NamedTuple
 
+import numpy as np
 from bokeh.application import Application
 from bokeh.application.handlers.handler import Handler
 from bokeh.layouts import column, row
@@ -27,7 +28,6 @@ from bokeh.models import BasicTicker, ColumnDataSource, Range1d
 from bokeh.models.widgets import Div
 from bokeh.palettes import Category10_10
 from bokeh.plotting import figure
-import numpy as np
 from tornado.ioloop import PeriodicCallback
 
 from hil.watch.live import LiveState, LiveView

@@ -11,7 +11,7 @@ the port, then the allow-list is exactly ``127.0.0.1:PORT`` and ``localhost:PORT
 The IOLoop runs in the calling thread (``asyncio.run``: tornado's IOLoop is asyncio's loop).
 Frames come from another thread: ``BusFeed`` (the bus in an ``EdgeBus``, drained by the
 orchestrator's ``BatchingNotifier``) or ``LogFeed`` (a recorded log, paced by
-``can.MessageSync``). ``serve`` returns on a signal (``hil.host.StopSignals``: its flag is
+``can.MessageSync``). ``serve`` returns on a signal (``hil.signals.StopSignals``: its flag is
 looked at every ``POLL_S``), after ``duration_s``, or raises what stopped the feed.
 """
 
@@ -32,7 +32,7 @@ from tornado.httpserver import HTTPServer
 from tornado.ioloop import IOLoop
 
 from hil.errors import EscooterError
-from hil.realtime.tap import BatchingNotifier
+from hil.running.realtime.tap import BatchingNotifier
 from hil.transport.edge import EdgeBus
 from hil.transport.spec import BusSpec, open_bus
 

@@ -4,7 +4,7 @@
 calls ``run_node``. Started by hand, a node aligns its periods to the next whole second of the
 monotonic clock, so nodes started separately still share one schedule, and runs until SIGINT or
 SIGTERM (the plant also stops when its scenario is over). Supervised (``escooter-sil run``), it
-reports on stdout in the protocol's lines (``hil.realtime.protocol``), waits for the
+reports on stdout in the protocol's lines (``hil.running.realtime.protocol``), waits for the
 orchestrator's start time and stops when it goes away. Nothing here knows which board it runs:
 the board reports its own fields (``Board.report_fields``), and the board that keeps the
 scenario's clock (the plant) is recognised by what it offers (``ScenarioClock``).
@@ -29,20 +29,28 @@ from typing import Protocol, TextIO, runtime_checkable
 import can
 
 from firmware.hal.display import Display, LogDisplay, TerminalDisplay
-from hil.boards import BOARD_NAMES, Peripherals, build_board
-from hil.candump import iface_label
+from hil.evidence.run_folder import STATES_CSV, logs_dir
+from hil.evidence.states import StatesWriter
+from hil.evidence.summary import receive_errors
+from hil.evidence.verdict import TimeoutLimit, tightest_timeouts
 from hil.faults import kills
 from hil.faults.record import FaultRecord
 from hil.faults.rules import resolve
-from hil.host import (RT_PRIORITY, Collector, StopSignals, rate_monotonic_priority,
-                      use_normal_scheduling, use_scheduling)
-from hil.journal import TxJournal, journal_path
-from hil.outputs import STATES_CSV, StatesWriter, logs_dir, receive_errors
-from hil.realtime import protocol
-from hil.realtime.runner import SLEEP_SLICE_S, NodeRunner
-from hil.scenario import Scenario
+from hil.running.boards import BOARD_NAMES, Peripherals, build_board
+from hil.running.realtime import protocol
+from hil.running.realtime.host import (
+    RT_PRIORITY,
+    Collector,
+    rate_monotonic_priority,
+    use_normal_scheduling,
+    use_scheduling,
+)
+from hil.running.realtime.journal import TxJournal, journal_path
+from hil.running.realtime.runner import SLEEP_SLICE_S, NodeRunner
+from hil.scenarios.scenario import Scenario
+from hil.signals import StopSignals
+from hil.transport.candump import iface_label
 from hil.transport.spec import BusSpec, open_bus
-from hil.verdict import TimeoutLimit, tightest_timeouts
 
 STATUS_INTERVAL_S = 1.0
 GC_BUDGET_PERIODS = 0.5  # collect only when half a period is left before the next release
@@ -71,7 +79,7 @@ class NodeSetup:
     db: object  # cantools Database
     spec: BusSpec
     out: Path | None  # the run's folder (None: nothing is written)
-    scheduling: str  # "fifo" or "normal" (hil.host)
+    scheduling: str  # "fifo" or "normal" (hil.running.realtime.host)
     supervised: bool
     instance: int = 0  # which power-up of the board this process is (hil.faults.kills)
     stall: tuple[float, float] | None = None  # test hook: (board time, seconds) to sleep once

@@ -7,16 +7,17 @@
 5. Supervise: a node that dies is reported with its name, exit status and last log lines and the
    run stops, unless the scenario killed it on purpose ([[kill]]); the plant says when it is done.
 6. Stop all nodes (SIGTERM: they shut down cleanly), reap them, write summary.json with the
-   verdict (``hil.verdict``): a node that reports a scheduling gap longer than its frames'
+   verdict (``hil.evidence.verdict``): a node that reports a scheduling gap longer than its frames'
    tightest timeout allows makes it "host overrun", whatever the scooter did. bus.log (and the
    --record file) is merged from what each node journalled it sent and what the tap heard from
-   elsewhere (``hil.journal``): a frame a node sent that bus.log lacks makes it "evidence
+   elsewhere (``hil.running.realtime.journal``): a frame a node sent that bus.log lacks makes it "evidence
    incomplete". Ctrl-C or SIGTERM at any point keeps what was recorded. Nodes also stop by
    themselves if this process dies.
 
-With ``--external BOARD`` that board's seat is left empty for the user's own (``hil.external``):
-the run prints what it must do, starts the others, waits for its first valid frame, then runs
-as above; its frames are the tap's, and a silence of it stops the run, named as its doing.
+With ``--external BOARD`` that board's seat is left empty for the user's own
+(``hil.running.realtime.external``): the run prints what it must do, starts the others, waits
+for its first valid frame, then runs as above; its frames are the tap's, and a silence of it
+stops the run, named as its doing.
 """
 
 from __future__ import annotations
@@ -27,21 +28,22 @@ import sys
 import time
 from pathlib import Path
 
-from hil.boards import BOARD_NAMES
-from hil.dashboard import BusMonitor, Dashboard
 from hil.errors import RunError, Terminated
-from hil.external import DEFAULT_TIMEOUT_S, ExternalBoard, instructions
+from hil.evidence.run_folder import logs_dir
+from hil.evidence.summary import write_summary
 from hil.faults import kills
-from hil.host import StopSignals
-from hil.journal import MergeCounts
-from hil.lockstep import RELEASE_TIMEOUT_S
-from hil.outputs import logs_dir, write_summary
-from hil.realtime import protocol
-from hil.realtime.children import BoardProcesses, Child, Event
-from hil.realtime.report import RunRecord, summarise_realtime
-from hil.realtime.seats import ExternalSeats
-from hil.realtime.tap import Tap, write_bus_log
-from hil.scenario import Scenario
+from hil.running.boards import BOARD_NAMES
+from hil.running.lockstep import RELEASE_TIMEOUT_S
+from hil.running.realtime import protocol
+from hil.running.realtime.children import BoardProcesses, Child, Event
+from hil.running.realtime.external import DEFAULT_TIMEOUT_S, ExternalBoard, instructions
+from hil.running.realtime.journal import MergeCounts
+from hil.running.realtime.report import RunRecord, summarise_realtime
+from hil.running.realtime.seats import ExternalSeats
+from hil.running.realtime.status import BusMonitor, Dashboard
+from hil.running.realtime.tap import Tap, write_bus_log
+from hil.scenarios.scenario import Scenario
+from hil.signals import StopSignals
 from hil.transport.spec import BusSpec
 
 START_DELAY_S = 0.3  # between sending the start time and the first period

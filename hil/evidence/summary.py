@@ -9,11 +9,14 @@ them out in one fixed key order, the one summary.json has always had.
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import asdict, dataclass
+from pathlib import Path
 from typing import Any
 
-from hil import metrics
+from hil.evidence import metrics
+from hil.evidence.run_folder import SUMMARY_JSON
 
 KEY_ORDER = (
     "fell", "max_abs_pitch_rad", "final_abs_pitch_rad", "settle_time_s", "pitch_rms_deg",
@@ -54,7 +57,7 @@ class RealtimeEvidence:
 
 @dataclass
 class ExternalEvidence:
-    """A run with the user's own board in a seat (``hil.external``)."""
+    """A run with the user's own board in a seat (``hil.running.realtime.external``)."""
     external: list[str]
     external_boards: dict[str, Any]
     external_missing: list[str]  # never came within --external-timeout
@@ -82,7 +85,7 @@ class RunSummary:
     injected_faults: list[dict]  # what the kill faults did, when
     frames_by_message: dict[str, int]
     mode: str  # "lockstep" or "realtime"
-    scenario: Any  # hil.scenario.Scenario
+    scenario: Any  # hil.scenarios.scenario.Scenario
     total_sim_time_s: float | None = None  # lockstep: the simulated time, calibration included
     realtime: RealtimeEvidence | None = None
     external: ExternalEvidence | None = None
@@ -124,3 +127,52 @@ def _figures(figures: metrics.PitchFigures) -> dict[str, Any]:
     if figures.gap is not None:
         out["sensor_gap"] = figures.gap.summary() if have else None
     return out
+
+
+def receive_errors(stats, transport: dict | None = None) -> dict[str, int]:
+    """What a board received but could not use, by kind: datagrams that were no CAN frame and
+    IDs not in the DBC (seen by the transport edge), frames of a DBC message with the wrong
+    length or that cantools cannot decode, and decoded values the firmware rejects (counted by
+    the CAN port and the board)."""
+    transport = transport or {}
+    return {"undecodable": transport.get("undecodable", 0) + stats.undecodable,
+            "unknown_id": transport.get("unknown_id", 0),
+            "wrong_dlc": stats.wrong_dlc, "bad_value": stats.bad_values}
+
+
+def write_summary(out_dir: Path, summary: dict) -> Path:
+    path = Path(out_dir) / SUMMARY_JSON
+    path.write_text(json.dumps(summary, indent=2, sort_keys=False) + "\n", encoding="utf-8")
+    return path
+
+
+def format_table(summary: dict) -> str:
+    """The summary as a short two-column table for the terminal."""
+    def show(v):
+        if isinstance(v, float):
+            return f"{v:.4g}"
+        if v is None:
+            return "-"
+        if isinstance(v, dict):  # per-kind counts of one board: only what happened
+            nonzero = {k: n for k, n in v.items() if n}
+            return "0" if not nonzero else "(" + " ".join(f"{k}={show(n)}" for k, n in nonzero.items()) + ")"
+        return str(v)
+
+    rows = []
+    for key, value in summary.items():
+        if isinstance(value, dict):
+            if key == "frames_by_message":
+                total = sum(value.values())
+                rows.append((key, f"{total} frames in {len(value)} messages"))
+            elif key in ("frames_sent_by_message", "frames_not_recorded", "frames_from_elsewhere",
+                         "frames_missed_by_tap"):
+                rows.append((key, f"{sum(value.values())} frames"))
+            else:
+                rows.append((key, ", ".join(f"{k}={show(v)}" for k, v in value.items())))
+        elif isinstance(value, list) and key == "host_overruns":
+            rows.append((key, f"{len(value)}" + (f" (longest: {value[0]['board']} "
+                                                f"{value[0]['gap_ms']:.1f} ms)" if value else "")))
+        else:
+            rows.append((key, show(value)))
+    width = max(len(k) for k, _ in rows)
+    return "\n".join(f"  {k:<{width}}  {v}" for k, v in rows)

@@ -8,8 +8,6 @@
   Priorities are rate-monotonic: the boards at the control rate get ``RT_PRIORITY``, a slower
   one (the HMI, 10 Hz) one less, so its long tick (it drains 100 ms of bus traffic at once)
   never holds off a control-loop board.
-- SIGINT and SIGTERM are requests (``StopSignals``) that a loop takes where it can stop
-  cleanly, never an exception raised at whatever instruction the main thread is at.
 - The cyclic garbage collector is switched off inside the loop: everything built at start-up is
   frozen out of its reach (``gc.freeze``), so a collection only walks what the loop made since,
   and it runs in the slack after a tick, when the next release is far enough away.
@@ -21,15 +19,6 @@ import argparse
 import gc
 import os
 import resource
-import signal
-import threading
-from collections.abc import Callable
-from types import FrameType
-from typing import Any
-
-from hil.errors import Terminated
-
-SignalHandler = Callable[[int, FrameType | None], Any] | int | None  # what signal.signal returns
 
 RT_PRIORITY = 10  # SCHED_FIFO priority of the control-rate boards (1..99; kernel threads use 50+)
 # A program of the user's on the same host (run --external): below every emulated board (the HMI
@@ -104,41 +93,3 @@ class Collector:
 
     def stop(self) -> None:
         gc.enable()
-
-
-class StopSignals:
-    """SIGINT and SIGTERM set a flag instead of raising, so that no write is cut in half and
-    no lock is left held: Python raises KeyboardInterrupt between any two instructions, also
-    inside ``queue.Queue.get`` just after its mutex was taken, which then stays taken.
-
-    The handler only assigns an attribute: a handler that takes a lock (``Event.set``) can
-    deadlock when a second signal arrives while the first is still being handled. Installed,
-    it also replaces an inherited SIG_IGN (a script's background job ignores SIGINT), so that
-    ``kill -INT`` stops a run there too."""
-
-    def __init__(self):
-        self.stopped = False
-        self.signal_name: str | None = None  # which one stopped us: SIGINT or SIGTERM
-        self._previous: dict[int, SignalHandler] = {}
-
-    def _handler(self, signum, frame) -> None:
-        self.stopped = True
-        self.signal_name = signal.Signals(signum).name
-
-    def __enter__(self) -> StopSignals:
-        return self.install()
-
-    def install(self) -> StopSignals:
-        if threading.current_thread() is threading.main_thread():
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                self._previous[sig] = signal.signal(sig, self._handler)
-        return self
-
-    def __exit__(self, *exc) -> None:
-        for sig, handler in self._previous.items():
-            signal.signal(sig, handler)
-
-    def raise_if_stopped(self) -> None:
-        """At a point where the loop may stop: the exception Ctrl-C or SIGTERM stands for."""
-        if self.stopped:
-            raise Terminated() if self.signal_name == "SIGTERM" else KeyboardInterrupt()

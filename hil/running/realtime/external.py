@@ -24,10 +24,10 @@ import can
 
 import can_dbc
 from firmware.hal.can_port import BAD_CRC, UNDECODABLE, WRONG_LENGTH, FrameCheck, is_protected
-from hil.boards import BOARD_NAMES
 from hil.errors import ScenarioError
 from hil.faults.rules import resolve
-from hil.host import GUEST_PRIORITY, RT_PRIORITY
+from hil.running.boards import BOARD_NAMES
+from hil.running.realtime.host import GUEST_PRIORITY, RT_PRIORITY
 
 DEFAULT_TIMEOUT_S = 30.0  # for the first valid frame: time to start a program or power an ECU
 CONTRACT = "docs/board-contract.md (or: escooter-sil dbc --contract)"

@@ -87,7 +87,7 @@ class TimeoutLimitReport:
 class NodeReport:
     """What a node ran and measured, at its exit (also written to ``node-<board>.json``).
 
-    The host's figures come from ``hil.realtime.runner.DeadlineStats``; the last group is what
+    The host's figures come from ``hil.running.realtime.runner.DeadlineStats``; the last group is what
     the board itself reports (``Board.report_fields``): only the boards that have them set them.
     """
     kind: ClassVar[str] = "exit"

@@ -8,6 +8,7 @@ import can
 
 from hil.transport.filters import CAN_EFF_MASK, CAN_ERR_FLAG
 
+
 def iface_label(spec) -> str:
     """The interface name candump would print. A udp_multicast group holds colons, which
     candump-log parsers split on, so that bus is called mcast0."""

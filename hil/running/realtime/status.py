@@ -16,7 +16,7 @@ from typing import TextIO
 import can
 
 import can_dbc
-from hil.busload import frame_bits
+from hil.transport.busload import frame_bits
 
 WINDOW_S = 1.0
 

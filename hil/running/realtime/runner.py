@@ -32,13 +32,13 @@ import numpy as np
 
 import can_dbc
 from firmware.boards.base import Board
+from hil.evidence.verdict import TimeoutLimit
 from hil.faults.bus import FaultBus
 from hil.faults.record import FaultRecord
-from hil.host import Collector
-from hil.journal import TxJournal
+from hil.running.realtime.host import Collector
+from hil.running.realtime.journal import TxJournal
 from hil.transport.edge import EdgeBus
 from hil.transport.filters import acceptance_filters
-from hil.verdict import TimeoutLimit
 
 SLEEP_SLICE_S = 0.05  # longest sleep, so a stop request is seen within this
 MAX_OVERRUNS_KEPT = 20
@@ -98,7 +98,7 @@ class DeadlineStats:
 class NodeRunner:
     """Drives one board in real time until ``stop`` is set, or until its power is cut.
 
-    ``limit`` is the tightest receive timeout on the board's frames (``hil.verdict``);
+    ``limit`` is the tightest receive timeout on the board's frames (``hil.evidence.verdict``);
     ``stall`` = (board time, seconds) makes the process sleep once, on purpose: a test-only
     hook that stands for a host that did not schedule it. ``faults`` = (board name, targets,
     seed, record) stacks the fault layer on the edge; ``release_time`` (board time) is when

@@ -1,5 +1,5 @@
 """A real-time run's summary: the nodes' reports, the merged bus.log and the plant's states.csv
-made into one ``RunSummary`` (``hil.summary``), the verdict judged on all of it."""
+made into one ``RunSummary`` (``hil.evidence.summary``), the verdict judged on all of it."""
 
 from __future__ import annotations
 
@@ -9,13 +9,15 @@ from pathlib import Path
 from typing import Any, Protocol, TypeVar
 
 import can_dbc
+from hil.evidence.recorder import frame_counts
+from hil.evidence.run_folder import STATES_CSV, logs_dir
+from hil.evidence.states import figures_of_states, first_push, sensor_gap
+from hil.evidence.summary import ExternalEvidence, RealtimeEvidence, RunSummary
+from hil.evidence.verdict import decide
 from hil.faults.record import FAULTS_LOG, add_counts, merge_logs, summary_of
-from hil.journal import MergeCounts
-from hil.outputs import STATES_CSV, figures_of_states, first_push, frame_counts, logs_dir, sensor_gap
-from hil.realtime.protocol import NodeReport, Ready, TimeoutLimitReport
-from hil.scenario import Scenario
-from hil.summary import ExternalEvidence, RealtimeEvidence, RunSummary
-from hil.verdict import decide
+from hil.running.realtime.journal import MergeCounts
+from hil.running.realtime.protocol import NodeReport, Ready, TimeoutLimitReport
+from hil.scenarios.scenario import Scenario
 
 
 @dataclass
@@ -36,7 +38,7 @@ class RunRecord:
     release_time: float | None  # board time: the plant's word, or an external plant's first drive
     tap_undecodable: int | None  # datagrams the tap could not decode (None: no tap opened)
     evidence: MergeCounts | str  # the bus.log merge, or why it failed
-    external: dict[str, Any] = field(default_factory=dict)  # name -> hil.external.ExternalBoard
+    external: dict[str, Any] = field(default_factory=dict)  # name -> its ExternalBoard
     external_report: dict[str, Any] = field(default_factory=dict)
     external_missing: list[str] = field(default_factory=list)
 

@@ -25,7 +25,7 @@ from pathlib import Path
 
 import can
 
-from hil.outputs import frame_counts
+from hil.evidence.recorder import frame_counts
 
 MATCH_WINDOW_S = 1.0  # a tapped copy arrives within this of its send (kernel timestamps)
 JOURNAL_PREFIX = "tx-"

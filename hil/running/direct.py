@@ -3,7 +3,7 @@
 This is the algorithm testbench of the physics issue: ideal sensors (the controller reads the
 true state) or the full ADC path (sensors -> counts -> calibration -> Kalman), one control period
 per step, zero transport delay; torques applied as commanded, or through the motor slaves'
-control law and the plant's hub motors. The boards and the bus (``hil.lockstep``) add CAN on top.
+control law and the plant's hub motors. The boards and the bus (``hil.running.lockstep``) add CAN on top.
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """The user's own boards in their seats (``run --external BOARD``), as the run sees them.
 
-The tap feeds ``ExternalWatch`` (``hil.external``) every frame; this is what the orchestrator
+The tap feeds ``ExternalWatch`` (``hil.running.realtime.external``) every frame; this is what the orchestrator
 asks of it: have they all joined (their first valid frame), when did an external plant let go
 (its first gates-on drive frame), and has one gone silent (which stops the run, named as its
 doing)?
@@ -12,7 +12,7 @@ import time
 from collections.abc import Callable
 
 from hil.errors import RunError
-from hil.external import ExternalBoard, ExternalWatch
+from hil.running.realtime.external import ExternalBoard, ExternalWatch
 
 
 class ExternalSeats:

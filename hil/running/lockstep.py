@@ -30,20 +30,23 @@ import can
 from firmware.boards.base import Board
 from firmware.boards.master import MasterBoard
 from firmware.hal.display import Display, LogDisplay
-from hil.boards import BOARD_NAMES, Peripherals, build_board
 from hil.errors import Terminated
-from plant.board import PlantBoard
+from hil.evidence.recorder import RunRecorder
+from hil.evidence.run_folder import logs_dir
+from hil.evidence.states import first_push, sensor_gap
+from hil.evidence.summary import RunSummary, receive_errors, write_summary
+from hil.evidence.verdict import decide
 from hil.faults import kills
 from hil.faults.bus import FaultBus
 from hil.faults.record import FAULTS_LOG, FaultRecord, summary_of
 from hil.faults.rules import resolve
-from hil.outputs import RunRecorder, first_push, logs_dir, receive_errors, sensor_gap, write_summary
-from hil.progress import Progress
-from hil.scenario import Scenario
-from hil.summary import RunSummary
+from hil.running.boards import BOARD_NAMES, Peripherals, build_board
+from hil.running.progress import Progress
+from hil.scenarios.scenario import Scenario
 from hil.transport.filters import acceptance_filters
 from hil.transport.inproc import FrozenMessage, InProcessBus
-from hil.verdict import decide
+from plant.board import PlantBoard
+
 
 @runtime_checkable
 class DrainingBus(Protocol):

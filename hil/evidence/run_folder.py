@@ -27,6 +27,19 @@ from typing import TypeAlias, Union
 
 from hil.errors import OutputError
 
+# What a run writes into its folder.
+BUS_LOG = "bus.log"
+STATES_CSV = "states.csv"
+SUMMARY_JSON = "summary.json"
+LOGS_DIR = "logs"
+
+
+def logs_dir(out_dir: Path) -> Path:
+    path = Path(out_dir) / LOGS_DIR
+    path.mkdir(parents=True, exist_ok=True)
+    return path
+
+
 MARKER = ".escooter-sil-run"
 RUN, SWEEP, CAMPAIGN = "run", "sweep", "campaign"
 _KIND_WORDS = {RUN: "a run", SWEEP: "a sweep's runs", CAMPAIGN: "a campaign"}
@@ -254,3 +267,14 @@ def check_new_file(path: Path, option: str) -> None:
 
 def _first_entry(folder: Path) -> str:
     return min(e.name for e in os.scandir(folder))
+
+
+def new_run_dir(base: str | Path = "runs", name: str = "run") -> Path:
+    """A fresh folder runs/<UTC time>-<name>[-n]."""
+    stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%d-%H%M%S")
+    base = Path(base)
+    for n in range(1000):
+        p = base / (f"{stamp}-{name}" + (f"-{n}" if n else ""))
+        if not p.exists():
+            return p
+    raise FileExistsError(f"no free run folder under {base}")

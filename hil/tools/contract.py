@@ -12,15 +12,14 @@ import inspect
 import can
 
 import can_dbc
+from firmware.app.sensor_loss import MAX_LIMIT_S
 from firmware.boards.hmi import HmiBoard
 from firmware.boards.master import MasterBoard
 from firmware.boards.motor import MotorBoard
-from firmware.app.sensor_loss import MAX_LIMIT_S
 from firmware.config import CONTROL_RATE_RANGE_HZ, DEFAULT_CONTROL_RATE_HZ, MasterConfig
-from firmware.hal import calibration
-from firmware.hal import e2e
+from firmware.hal import calibration, e2e
 from firmware.hal.can_port import is_protected
-from hil.boards import BOARD_NAMES
+from hil.running.boards import BOARD_NAMES
 from plant.board import PlantBoard
 from plant.params import ScooterParams
 from plant.sensors import SensorConfig

@@ -1,7 +1,7 @@
 """The board processes of a real-time run: started, heard, told, stopped.
 
 Each board runs as ``escooter-sil node <board> --supervised`` (stderr -> logs/<board>.log). A
-reader thread per process turns its protocol lines (``hil.realtime.protocol``) into events on
+reader thread per process turns its protocol lines (``hil.running.realtime.protocol``) into events on
 one queue; ``next_event`` hands them to the orchestrator one at a time.
 """
 
@@ -17,7 +17,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from hil.realtime import protocol
+from hil.running.realtime import protocol
 from hil.transport.spec import BusSpec
 
 LOG_TAIL_LINES = 8

@@ -2,7 +2,7 @@
 
 The tap hears every frame: into logs/tap.log, the live view, the external-board watch and any
 more listeners (``run --watch``'s page). It can lose datagrams on a busy host, so bus.log is not
-the tap's log: each node journals what it sent (``hil.journal``), and at the end bus.log (and
+the tap's log: each node journals what it sent (``hil.running.realtime.journal``), and at the end bus.log (and
 the --record file) is merged from the journals plus what only the tap heard (another sender).
 """
 
@@ -14,10 +14,11 @@ from pathlib import Path
 
 import can
 
-from hil.candump import iface_label
-from hil.dashboard import BusMonitor
-from hil.journal import JOURNAL_PREFIX, TAP_LOG, MergeCounts, convert, merge
-from hil.outputs import BUS_LOG, BusRecorder, logs_dir
+from hil.evidence.recorder import BusRecorder
+from hil.evidence.run_folder import BUS_LOG, logs_dir
+from hil.running.realtime.journal import JOURNAL_PREFIX, TAP_LOG, MergeCounts, convert, merge
+from hil.running.realtime.status import BusMonitor
+from hil.transport.candump import iface_label
 from hil.transport.edge import EdgeBus
 from hil.transport.spec import BusSpec, open_bus
 
