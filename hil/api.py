@@ -34,6 +34,7 @@ from hil.evidence.run_folder import BUS_LOG, LOGS_DIR, STATES_CSV
 from hil.evidence.states import read_states
 from hil.faults.record import FAULTS_LOG
 from hil.running.lockstep import run_lockstep
+from hil.running.plan import RunPlan
 from plant.board import STATE_COLUMNS
 
 
@@ -115,7 +116,7 @@ def run(scenario: str | Path = "default", faults=(), *, seed: int | None = None,
         out = tempfile.mkdtemp(prefix=f"escooter-{sc.name}-")
     out = run_folder.claim(out, run_folder.RUN, overwrite, option="out",
                            command=f"hil.api.run({str(scenario)!r}, faults={list(faults)!r})")
-    return Result(out, run_lockstep(sc, out, db), db)
+    return Result(out, run_lockstep(RunPlan.build(sc, db, Path(dbc) if dbc else None), out), db)
 
 
 class Session:

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from dataclasses import dataclass
 from enum import IntEnum
 
 import cantools
@@ -42,6 +43,14 @@ class PlantState(IntEnum):
     HELD = 0
     RELEASED = 1
     FALLEN = 2
+
+
+@dataclass(frozen=True)
+class PlantReport:
+    """What the plant says of the run when it stops (board time)."""
+    release_time_s: float | None  # when it let go of the scooter
+    fell: bool
+    fall_time_s: float | None  # after release
 
 
 class PlantBoard(Board):
@@ -137,9 +146,8 @@ class PlantBoard(Board):
             return PlantState.FALLEN
         return PlantState.HELD if self.release_time is None else PlantState.RELEASED
 
-    def report_fields(self) -> dict[str, object]:
-        return {"release_time_s": self.release_time, "fell": self.fell,
-                "fall_time_s": self.plant.fall.time_s}
+    def report(self) -> PlantReport:
+        return PlantReport(self.release_time, self.fell, self.plant.fall.time_s)
 
     @property
     def fell(self) -> bool:

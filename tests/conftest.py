@@ -12,6 +12,7 @@ import pytest
 import can_dbc
 from hil import scenarios as scenario_mod
 from hil.running.lockstep import run_lockstep
+from hil.running.plan import RunPlan
 from tests.processes import kill_all
 
 
@@ -41,7 +42,7 @@ def lockstep_run(tmp_path_factory):
             results = []
             for v in sc.variants():
                 out = base / (v.label or "run")
-                results.append(RunResult(out, run_lockstep(v, out, db)))
+                results.append(RunResult(out, run_lockstep(RunPlan.build(v, db), out)))
             cache[key] = results if sc.sweep else results[0]
         return cache[key]
 

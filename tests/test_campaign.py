@@ -21,6 +21,7 @@ from firmware.app.sensor_loss import STRATEGIES
 from hil.campaign import driver, engine, job, results
 from hil.campaign import matrix as matrix_mod
 from hil.errors import ScenarioError
+from hil.running.plan import RunPlan
 from tests.cli import escooter, escooter_cmd, first_fast
 from tests.processes import reap
 
@@ -186,7 +187,8 @@ def test_a_sensor_gap_is_detected_after_the_dbc_timeout_and_a_permanent_loss_fau
     rows = {}
     for gap in (0.05, 0.6):
         sc = base.with_faults([f"drop message=PLANT_SENSORS start_s=0.2 duration_s={gap}"])
-        rows[gap] = job.execute(matrix_mod.Run(0, f"gap={gap}", (), 0, sc), str(tmp_path))
+        plan = RunPlan.build(sc, can_dbc.default_database())
+        rows[gap] = job.execute(matrix_mod.Run(0, f"gap={gap}", (), 0, plan), str(tmp_path))
     short, long = rows[0.05], rows[0.6]
     # the last frame before the gap came one period earlier; the master ticks a quarter period late
     assert timeout <= short["time_to_detect_s"] <= timeout + 2 * 0.002

@@ -23,6 +23,7 @@ from hil.cli.replay import outgoing
 from hil.errors import EscooterError, LogReadError
 from hil.running.boards import build_board
 from hil.running.lockstep import run_lockstep
+from hil.running.plan import RunPlan
 from hil.tools.dump import Decoder, wait_listening
 from hil.tools.replay import read_log, replay_into_board
 from hil.transport.candump import format_frame, format_log_frame, iface_label
@@ -185,7 +186,7 @@ def fig7_run(tmp_path_factory):
     """A 1 s paper_fig7 lockstep run: (scenario, folder with bus.log)."""
     sc = scenario_mod.load("paper_fig7").with_overrides(duration_s=1.0)
     out = tmp_path_factory.mktemp("fig7")
-    run_lockstep(sc, out, can_dbc.default_database())
+    run_lockstep(RunPlan.build(sc, can_dbc.default_database()), out)
     return sc, out
 
 

@@ -24,8 +24,10 @@ import can_dbc
 from firmware.hal import e2e
 from hil.errors import ScenarioError
 from hil.evidence.verdict import overruns_before_joining
+from hil.faults.plan import FaultPlan
 from hil.faults.rules import cli_table, from_values
-from hil.running.realtime.external import ExternalBoard, ExternalWatch, boards_of, refuse_control
+from hil.running.boards import BOARD_NAMES
+from hil.running.realtime.seats import ExternalBoard, ExternalWatch, boards_of
 from tests.cli import ROOT, escooter, escooter_cmd, read_summary, refused, run_cmd, udp_bus
 from tests.processes import IN_VM, READY_WAIT_S, Proc, vcan_up, wait_gone
 
@@ -112,8 +114,14 @@ def rules(*texts):
     return [from_values(cli_table(t), i + 1, t, f"--fault {t!r}") for i, t in enumerate(texts)]
 
 
+def refuse_control(rules, db, external):
+    """The run's plan refuses a rule that needs control of an external board as it is built."""
+    FaultPlan.build(rules, 0, db, BOARD_NAMES, external)
+
+
 @pytest.mark.parametrize("text,says", [
     ("kill board=master start_s=1", "master is external (--external master); this run cannot cut its power"),
+    ("stall board=master start_s=1 duration_ms=40", "this run cannot hold its task up"),
     ("silence board=master start_s=1", "acts on what it sends inside master"),
     ("drop message=MASTER_TORQUE_CMD_L direction=tx", "acts on what it sends inside master"),
     ("drop message=PLANT_SENSORS", "acts on what it receives inside master"),

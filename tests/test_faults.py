@@ -15,6 +15,7 @@ from firmware.hal.can_port import CanPort
 from hil import api as sil
 from hil import scenarios as scenario_mod
 from hil.errors import ScenarioError
+from hil.faults import kills
 from hil.faults.bus import FaultBus
 from hil.faults.record import FaultRecord
 from hil.faults.rules import FaultRule, Target, cli_table
@@ -200,7 +201,7 @@ def test_a_second_kill_of_a_board_must_wait_until_it_is_back():
     sc = sm.default().with_faults(["kill board=hmi start_s=0.5 restart_at_s=1.0",
                                    "kill board=hmi start_s=2.0 restart_at_s=2.5",
                                    "kill board=motor-right start_s=3.0"])
-    assert [(o.board, o.instance, o.down_s, o.up_s) for o in sc.outages] == [
+    assert [(o.board, o.instance, o.down_s, o.up_s) for o in kills.schedule(sc.faults)] == [
         ("hmi", 0, 0.5, 1.0), ("hmi", 1, 2.0, 2.5), ("motor-right", 0, 3.0, None)]
     with pytest.raises(ScenarioError, match=r"hmi is down then \(fault 1 kills it at 0.5 s and it "
                                             r"is back at 1 s\); kill it again once it is back"):

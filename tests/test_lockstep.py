@@ -113,8 +113,10 @@ def test_same_seed_is_bit_identical_other_seed_differs(lockstep_run, tmp_path):
     import can_dbc
     from hil import scenarios as sm
     from hil.running.lockstep import run_lockstep
+    from hil.running.plan import RunPlan
 
-    run_lockstep(sm.load("start_2p3deg").with_overrides(duration_s=1.0), b_out, can_dbc.default_database())
+    sc = sm.load("start_2p3deg").with_overrides(duration_s=1.0)
+    run_lockstep(RunPlan.build(sc, can_dbc.default_database()), b_out)
     for f in ("bus.log", "states.csv"):
         assert (a.out / f).read_bytes() == (b_out / f).read_bytes()
     c = lockstep_run("start_2p3deg", duration_s=1.0, seed=999)

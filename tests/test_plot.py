@@ -5,7 +5,7 @@ import struct
 import numpy as np
 import pytest
 
-from hil.cli.plot import figure, runs_in
+from hil.evidence.plot import figure, runs_in
 from tests.cli import escooter
 
 

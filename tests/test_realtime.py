@@ -18,6 +18,7 @@ import sys
 import time
 from pathlib import Path
 
+import can
 import numpy as np
 import pytest
 
@@ -25,7 +26,6 @@ import can_dbc
 from hil.cli.replay import outgoing
 from hil.evidence.metrics import max_abs_after, value_at
 from hil.evidence.states import read_states
-from hil.tools.replay import read_log
 from hil.transport.spec import socketcan_state
 from tests.cli import ROOT, escooter_cmd, first_fast, read_summary, run_cmd, send_frames, udp_bus
 from tests.processes import IN_VM, READY_WAIT_S, Proc, pids_with, vcan_up, wait_gone, without_network
@@ -410,11 +410,13 @@ def send_junk_datagram(bus_spec: str) -> None:
 
 @pytest.mark.realtime
 def test_malformed_frames_and_junk_datagrams_are_counted_not_fatal(tmp_path, reaper):
-    # A candump log with what a live bus must survive: data with an odd number of hex digits
-    # (python-can sends 3 bytes with DLC 2: no receiver can unpack it), PLANT_SENSORS with 2
-    # bytes instead of 8, and an ID that is not in the DBC.
-    log = tmp_path / "bad.log"
-    log.write_text("(1.000000) vcan0 080#F8979\n(1.001000) vcan0 080#0102\n(1.002000) vcan0 7FF#00\n")
+    # What a live bus must survive: a frame whose DLC (2) is not its data's length (3 bytes: no
+    # receiver can unpack it; replay refuses to send one, a sender of another's may), PLANT_SENSORS
+    # with 2 bytes instead of 8, and an ID that is not in the DBC.
+    junk = [can.Message(timestamp=1.0, arbitration_id=0x080, is_extended_id=False, dlc=2,
+                        data=b"\xF8\x97\x09", check=False),
+            can.Message(timestamp=1.001, arbitration_id=0x080, is_extended_id=False, data=b"\x01\x02"),
+            can.Message(timestamp=1.002, arbitration_id=0x7FF, is_extended_id=False, data=b"\x00")]
     out = tmp_path / "run"
     bus = udp_bus()
     # Sent from this process, as replay sends them: a replay process's own start-up (importing
@@ -424,7 +426,7 @@ def test_malformed_frames_and_junk_datagrams_are_counted_not_fatal(tmp_path, rea
     try:
         assert run.wait_for("plant RELEASED", READY_WAIT_S), run.stderr
         send_junk_datagram(bus)
-        send_frames(bus, map(outgoing, read_log(log)))
+        send_frames(bus, map(outgoing, junk))
         rc = run.proc.wait(120)
         stdout = run.proc.stdout.read()
     finally:
@@ -512,30 +514,44 @@ def test_frames_missing_from_bus_log_make_the_evidence_incomplete_and_the_exit_s
 
 
 @pytest.mark.realtime
-def test_a_stalled_master_is_a_host_overrun_not_a_firmware_fault(tmp_path, reaper):
-    # The test-only hook makes the master's process sleep 40 ms once, 1.5 s after the start
-    # (1 s after release): longer than the 20 ms timeouts on its frames allow.
+def test_a_master_the_host_does_not_schedule_is_a_host_overrun_not_a_firmware_fault(tmp_path, reaper):
+    # This test is the host: it stops the master's process for 60 ms (SIGSTOP, SIGCONT) 1 s
+    # after release, three times what the 20 ms timeouts on its frames allow.
     out = tmp_path / "run"
-    env = {**os.environ, "ESCOOTER_TEST_STALL": "master@1.5:40"}
-    res = subprocess.run(run_cmd(out, udp_bus(), "--scenario", "rest_10s", "--duration", "2.5"),
-                         cwd=ROOT, capture_output=True, text=True, timeout=READY_WAIT_S + 60, env=env)
-    assert res.returncode == 3, res.stderr[-3000:]
+    run = Proc(run_cmd(out, udp_bus(), "--scenario", "rest_10s", "--duration", "2.5"))
+    try:
+        assert run.wait_for("plant RELEASED", READY_WAIT_S), run.stderr
+        master = pids_with(f"node master --out {out}")
+        assert len(master) == 1, master
+        time.sleep(0.5)
+        stopped_at = time.time()
+        os.kill(master[0], signal.SIGSTOP)
+        time.sleep(0.060)
+        os.kill(master[0], signal.SIGCONT)
+        rc = run.proc.wait(READY_WAIT_S)
+        stdout = run.proc.stdout.read()
+    finally:
+        run.proc.kill()
+    assert rc == 3, run.stderr[-3000:]
     s = read_summary(out)
     assert s["verdict"] == "host overrun"
     # The stall we made is among the overruns; a busy host may have stalled a board longer
     # (then that one, the worst, is what the last line names).
-    ours = [o for o in s["host_overruns"] if o["board"] == "master" and o["gap_ms"] >= 40.0]
+    ours = [o for o in s["host_overruns"] if o["board"] == "master" and o["gap_ms"] >= 55.0]
     assert ours, s["host_overruns"]
     assert ours[0]["message"] in ("PLANT_SENSORS", "MASTER_TORQUE_CMD_L", "MASTER_TORQUE_CMD_R")
-    assert ours[0]["t_s"] == pytest.approx(1.5 - s["release_time_s"], abs=0.01)
+    # it began at its last tick before the stop: within a period of when we stopped it
+    stopped_s = stopped_at - s["recording_started_unix"] - s["release_time_s"]
+    assert stopped_s - 0.005 <= ours[0]["t_s"] <= stopped_s + 0.001, (ours[0], stopped_s)
     worst = s["host_overruns"][0]
-    last = res.stdout.strip().splitlines()[-1]
+    last = stdout.strip().splitlines()[-1]
     assert last.startswith(f"verdict: host overrun: {worst['board']} not scheduled for "
                            f"{worst['gap_ms']:.0f} ms"), last
     if worst is ours[0]:
         assert "times out after 20 ms" in last  # MASTER's tightest timeout, at 500 Hz
     log = (out / "logs" / "master.log").read_text()
-    assert "host overrun: this process ran no period for 4" in log and "not the firmware's doing" in log
+    gaps = [float(g) for g in re.findall(r"host overrun: this process ran no period for ([\d.]+) ms", log)]
+    assert max(gaps) >= 55.0 and "not the firmware's doing" in log, log
     assert wait_gone(reaper, 10) == []
 
 
@@ -637,8 +653,9 @@ def test_candump_capture_reads_back_through_replay(tmp_path, reaper):
     # A real `candump -L vcan0` capture of frames from `replay`, read back by `replay` again.
     from hil import scenarios as sm
     from hil.running.lockstep import run_lockstep
+    from hil.running.plan import RunPlan
 
-    run_lockstep(sm.load("paper_fig7").with_overrides(duration_s=0.2), tmp_path / "ls", DB)
+    run_lockstep(RunPlan.build(sm.load("paper_fig7").with_overrides(duration_s=0.2), DB), tmp_path / "ls")
     capture = tmp_path / "candump.log"
     with open(capture, "w") as f:
         candump = subprocess.Popen(["candump", "-L", "vcan0"], stdout=f, text=True)

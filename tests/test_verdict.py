@@ -14,6 +14,7 @@ import can_dbc
 from hil import scenarios as sm
 from hil.evidence.verdict import FELL, HOST_OVERRUN, STAYED_UP, STOPPED, decide, describe, tightest_timeouts
 from hil.running.lockstep import run_lockstep
+from hil.running.plan import RunPlan
 from hil.running.realtime.protocol import TimeoutLimitReport
 from hil.running.realtime.report import host_overruns
 from tests.cli import escooter, escooter_cmd, read_summary
@@ -39,7 +40,7 @@ def last_frame_time(log, name: str) -> float:
 
 def test_killed_motor_board_coasts_after_its_power_stage_timeout(tmp_path):
     out = tmp_path / "run"
-    summary = run_lockstep(kill_scenario(tmp_path, "motor-left"), out, DB)
+    summary = run_lockstep(RunPlan.build(kill_scenario(tmp_path, "motor-left"), DB), out)
     r = RunResult(out, summary)
     t, c_l, c_r = r["t"], r["C_L"], r["C_R"]
     assert [(k["kill"], k["t_s"]) for k in summary["injected_faults"]] == [("motor-left", 1.0)]
@@ -100,7 +101,7 @@ class LoseOneFrame(can.BusABC):
 def undisturbed(tmp_path_factory):
     out = tmp_path_factory.mktemp("undisturbed")
     sc = sm.load("start_2p3deg").with_overrides(duration_s=1.0)
-    return sc, RunResult(out, run_lockstep(sc, out, DB))
+    return sc, RunResult(out, run_lockstep(RunPlan.build(sc, DB), out))
 
 
 @pytest.mark.parametrize("corrupt", [False, True], ids=["dropped", "corrupted"])
@@ -117,7 +118,7 @@ def test_lost_motor_status_does_not_change_the_torque_the_plant_applies(tmp_path
         return edges[name]
 
     out = tmp_path / "run"
-    run = RunResult(out, run_lockstep(sc, out, DB, edge=edge))
+    run = RunResult(out, run_lockstep(RunPlan.build(sc, DB), out, edge=edge))
     hit = edges["motor-left"].hit - ref.summary["release_time_s"]  # the lost status, plant time
     # Every row up to the plant's tick after the loss, when the period in which the status went
     # missing has been integrated, is bit-identical: the plant never used the status.
@@ -168,9 +169,10 @@ def test_tightest_timeout_per_board_comes_from_the_dbc():
 def test_host_overruns_are_judged_up_to_the_scenario_end():
     limit = TimeoutLimitReport("PLANT_SENSORS", timeout_ms=20.0, overrun_gap_ms=18.0)
     reports = {  # the two fields of a node's report (hil.running.realtime.protocol.NodeReport) it reads
-        "master": SimpleNamespace(timeout_limit=limit, overruns=[{"at_s": 1.774, "gap_ms": 42.0}]),
-        "plant": SimpleNamespace(timeout_limit=limit,
-                                 overruns=[{"at_s": 0.2, "gap_ms": 25.0}, {"at_s": 9.0, "gap_ms": 90.0}]),
+        "master": SimpleNamespace(timeout_limit=limit,
+                                  host=SimpleNamespace(overruns=[{"at_s": 1.774, "gap_ms": 42.0}])),
+        "plant": SimpleNamespace(timeout_limit=limit, host=SimpleNamespace(
+            overruns=[{"at_s": 0.2, "gap_ms": 25.0}, {"at_s": 9.0, "gap_ms": 90.0}])),
         "hmi": None,  # killed: no report
     }
     found = host_overruns(reports, release_time_s=0.504, duration_s=5.0)

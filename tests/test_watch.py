@@ -27,6 +27,7 @@ import can_dbc
 from firmware.hal.e2e import frame_crc
 from hil import scenarios as scenario_mod
 from hil.running.lockstep import run_lockstep
+from hil.running.plan import RunPlan
 from hil.transport.busload import frame_bits
 from hil.watch.live import LiveView
 from tests.cli import ROOT, escooter, escooter_cmd, refused, run_cmd, udp_bus
@@ -42,7 +43,8 @@ URL_LINE = re.compile(rb"^http://127\.0\.0\.1:(\d+)/$", re.M)
 def bus_log(tmp_path_factory) -> Path:
     """bus.log of a 1.5 s lockstep run of the default scenario (the master balances)."""
     out = tmp_path_factory.mktemp("watch") / "run"
-    summary = run_lockstep(scenario_mod.load("default").with_overrides(duration_s=1.5), out, DB)
+    sc = scenario_mod.load("default").with_overrides(duration_s=1.5)
+    summary = run_lockstep(RunPlan.build(sc, DB), out)
     assert summary["master_state"] == "BALANCE", summary
     return out / "bus.log"
 
@@ -101,7 +103,7 @@ def test_the_truth_frame_is_the_plant_and_the_yaw_frame_follows_the_handlebar(tm
     """What the page plots beside the estimates: PLANT_TRUTH is the plant's own state (states.csv
     at the same instant), MASTER_YAW_TELEMETRY the master's yaw and its reference."""
     out = tmp_path / "run"
-    summary = run_lockstep(scenario_mod.load("default"), out, DB)  # turns 15 deg from 4.5 s
+    summary = run_lockstep(RunPlan.build(scenario_mod.load("default"), DB), out)  # turns 15 deg from 4.5 s
     assert summary["verdict"] == "stayed up", summary
     release = summary["release_time_s"]
     with open(out / "states.csv", newline="") as f:
@@ -424,7 +426,7 @@ def test_a_recorded_run_shows_its_rules_and_what_each_did(tmp_path):
 
     sc = scenario_mod.load("rest_10s").with_overrides(duration_s=1.0).with_faults(
         ["drop message=PLANT_SENSORS p=0.2 start_s=0", "delay message=MOTOR_R_STATUS delay_ms=1"])
-    summary = run_lockstep(sc, tmp_path / "run", DB)
+    summary = run_lockstep(RunPlan.build(sc, DB), tmp_path / "run")
     faults = RecordedFaults(tmp_path / "run" / "summary.json")
     rows = faults.rows()
     assert [(r.rule, r.fault, r.injected) for r in rows] == [

@@ -111,7 +111,7 @@ class Board(ABC):
         """Frames to send before the board stops (e.g. zero torque); nothing by default."""
         return []
 
-    def report_fields(self) -> dict[str, object]:
-        """What the board says about itself in the run's report when it stops (the master its
-        state and fault); nothing by default."""
-        return {}
+    def report(self) -> object | None:
+        """What the board says about itself in the run's report when it stops, as a frozen
+        dataclass of its own (the master its state and fault); nothing by default."""
+        return None

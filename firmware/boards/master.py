@@ -29,6 +29,7 @@ again). Every transition is written to the debug port with its cause and the evi
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from enum import IntEnum, IntFlag
 
 import cantools
@@ -76,6 +77,13 @@ class MasterWarning(IntFlag):
     NONE = 0
     SENSOR_LOSS = 0x01  # no PLANT_SENSORS for longer than its timeout: the sensor-loss strategy acts
     FRAMES_REJECTED = 0x02  # frames of a supervised message are being rejected (score > 0)
+
+
+@dataclass(frozen=True)
+class MasterReport:
+    """What the master says of itself when it stops."""
+    state: str  # its state machine's state
+    fault: str  # its latched fault (NONE)
 
 
 class MasterBoard(Board):
@@ -200,8 +208,8 @@ class MasterBoard(Board):
             cmd = control.predict_step(dt, w_l, w_r)
         return cmd.c_left, cmd.c_right
 
-    def report_fields(self) -> dict[str, object]:
-        return {"state": self.state.name, "fault": self.fault.name}
+    def report(self) -> MasterReport:
+        return MasterReport(self.state.name, self.fault.name)
 
     def node_state(self) -> int:
         return int(self.state)

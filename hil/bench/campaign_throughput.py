@@ -20,10 +20,12 @@ import tempfile
 import time
 from pathlib import Path
 
+import can_dbc
 from hil import scenarios as scenario_mod
 from hil.campaign import engine, job
 from hil.campaign.matrix import Run
 from hil.extras import ExtraMissing, require
+from hil.running.plan import RunPlan
 
 CALIBRATION_S = 0.5  # the rest_10s hold before release, simulated too
 
@@ -31,8 +33,9 @@ CALIBRATION_S = 0.5  # the rest_10s hold before release, simulated too
 def _runs(n: int, duration: float, first_index: int = 0) -> list[Run]:
     base = scenario_mod.load("rest_10s").with_overrides(duration_s=duration)
     base = base.with_faults(["drop message=PLANT_SENSORS p=0.1"])
-    return [Run(first_index + i, f"bench,duration_s={duration:g}", (), seed, base.with_overrides(seed=seed))
-            for i, seed in enumerate(range(n))]
+    db = can_dbc.default_database()
+    return [Run(first_index + i, f"bench,duration_s={duration:g}", (), seed,
+                RunPlan.build(base.with_overrides(seed=seed), db)) for i, seed in enumerate(range(n))]
 
 
 def _warm_up(root: str) -> None:

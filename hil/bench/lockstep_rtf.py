@@ -33,6 +33,7 @@ import can
 import can_dbc
 from hil import scenarios as scenario_mod
 from hil.running.lockstep import run_lockstep
+from hil.running.plan import RunPlan
 
 AREAS = (  # (label, substring of the code path), first match wins
     ("cantools encode/decode", "/cantools/"),
@@ -135,7 +136,7 @@ def library_in_run(sc, db, out_dir: Path) -> dict[str, tuple[int, float]]:
     try:
         for what, cls, name, fn in originals:
             setattr(cls, name, timed(what, fn))
-        run_lockstep(sc, out_dir, db)
+        run_lockstep(RunPlan.build(sc, db), out_dir)
     finally:
         for _, cls, name, fn in originals:
             setattr(cls, name, fn)
@@ -156,11 +157,11 @@ def measure(scenario: str = "paper_fig12", rate: float = 500.0, repeats: int = 3
     with tempfile.TemporaryDirectory() as tmp:
         rtfs = []
         for i in range(repeats):
-            s = run_lockstep(sc, Path(tmp) / f"r{i}", db)
+            s = run_lockstep(RunPlan.build(sc, db), Path(tmp) / f"r{i}")
             rtfs.append(s["total_sim_time_s"] / s["wall_time_s"])
         prof = cProfile.Profile()
         prof.enable()
-        run_lockstep(sc, Path(tmp) / "prof", db)
+        run_lockstep(RunPlan.build(sc, db), Path(tmp) / "prof")
         prof.disable()
         in_run = library_in_run(sc, db, Path(tmp) / "timed-calls")
     stats = pstats.Stats(prof)

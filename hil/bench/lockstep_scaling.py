@@ -23,10 +23,11 @@ from pathlib import Path
 import can_dbc
 from hil import scenarios as scenario_mod
 from hil.running.lockstep import run_lockstep
+from hil.running.plan import RunPlan
 rate, duration = float(sys.argv[1]), float(sys.argv[2])
 sc = scenario_mod.load("rest_10s").with_overrides(control_rate_hz=rate, duration_s=duration)
 with tempfile.TemporaryDirectory() as tmp:
-    s = run_lockstep(sc, Path(tmp), can_dbc.default_database())
+    s = run_lockstep(RunPlan.build(sc, can_dbc.default_database()), Path(tmp))
 print(json.dumps({"sim_s": s["total_sim_time_s"], "wall_s": s["wall_time_s"],
                   "frames": sum(s["frames_by_message"].values()),
                   "max_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))

@@ -115,9 +115,8 @@ def execute(run: Run, root: str) -> dict:
         # A run cut short last time starts afresh: only what it wrote is cleared.
         run_folder.claim(folder, run_folder.RUN, overwrite=True,
                          command=f"escooter-sil campaign: run {run.index} ({run.cell}, seed {run.seed})")
-        db = can_dbc.default_database()
-        watch = ReactionWatch(db, run.scenario.control_rate_hz)
-        summary = run_lockstep(run.scenario, folder, db, listeners=[watch])
+        watch = ReactionWatch(run.plan.db, run.scenario.control_rate_hz)
+        summary = run_lockstep(run.plan, folder, listeners=[watch])
         row.update(outcome(summary, watch, logged_reactions(folder / LOGS_DIR)))
     except Exception as exc:  # a crashing run is a row with its error, never the campaign's end
         row["error"] = error_text(exc)

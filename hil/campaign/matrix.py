@@ -40,8 +40,8 @@ from typing import Any
 import can_dbc
 from hil import scenarios as scenario_mod
 from hil.errors import ScenarioError
-from hil.faults.rules import fault_text, resolve, spell
-from hil.running.boards import BOARD_NAMES
+from hil.faults.rules import fault_text, spell
+from hil.running.plan import RunPlan
 
 SHIPPED = resources.files("hil.scenarios.campaigns")  # installed with the package
 TOP_KEYS = ("name", "description", "scenario", "seeds", "fault", "axes", "map")
@@ -56,7 +56,11 @@ class Run:
     cell: str  # "fault.p=0.1,fault.message=PLANT_SENSORS"
     values: tuple[tuple[str, Any], ...]  # (axis, value) in axis order
     seed: int
-    scenario: scenario_mod.Scenario  # validated, seed set, fault rule added
+    plan: RunPlan  # validated: seed set, fault rule added and placed
+
+    @property
+    def scenario(self) -> scenario_mod.Scenario:
+        return self.plan.scenario
 
     @property
     def folder(self) -> str:
@@ -216,6 +220,7 @@ def _map_axes(table, axes: list[tuple[str, tuple]], where: str) -> tuple[tuple[s
 
 def _build_runs(matrix: Matrix) -> list[Run]:
     runs: list[Run] = []
+    db = can_dbc.default_database()
     names = matrix.axis_names
     for combo in itertools.product(*(values for _, values in matrix.axes)):
         cell = ",".join(f"{n}={_cell_spelling(v)}" for n, v in zip(names, combo)) or "all"
@@ -230,13 +235,12 @@ def _build_runs(matrix: Matrix) -> list[Run]:
         sc = matrix.base.with_values(scenario_keys, where)
         if matrix.fault is not None:
             sc = sc.with_faults([fault_text({**matrix.fault, **fault_keys})], where)
-        try:
-            resolve(sc.faults, can_dbc.default_database(), BOARD_NAMES)
-        except ScenarioError as exc:
-            raise ScenarioError(f"{where}: {exc}") from None
         for seed in matrix.seeds:
-            runs.append(Run(len(runs), cell, tuple(zip(names, combo)),
-                            seed, sc.with_overrides(seed=seed)))
+            try:
+                plan = RunPlan.build(sc.with_overrides(seed=seed), db)
+            except ScenarioError as exc:
+                raise ScenarioError(f"{where}: {exc}") from None
+            runs.append(Run(len(runs), cell, tuple(zip(names, combo)), seed, plan))
     return runs
 
 

@@ -6,15 +6,16 @@ stderr, which `run` writes to logs/<board>.log. The node runs under SCHED_FIFO w
 (``hil.running.realtime.host``) and says in one line when it may not. SIGINT/SIGTERM stop a
 node cleanly: motor slaves command zero torque first, logs are flushed.
 
-Test-only: ESCOOTER_TEST_STALL=BOARD@T:MS makes that board's process sleep MS milliseconds once,
-at board time T s (seconds since the start), like a host that did not schedule it.
+Started by hand, the node runs the scenario and bus its options name. Started by `run`
+(``--supervised``), it takes the run's plan from its stdin instead: the scenario, the bus and
+the fault rules its orchestrator checked.
 """
 
 from __future__ import annotations
 
 import argparse
-import os
 import signal
+import sys
 
 from hil.cli.common import add_dbc_argument
 from hil.cli.run import add_scenario_arguments, load_scenario
@@ -22,13 +23,14 @@ from hil.errors import EscooterError
 from hil.evidence import run_folder
 from hil.faults import kills
 from hil.running.boards import BOARD_NAMES, load_dbc
+from hil.running.plan import RunPlan
 from hil.running.realtime.host import add_scheduling_argument
+from hil.running.realtime.link import SupervisorLink
 from hil.running.realtime.node import NodeSetup, run_node
 from hil.transport.spec import add_bus_arguments, check_for_processes, spec_from_args
 
 NAME = "node"
 HELP = "run one board as a real-time process on a CAN bus"
-STALL_ENV = "ESCOOTER_TEST_STALL"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -60,33 +62,28 @@ def _die_with_parent() -> None:
         pass
 
 
-def _test_stall(board: str) -> tuple[float, float] | None:
-    """ESCOOTER_TEST_STALL=master@2.0:40 -> (2.0, 0.040) for the master, None otherwise."""
-    text = os.environ.get(STALL_ENV, "")
-    name, _, rest = text.partition("@")
-    if name != board:
-        return None
-    at, _, ms = rest.partition(":")
-    try:
-        return float(at), float(ms) / 1e3
-    except ValueError:
-        raise EscooterError(f"{STALL_ENV}={text!r}: write BOARD@T_S:MS, e.g. master@2.0:40") from None
-
-
-def main(args: argparse.Namespace) -> int:
+def _plan_of(args: argparse.Namespace) -> RunPlan:
+    """A node started by hand: the plan its options spell."""
     sc = load_scenario(args)
     variants = sc.variants()
     if not 0 <= args.variant < len(variants):
         raise EscooterError(f"--variant {args.variant}: the scenario has {len(variants)} variant(s)")
-    sc = variants[args.variant]
-    joins_s, _ = kills.life(sc.outages, args.board, args.instance)
-    if args.instance and joins_s is None:
-        raise EscooterError(f"--instance {args.instance}: {args.board} does not come back that often")
-    db = load_dbc(args.dbc)
     spec = spec_from_args(args)
     check_for_processes(spec, "a node")
+    return RunPlan.build(variants[args.variant], load_dbc(args.dbc), args.dbc,
+                         scheduling=args.scheduling).on(spec)
+
+
+def main(args: argparse.Namespace) -> int:
+    link = None
     if args.supervised:
         _die_with_parent()
+        link = SupervisorLink(sys.stdin)
+        plan = link.plan
+    else:
+        plan = _plan_of(args)
+    joins_s, _ = kills.life(plan.faults.outages, args.board, args.instance)
+    if args.instance and joins_s is None:
+        raise EscooterError(f"--instance {args.instance}: {args.board} does not come back that often")
     out = run_folder.join(args.out, command=args.command_line) if args.out is not None else None
-    return run_node(NodeSetup(args.board, sc, db, spec, out, args.scheduling, args.supervised,
-                              args.instance, _test_stall(args.board)))
+    return run_node(NodeSetup(plan, args.board, out, link, args.instance))

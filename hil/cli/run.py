@@ -34,6 +34,7 @@ from hil.faults.rules import DIRECTIONS
 from hil.faults.rules import KEYS as FAULT_KEYS
 from hil.faults.rules import KINDS as FAULT_KINDS
 from hil.running.boards import BOARD_NAMES, load_dbc
+from hil.running.plan import RunPlan
 from hil.running.progress import Progress
 
 if TYPE_CHECKING:
@@ -127,20 +128,7 @@ def _record_name(record: Path | None, out: str | Path, sweep: bool) -> str | Non
     return None
 
 
-def _scenario_args(args: argparse.Namespace, variant: int) -> list[str]:
-    """The same scenario, overrides and DBC, spelled for the node processes."""
-    out = ["--scenario", str(args.scenario)] if args.scenario else []
-    for flag, value in (("--seed", args.seed), ("--duration", args.duration), ("--rate", args.rate)):
-        if value is not None:
-            out += [flag, repr(value)]
-    for text in args.fault:
-        out += ["--fault", text]
-    if args.dbc is not None:
-        out += ["--dbc", str(args.dbc.resolve())]
-    return out + ["--scheduling", args.scheduling, "--variant", str(variant)]
-
-
-def _served_page(sc, db, spec):
+def _served_page(plan: RunPlan):
     """run --watch: the dashboard served beside the run, its LiveView (which the run makes one
     of its tap's listeners: one receiver for both, which on two cores beside five real-time
     boards and a browser is what keeps the page in time) and its LiveFaults (pointed at each
@@ -150,8 +138,9 @@ def _served_page(sc, db, spec):
     from hil.watch.page import make_application
     from hil.watch.server import ServedBeside
 
-    live, faults = LiveView(db), LiveFaults()
-    page = ServedBeside(make_application(live, f"{sc.name}, real time on {spec}", faults=faults))
+    live, faults = LiveView(plan.db), LiveFaults()
+    page = ServedBeside(make_application(live, f"{plan.scenario.name}, real time on {plan.bus}",
+                                         faults=faults))
     print(f"live view: {page.start()}", file=sys.stderr, flush=True)
     return page, live, faults
 
@@ -160,42 +149,39 @@ def main(args: argparse.Namespace) -> int:
     # Validate everything before anything runs or any folder is made.
     sc = load_scenario(args)
     db = load_dbc(args.dbc)
-    _refuse_impossible(args, sc, db)
+    _refuse_impossible(args)
+    plans = [RunPlan.build(v, db, args.dbc, external=args.external, scheduling=args.scheduling)
+             for v in sc.variants()]  # every rule placed, every variant's: refused now
     spec = _bus_spec(args)
-    variants = sc.variants()
+    if spec is not None:
+        plans = [plan.on(spec) for plan in plans]
     out_path = args.out if args.out is not None else new_run_dir("runs", sc.name)
-    record_name = _record_name(args.record, out_path, len(variants) > 1)
+    record_name = _record_name(args.record, out_path, len(plans) > 1)
     if args.plot:
         require("plot", "--plot")
-    if len(variants) == 1:
+    if len(plans) == 1:
         also = (record_name,) if record_name else ()
         out = run_folder.claim(out_path, run_folder.RUN, args.overwrite, also=also,
                                command=args.command_line)
     else:
         out = run_folder.claim(out_path, run_folder.SWEEP, args.overwrite, command=args.command_line)
-    summaries, interrupted = _run_variants(args, sc, db, spec, out, record_name)
-    if len(variants) > 1:
+    summaries, interrupted = _run_variants(args, plans, out, record_name)
+    if len(plans) > 1:
         (out / SUMMARY_JSON).write_text(json.dumps({"scenario": sc.name, "variants": summaries},
                                                    indent=2) + "\n", encoding="utf-8")
     if args.plot and interrupted is None and not summaries[-1].get("external_missing"):
-        from hil.cli import plot
+        from hil.evidence.plot import draw
 
-        plot.main(argparse.Namespace(run=out, output=None))
-    _print_verdicts(variants, summaries)
+        print(f"wrote {draw(out)}")
+    _print_verdicts([plan.scenario for plan in plans], summaries)
     if interrupted is not None:
         return EXIT_SIGTERM if isinstance(interrupted, Terminated) else EXIT_SIGINT
     return EXIT_STATUS[worst(s["verdict"] for s in summaries)]
 
 
-def _refuse_impossible(args: argparse.Namespace, sc: scenario_mod.Scenario, db) -> None:
-    """Options that cannot work together, and fault rules that do not fit the DBC."""
-    from hil.faults.rules import resolve
-    from hil.running.realtime.external import refuse_control
-
+def _refuse_impossible(args: argparse.Namespace) -> None:
+    """Options that cannot work together."""
     external = set(args.external)
-    for v in sc.variants():
-        resolve(v.faults, db, BOARD_NAMES)  # every rule fits this DBC
-        refuse_control(v.faults, db, external)
     if external and args.lockstep:
         raise EscooterError("--external needs a real-time run: lockstep's in-process bus has no "
                             "seat another process can take")
@@ -229,27 +215,22 @@ def _bus_spec(args: argparse.Namespace) -> BusSpec | None:
     return spec
 
 
-def _run_variants(args: argparse.Namespace, sc: scenario_mod.Scenario, db, spec: BusSpec | None,
-                  out: Path, record_name: str | None) -> tuple[list[dict], BaseException | None]:
+def _run_variants(args: argparse.Namespace, plans: list[RunPlan], out: Path,
+                  record_name: str | None) -> tuple[list[dict], BaseException | None]:
     """Each variant into its folder (``out`` itself for one), its table printed as it ends;
     the summaries, and the interrupt that stopped them (None: all ran)."""
-    variants = sc.variants()
     also = (record_name,) if record_name else ()
     summaries: list[dict] = []
     interrupted = None
-    page, live, faults = _served_page(sc, db, spec) if args.watch else (None, None, None)
+    page, live, faults = _served_page(plans[0]) if args.watch else (None, None, None)
     try:
-        for i, v in enumerate(variants):
-            vdir = out if len(variants) == 1 else run_folder.claim(
+        for plan in plans:
+            v = plan.scenario
+            vdir = out if len(plans) == 1 else run_folder.claim(
                 out / v.label.replace(",", "_"), run_folder.RUN, also=also, command=args.command_line)
             record = vdir / record_name if record_name else args.record
             try:
-                if spec is None:
-                    from hil.running.lockstep import run_lockstep
-
-                    summary = run_lockstep(v, vdir, db, record, Progress(v.duration_s, v.title))
-                else:
-                    summary = _run_real_time(args, v, i, vdir, db, spec, record, live, faults)
+                summary = _run_one(args, plan, vdir, record, live, faults)
             except KeyboardInterrupt as exc:  # Ctrl-C or SIGTERM: the runner wrote the summary
                 if not (vdir / SUMMARY_JSON).exists():
                     raise
@@ -271,18 +252,20 @@ def _run_variants(args: argparse.Namespace, sc: scenario_mod.Scenario, db, spec:
     return summaries, interrupted
 
 
-def _run_real_time(args: argparse.Namespace, v: scenario_mod.Scenario, variant: int, vdir: Path,
-                   db, spec: BusSpec, record: Path | None, live, faults) -> dict:
-    """One variant as five board processes on ``spec`` (fewer: --external), fed to the page's
-    live view and fault list when --watch serves one."""
-    from hil.running.realtime.external import boards_of
+def _run_one(args: argparse.Namespace, plan: RunPlan, vdir: Path, record: Path | None,
+             live, faults) -> dict:
+    """One variant: in lockstep, or as five board processes on the plan's bus (fewer:
+    --external), fed to the page's live view and fault list when --watch serves one."""
+    v = plan.scenario
+    if plan.bus is None:
+        from hil.running.lockstep import run_lockstep
+
+        return run_lockstep(plan, vdir, record, Progress(v.duration_s, v.title))
     from hil.running.realtime.orchestrator import Orchestrator
 
-    print(f"{v.title}: real time on {spec}, output in {vdir}", file=sys.stderr)
-    orchestrator = Orchestrator(
-        v, _scenario_args(args, variant), vdir, spec, db, record,
-        external=boards_of(args.external, db, v.control_rate_hz),
-        external_timeout_s=args.external_timeout, listeners=[live] if live else ())
+    print(f"{v.title}: real time on {plan.bus}, output in {vdir}", file=sys.stderr)
+    orchestrator = Orchestrator(plan, vdir, record, external_timeout_s=args.external_timeout,
+                                listeners=[live] if live else ())
     if faults is not None:
         faults.follow(v.faults, logs_dir(vdir), lambda: orchestrator.injected)
     return orchestrator.run()

@@ -31,6 +31,7 @@ from hil.errors import OutputError
 BUS_LOG = "bus.log"
 STATES_CSV = "states.csv"
 SUMMARY_JSON = "summary.json"
+STATES_PNG = "states.png"  # hil.evidence.plot
 LOGS_DIR = "logs"
 
 

@@ -3,9 +3,11 @@
 One line per injected event::
 
     1.004500 rule 1 master rx drop (0000000001.004000) sil0 080#4A0C27F5E88B0A3C
+    1.500000 rule 2 master task stall 40.000 ms
 
-board time of the event, the rule, the board and direction, the action, and the frame as it
-was before the fault in candump -L form. Counts per rule: ``matched`` (frames inside the window
+board time of the event, the rule, the board and direction (``task`` for a stall, which holds
+the board's task up and has no frame), the action, and the frame as it was before the fault in
+candump -L form. Counts per rule: ``matched`` (frames inside the window
 that the rule looked at), ``injected`` (frames it acted on) and ``first_at_s`` (board time of
 its first injected event, as in faults.log).
 """
@@ -37,12 +39,13 @@ class FaultRecord:
         self.matched[rule_index] += 1
 
     def inject(self, now: float, rule, board: str, direction: str, action: str,
-               msg: can.Message) -> None:
+               msg: can.Message | None) -> None:
+        """One event: ``direction`` rx or tx for a frame's fault, ``task`` for a stall (no frame)."""
         self.injected[rule.index] += 1
         self.first_at.setdefault(rule.index, now)
         if self.stream is not None:
-            self.stream.write(f"{now:.6f} rule {rule.index} {board} {direction} {action} "
-                              f"{format_log_frame(msg, self.iface)}\n")
+            frame = "" if msg is None else " " + format_log_frame(msg, self.iface)
+            self.stream.write(f"{now:.6f} rule {rule.index} {board} {direction} {action}{frame}\n")
 
     def counts(self) -> Counts:
         return {i: {"matched": self.matched[i], "injected": self.injected[i],

@@ -23,7 +23,7 @@ import can_dbc
 from firmware.hal.can_port import is_protected
 from hil.errors import ScenarioError
 
-KINDS = ("drop", "delay", "corrupt", "duplicate", "stale", "silence", "kill")
+KINDS = ("drop", "delay", "corrupt", "duplicate", "stale", "silence", "kill", "stall")
 COMMON_KEYS = ("kind", "message", "board", "direction", "start_s", "end_s", "duration_s", "p")
 KIND_KEYS = {
     "drop": ("burst", "p_good_bad", "p_bad_good", "loss_bad"),
@@ -33,12 +33,20 @@ KIND_KEYS = {
     "stale": (),
     "silence": (),
     "kill": ("restart_at_s",),
+    "stall": ("duration_ms",),
 }
 # Every key a rule may have, in the order --fault's help lists them.
 KEYS = COMMON_KEYS + tuple(key for keys in KIND_KEYS.values() for key in keys)
 DIRECTIONS = ("rx", "tx")  # at the receiving board, at the sender
-NOT_FOR = {"silence": ("direction",), "kill": ("message", "direction", "p", "end_s", "duration_s")}
-REQUIRED = {"delay": ("delay_ms",), "silence": ("board",), "kill": ("board", "start_s")}
+NOT_FOR = {"silence": ("direction",), "kill": ("message", "direction", "p", "end_s", "duration_s"),
+           "stall": ("message", "direction", "p", "end_s", "duration_s")}
+REQUIRED = {"delay": ("delay_ms",), "silence": ("board",), "kill": ("board", "start_s"),
+            "stall": ("board", "start_s", "duration_ms")}
+# The board's task, not its frames: placed by their schedules (hil.faults.kills, .stalls).
+TASK_KINDS = ("kill", "stall")
+# Keys added to the grammar since seeded runs were first recorded: spelled in a rule's identity
+# only when given, so that a new key never changes the faults of an existing seeded run.
+KEYS_WHEN_GIVEN = ("duration_ms",)
 GILBERT_ELLIOTT = ("p_good_bad", "p_bad_good", "loss_bad")
 # Keys whose value is a name, taken as written (message=0x080 stays the text "0x080").
 NAME_KEYS = ("kind", "message", "board", "direction")
@@ -64,6 +72,7 @@ class FaultRule:
     bits: int = 1
     valid_crc: bool = False
     restart_at_s: float | None = None  # kill: when a fresh board starts, after release
+    duration_ms: float | None = None  # stall: how long the board's task is held up
 
     @property
     def gilbert_elliott(self) -> bool:
@@ -73,7 +82,8 @@ class FaultRule:
     def identity(self) -> str:
         """The whole rule, every key and value (not how it was spelled): what its random
         stream is drawn from, so that two rules that differ in anything draw independently."""
-        return " ".join(f"{f.name}={getattr(self, f.name)!r}" for f in fields(self) if f.name != "text")
+        return " ".join(f"{f.name}={getattr(self, f.name)!r}" for f in fields(self) if f.name != "text"
+                        and not (f.name in KEYS_WHEN_GIVEN and getattr(self, f.name) is None))
 
     def active(self, now: float, release: float | None) -> bool:
         """Inside the window at board time ``now`` (release: the plant's, board time). Without
@@ -176,7 +186,7 @@ def resolve(rules, db, boards: dict[str, str]) -> list[Target]:
     by_node = {node: name for name, node in boards.items()}
     out = []
     for rule in rules:
-        if rule.kind == "kill":
+        if rule.kind in TASK_KINDS:
             continue  # the runner's business, not the bus's
         where = f"fault {rule.index} ({rule.text})"
         direction = "tx" if rule.kind == "silence" else rule.direction

@@ -7,10 +7,12 @@ recorder. The schedule is time-triggered: within every control period the plant 
 every 100 ms. Ties go in a fixed board order, and nothing reads wall time except the progress
 report, so one seed gives bit-identical bus.log, states.csv and faults.log.
 
-Fault rules (``hil.faults``) act at every board's edge through a ``FaultBus``; the kill faults
-(``hil.faults.kills``, the same schedule as in real time) stop a board at its time (no more
-ticks, no more frames, as if its power were cut) and, with ``restart_at_s``, start a fresh one
-(as after a power cycle) on the same bus at its first tick from then.
+The run is one ``RunPlan`` (``hil.running.plan``). Its frame rules act at the boards' edges
+through the fault layer it stacks (``FaultPlan.layer``); its kill faults (``hil.faults.kills``,
+the same schedule as in real time) stop a board at its time (no more ticks, no more frames, as
+if its power were cut) and, with ``restart_at_s``, start a fresh one (as after a power cycle) on
+the same bus at its first tick from then; its stall faults (``hil.faults.stalls``) leave out a
+board's ticks inside their window, its CAN controller receiving meanwhile.
 """
 
 from __future__ import annotations
@@ -36,12 +38,11 @@ from hil.evidence.run_folder import logs_dir
 from hil.evidence.states import first_push, sensor_gap
 from hil.evidence.summary import RunSummary, receive_errors, write_summary
 from hil.evidence.verdict import decide
-from hil.faults import kills
+from hil.faults import kills, stalls
 from hil.faults.bus import FaultBus
 from hil.faults.record import FAULTS_LOG, FaultRecord, summary_of
-from hil.faults.rules import resolve
 from hil.running.boards import BOARD_NAMES, Peripherals, build_board
-from hil.running.progress import Progress
+from hil.running.plan import RunPlan
 from hil.scenarios.scenario import Scenario
 from hil.transport.filters import acceptance_filters
 from hil.transport.inproc import FrozenMessage, InProcessBus
@@ -60,8 +61,15 @@ class DrainingBus(Protocol):
     def shutdown(self) -> None: ...
 
 
+class Progress(Protocol):
+    """What the run reports its simulated time to (``hil.running.progress.Progress``)."""
+
+    def update(self, sim_s: float, final: bool = False) -> None: ...
+
+
 LOCKSTEP_IFACE = "sil0"  # interface name the frames carry in bus.log
 RELEASE_TIMEOUT_S = 5.0  # simulated time after calibration for the master to start balancing
+PROGRESS_EVERY = 50  # plant ticks between two progress reports
 _channel_ids = itertools.count()
 
 
@@ -76,12 +84,12 @@ class _Progress:
 
 
 class _Bench:
-    """The boards and their buses, wired as the scenario says; a board can be rebuilt."""
+    """The boards and their buses, wired as the plan says; a board can be rebuilt."""
 
-    def __init__(self, scenario: Scenario, db, recorder: RunRecorder, display, logs: dict,
-                 edge, targets, fault_record: FaultRecord, state: _Progress):
-        self.scenario, self.db, self.recorder, self.display = scenario, db, recorder, display
-        self.logs, self.edge, self.targets = logs, edge, targets
+    def __init__(self, plan: RunPlan, recorder: RunRecorder, display, logs: dict,
+                 edge, fault_record: FaultRecord, state: _Progress):
+        self.plan, self.db, self.recorder, self.display = plan, plan.db, recorder, display
+        self.logs, self.edge = logs, edge
         self.fault_record, self.state = fault_record, state
         self.channel = f"lockstep-{next(_channel_ids)}"
         self.boards: dict[str, Board] = {}
@@ -90,7 +98,7 @@ class _Bench:
 
     def attach(self, name: str) -> None:
         log = self.logs[name]
-        board = build_board(name, self.scenario, self.db, Peripherals(
+        board = build_board(name, self.plan.scenario, self.db, Peripherals(
             log=log, make_display=lambda: self.display or LogDisplay(log),
             make_states=lambda: self.recorder.on_state))
         # Frames nobody can change: the bus hands each to every receiver, no copy per receiver.
@@ -99,10 +107,9 @@ class _Bench:
                                        can_filters=acceptance_filters(board.rx_ids))
         if self.edge is not None:
             bus = self.edge(name, bus)
-        if any(t.board == name for t in self.targets):
-            bus = FaultBus(bus, name, self.targets, self.scenario.seed, self.db,
-                           clock=lambda: self.state.now, release=lambda: self.plant.release_time,
-                           record=self.fault_record)
+        bus = self.plan.faults.layer(bus, name, self.db, clock=lambda: self.state.now,
+                                     release=lambda: self.plant.release_time, record=self.fault_record)
+        if isinstance(bus, FaultBus):
             self.fault_buses[name] = bus
         assert isinstance(bus, DrainingBus), f"{type(bus).__name__} has no drain()"
         self.boards[name], self.buses[name] = board, bus
@@ -128,23 +135,26 @@ class _Bench:
             bus.shutdown()
 
 
-def run_lockstep(scenario: Scenario, out_dir: Path, db, record: Path | None = None,
+def run_lockstep(plan: RunPlan, out_dir: Path, record: Path | None = None,
                  progress: Progress | None = None, display: Display | None = None,
                  edge: Callable[[str, can.BusABC], can.BusABC] | None = None,
                  listeners=()) -> dict:
-    """Run one scenario variant; writes bus.log, states.csv, summary.json, logs/ and, with
-    fault rules, faults.log into out_dir.
+    """Run one plan (``hil.running.plan``); writes bus.log, states.csv, summary.json, logs/ and,
+    with fault rules, faults.log into out_dir.
 
     ``edge(board, bus)`` may wrap each board's bus (under the fault layer); the wrapper must
     offer the in-process bus's ``drain()``; ``listeners`` (python-can Listeners) see every
     frame bus.log gets, in its order. Returns the summary, whose ``verdict`` says how it
     ended; interrupted, it writes a partial summary and re-raises.
     """
-    targets = resolve(scenario.faults, db, BOARD_NAMES)  # a rule that does not fit: refused now
+    if plan.bus is not None or plan.external:
+        raise ValueError("lockstep runs every board on its in-process bus: a plan without a bus "
+                         "and without external boards")
+    scenario = plan.scenario
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     logs = logs_dir(out_dir)
-    recorder = RunRecorder(out_dir, db, record, listeners, first_push(scenario.pushes),
+    recorder = RunRecorder(out_dir, plan.db, record, listeners, first_push(scenario.pushes),
                            sensor_gap(scenario.faults))
     state = _Progress()
     with ExitStack() as stack:
@@ -153,13 +163,11 @@ def run_lockstep(scenario: Scenario, out_dir: Path, db, record: Path | None = No
         faults_log = (stack.enter_context(open(out_dir / FAULTS_LOG, "w", encoding="utf-8"))
                       if scenario.faults else None)
         fault_record = FaultRecord(faults_log, LOCKSTEP_IFACE)
-        bench = _Bench(scenario, db, recorder, display, streams, edge, targets, fault_record, state)
+        bench = _Bench(plan, recorder, display, streams, edge, fault_record, state)
         try:
             for name in BOARD_NAMES:
                 bench.attach(name)
-            tap = InProcessBus(channel=bench.channel, iface=LOCKSTEP_IFACE)
-            bench.buses["recorder"] = tap
-            _simulate(scenario, bench, tap, progress, state)
+            _Simulation(plan, bench, progress, state).run()
         except KeyboardInterrupt as exc:
             state.stopped_because = ("terminated (SIGTERM)" if isinstance(exc, Terminated)
                                      else "interrupted (Ctrl-C)")
@@ -175,9 +183,9 @@ class _Kills:
     """The kill schedule as the simulation meets it: a board's power cut at its time, and with
     ``restart_at_s`` a fresh board at its first tick from then."""
 
-    def __init__(self, scenario: Scenario, bench: _Bench, state: _Progress):
+    def __init__(self, plan: RunPlan, bench: _Bench, state: _Progress):
         self.bench, self.state = bench, state
-        self.pending = list(scenario.outages)  # in time order
+        self.pending = list(plan.faults.outages)  # in time order
         self.down: dict[str, tuple[kills.Outage, dict]] = {}  # board -> its outage, until back
 
     def power_up_if_back(self, name: str, now: float) -> bool:
@@ -214,48 +222,93 @@ class _Kills:
         return True
 
 
-def _simulate(scenario: Scenario, bench: _Bench, tap, progress, state: _Progress) -> None:
-    boards, recorder, plant = bench.boards, bench.recorder, bench.plant
-    order = {name: i for i, name in enumerate(BOARD_NAMES)}
-    schedule = _Kills(scenario, bench, state)
-    # (time, board order, tick count, name): time = (k + phase) * period, never accumulated.
-    queue = [(b.phase * b.period_s, order[n], 0, n) for n, b in boards.items()]
-    heapq.heapify(queue)
-    release_deadline = scenario.master_config().calibration_s + RELEASE_TIMEOUT_S
-    # Wall time of the simulation itself: building the boards (filterpy's import of
-    # scipy.stats alone is ~0.7 s, once per process) is start-up, not simulation speed.
-    wall0 = time.perf_counter()
-    try:
-        while queue:
-            now, rank, k, name = heapq.heappop(queue)
-            state.now = now
-            if not schedule.power_up_if_back(name, now) and schedule.cut_if_due(name, now, rank, queue):
-                if state.stopped_because is not None:
-                    break  # the plant was killed: the world stopped
-                continue
-            board = boards[name]
+class _Stalls:
+    """The stall schedule as the simulation meets it: a board's ticks due inside a stall's
+    window are not run; the first of them puts the stall on record."""
+
+    def __init__(self, plan: RunPlan, bench: _Bench):
+        self.stalls, self.bench = plan.faults.stalls, bench
+        self.recorded: set[int] = set()  # rule indices on record
+
+    def holds(self, name: str, now: float) -> bool:
+        stall = stalls.holding(self.stalls, name, self.bench.plant.release_time, now)
+        if stall is None:
+            return False
+        if stall.rule.index not in self.recorded:
+            self.recorded.add(stall.rule.index)
+            record = self.bench.fault_record
+            record.match(stall.rule.index)
+            record.inject(now, stall.rule, name, "task", stall.action(), None)
+            self.bench.boards[name].log(now, f"task held up by the scenario (fault "
+                                             f"{stall.rule.index}: {stall.rule.text})")
+        return True
+
+
+class _Simulation:
+    """The time-triggered schedule: every board's ticks in time order, (k + phase) * period,
+    computed, never accumulated; ties in board order."""
+
+    def __init__(self, plan: RunPlan, bench: _Bench, progress: Progress | None, state: _Progress):
+        self.bench, self.progress, self.state = bench, progress, state
+        self.kills, self.stalls = _Kills(plan, bench, state), _Stalls(plan, bench)
+        self.tap = InProcessBus(channel=bench.channel, iface=LOCKSTEP_IFACE)
+        bench.buses["recorder"] = self.tap
+        self.release_deadline = plan.scenario.master_config().calibration_s + RELEASE_TIMEOUT_S
+        order = {name: i for i, name in enumerate(BOARD_NAMES)}
+        # (time, board order, tick count, name)
+        self.queue = [(b.phase * b.period_s, order[n], 0, n) for n, b in bench.boards.items()]
+        heapq.heapify(self.queue)
+
+    def run(self) -> None:
+        state, plant = self.state, self.bench.plant
+        # Wall time of the simulation itself: building the boards (filterpy's import of
+        # scipy.stats alone is ~0.7 s, once per process) is start-up, not simulation speed.
+        wall0 = time.perf_counter()
+        try:
+            while self.queue:
+                now, rank, k, name = heapq.heappop(self.queue)
+                state.now = now
+                if not self._period(now, rank, k, name):
+                    break
+        finally:
+            self._record()
+            state.wall_s = time.perf_counter() - wall0
+        if self.progress is not None:
+            self.progress.update(plant.plant.t if plant.release_time is not None else 0.0, final=True)
+
+    def _period(self, now: float, rank: int, k: int, name: str) -> bool:
+        """One board's tick (or its power cut, or its stall); False when the run is over."""
+        bench, kill = self.bench, self.kills
+        if not kill.power_up_if_back(name, now) and kill.cut_if_due(name, now, rank, self.queue):
+            return self.state.stopped_because is None  # a killed plant: the world stopped
+        board = bench.boards[name]
+        if not self.stalls.holds(name, now):
             for fault_bus in bench.fault_buses.values():
                 fault_bus.poll(now)  # frames delayed at their sender, due by now
             bus = bench.buses[name]
             for msg in board.tick(now, bus.drain()):
                 bus.send(msg)
-            if name == "plant":  # the tap keeps send order; drain once a period
-                for frame in tap.drain():
-                    recorder.on_frame(frame)
-                if plant.finished:  # only the plant's tick can end the scenario
-                    break
-            if plant.release_time is None and now > release_deadline:
-                state.stopped_because = _never_balanced(bench.master, release_deadline)
-                break
-            heapq.heappush(queue, ((k + 1 + board.phase) * board.period_s, rank, k + 1, name))
-            if progress is not None and name == "plant" and k % 50 == 0:
-                progress.update(max(plant.plant.t, 0.0) if plant.release_time is not None else 0.0)
-    finally:
-        for frame in tap.drain():
-            recorder.on_frame(frame)
-        state.wall_s = time.perf_counter() - wall0
-    if progress is not None:
-        progress.update(plant.plant.t if plant.release_time is not None else 0.0, final=True)
+        if name == "plant" and not self._plant_ticked(k):
+            return False
+        plant = bench.plant
+        if plant.release_time is None and now > self.release_deadline:
+            self.state.stopped_because = _never_balanced(bench.master, self.release_deadline)
+            return False
+        heapq.heappush(self.queue, ((k + 1 + board.phase) * board.period_s, rank, k + 1, name))
+        return True
+
+    def _plant_ticked(self, k: int) -> bool:
+        """The tap keeps send order, drained once a period; only the plant's tick can end the
+        scenario. False when it did."""
+        self._record()
+        plant = self.bench.plant
+        if self.progress is not None and k % PROGRESS_EVERY == 0:
+            self.progress.update(max(plant.plant.t, 0.0) if plant.release_time is not None else 0.0)
+        return not plant.finished
+
+    def _record(self) -> None:
+        for frame in self.tap.drain():
+            self.bench.recorder.on_frame(frame)
 
 
 def _never_balanced(master: MasterBoard, deadline: float) -> str:

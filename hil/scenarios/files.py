@@ -15,10 +15,9 @@ from pathlib import Path
 from typing import Any
 
 from hil.errors import ScenarioError
-from hil.faults import kills
 from hil.faults import rules as fault_rules
 from hil.faults.rules import FaultRule, fault_text
-from hil.scenarios.scenario import Scenario, check_fields
+from hil.scenarios.scenario import Scenario, check_fields, check_schedules
 from hil.scenarios.schema import SCHEMA, SECTIONS_AS_ARRAY, check_table, check_value
 from plant.params import Push
 
@@ -44,7 +43,7 @@ def parse(data: dict, where: str = "<scenario>", path: Path | Traversable | None
     if ("initial", "theta_deg") in values and ("initial", "theta_rad") in values:
         raise ScenarioError(f"{where}: give [initial] theta_deg or theta_rad, not both")
     try:
-        kills.schedule(faults)
+        check_schedules(faults)
     except ScenarioError as exc:
         raise ScenarioError(f"{where}: {exc}") from None
     scenario = Scenario(path, values, tuple(pushes), tuple(faults), tuple(sweep))

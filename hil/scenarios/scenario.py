@@ -22,7 +22,7 @@ from firmware.app.sensor_loss import SensorLossConfig
 from firmware.app.yaw_pd import YawTuning
 from firmware.config import MasterConfig
 from hil.errors import ScenarioError
-from hil.faults import kills
+from hil.faults import kills, stalls
 from hil.faults import rules as fault_rules
 from hil.faults.rules import FaultRule, cli_table
 from hil.scenarios.schema import KALMAN_PRESETS, SCHEMA, SECTIONS_AS_ARRAY, check_table, check_value, dotted
@@ -72,12 +72,6 @@ class Scenario:
     def theta0(self) -> float:
         deg, rad = self.get("initial", "theta_deg"), self.get("initial", "theta_rad")
         return math.radians(deg) if deg is not None else float(rad or 0.0)
-
-    @property
-    def outages(self) -> tuple[kills.Outage, ...]:
-        """The kill faults as one schedule (``hil.faults.kills``): a board dies at start_s, and
-        a fresh one starts at restart_at_s."""
-        return kills.schedule(self.faults)
 
     @property
     def paper(self) -> dict[str, Any]:
@@ -174,7 +168,7 @@ class Scenario:
             table = cli_table(text)
             values = {k: v for (_, k), v in check_table(table, "fault", at).items()}
             faults.append(fault_rules.from_values(values, len(faults) + 1, text, at))
-        kills.schedule(faults)  # kills that cannot happen (a board down already): refused now
+        check_schedules(faults)
         return replace(self, faults=tuple(faults))
 
     def with_overrides(self, **overrides: Any) -> Scenario:
@@ -207,3 +201,10 @@ def check_fields(scenario: Scenario, where: str) -> None:
         scenario.sensor_config()
     except ValueError as exc:
         raise ScenarioError(f"{where}: {exc}") from None
+
+
+def check_schedules(faults) -> None:
+    """Kills and stalls that cannot happen (a board down already, the plant stalled): refused
+    when the scenario is read, before any plan is built."""
+    kills.schedule(faults)
+    stalls.schedule(faults)

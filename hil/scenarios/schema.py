@@ -124,6 +124,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "bits": F("int", FaultRule.bits, 1, 64, "", "corrupt: bits flipped (the CRC fails)"),
         "valid_crc": F("bool", FaultRule.valid_crc, help="corrupt: change a value and recompute the CRC"),
         "restart_at_s": F("float", None, 0, 600, "s", "kill: when a fresh board starts, after release"),
+        "duration_ms": F("float", None, 0.001, 60_000, "ms", "stall: how long the board's task is held up"),
     },
     "sensors": {
         "accel_model": F("choice", SensorConfig.accel_model, choices=ACCEL_MODELS,

@@ -17,8 +17,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from hil.running.plan import RunPlan
 from hil.running.realtime import protocol
-from hil.transport.spec import BusSpec
 
 LOG_TAIL_LINES = 8
 
@@ -69,18 +69,19 @@ Event = tuple[Child, protocol.Event | protocol.Garbled]
 
 class BoardProcesses:
     """Every process of the run: the boards that are (or were last) up, by name, and the
-    replacements waiting for a kill's restart_at_s (``hil.faults.kills``)."""
+    replacements waiting for a kill's restart_at_s (``hil.faults.kills``). Each is handed the
+    run's plan as its first line on stdin."""
 
-    def __init__(self, out_dir: Path, spec: BusSpec, scenario_args: list[str]):
-        self.out, self.spec, self.scenario_args = out_dir, spec, scenario_args
+    def __init__(self, out_dir: Path, plan: RunPlan):
+        self.out = out_dir
+        self.plan_line = protocol.plan_line(plan)
         self.up: dict[str, Child] = {}
         self.replacements: list[Child] = []
         self.events: queue.Queue[Event] = queue.Queue()
 
     def command(self, name: str, instance: int = 0) -> list[str]:
-        return [sys.executable, "-m", "hil.cli.main", "node", name, *self.spec.cli_args,
-                "--out", str(self.out), "--supervised", "--instance", str(instance),
-                *self.scenario_args]
+        return [sys.executable, "-m", "hil.cli.main", "node", name, "--out", str(self.out),
+                "--supervised", "--instance", str(instance)]
 
     def start(self, name: str, instance: int = 0) -> Child:
         log_path = self.out / "logs" / f"{name}.log"
@@ -88,6 +89,7 @@ class BoardProcesses:
             proc = subprocess.Popen(self.command(name, instance), stdin=subprocess.PIPE,
                                     stdout=subprocess.PIPE, stderr=log, text=True, bufsize=1)
         child = Child(name, proc, log_path, instance)
+        child.tell(self.plan_line)
         threading.Thread(target=self._read, args=(child,), daemon=True).start()
         if instance == 0:
             self.up[name] = child

@@ -1,13 +1,17 @@
 """One board's process in real time: its peripherals, its bus, its schedule, its report.
 
-``escooter-sil node`` (``hil.cli.node``) resolves the command line into a ``NodeSetup`` and
-calls ``run_node``. Started by hand, a node aligns its periods to the next whole second of the
-monotonic clock, so nodes started separately still share one schedule, and runs until SIGINT or
-SIGTERM (the plant also stops when its scenario is over). Supervised (``escooter-sil run``), it
-reports on stdout in the protocol's lines (``hil.running.realtime.protocol``), waits for the
-orchestrator's start time and stops when it goes away. Nothing here knows which board it runs:
-the board reports its own fields (``Board.report_fields``), and the board that keeps the
-scenario's clock (the plant) is recognised by what it offers (``ScenarioClock``).
+``escooter-sil node`` (``hil.cli.node``) makes a ``NodeSetup`` and calls ``run_node``. A
+supervised node (``escooter-sil run`` starts it) gets the run's ``RunPlan`` on its stdin
+(``hil.running.realtime.link``), reports on stdout in the protocol's lines
+(``hil.running.realtime.protocol``), waits for the orchestrator's start time and stops when it
+goes away. Started by hand, a node builds its own plan from its command line, aligns its periods
+to the next whole second of the monotonic clock (so nodes started separately still share one
+schedule), and runs until SIGINT or SIGTERM (the plant also stops when its scenario is over).
+
+Nothing here knows which board it runs: the board reports its own figures (``Board.report``),
+and the board that keeps the scenario's clock (the plant) is recognised by what it offers
+(``ScenarioClock``): it is the one party that knows the release first-hand; every other node
+hears it from the orchestrator.
 """
 
 from __future__ import annotations
@@ -18,7 +22,6 @@ import math
 import os
 import signal
 import sys
-import threading
 import time
 from collections.abc import Callable, Iterator
 from contextlib import ExitStack, closing, contextmanager
@@ -35,8 +38,8 @@ from hil.evidence.summary import receive_errors
 from hil.evidence.verdict import TimeoutLimit, tightest_timeouts
 from hil.faults import kills
 from hil.faults.record import FaultRecord
-from hil.faults.rules import resolve
-from hil.running.boards import BOARD_NAMES, Peripherals, build_board
+from hil.running.boards import Peripherals, build_board
+from hil.running.plan import RunPlan
 from hil.running.realtime import protocol
 from hil.running.realtime.host import (
     RT_PRIORITY,
@@ -46,14 +49,15 @@ from hil.running.realtime.host import (
     use_scheduling,
 )
 from hil.running.realtime.journal import TxJournal, journal_path
-from hil.running.realtime.runner import SLEEP_SLICE_S, NodeRunner
-from hil.scenarios.scenario import Scenario
+from hil.running.realtime.link import SupervisorLink
+from hil.running.realtime.runner import NodeRunner, Power, RunnerSetup
 from hil.signals import StopSignals
 from hil.transport.candump import iface_label
-from hil.transport.spec import BusSpec, open_bus
+from hil.transport.spec import open_bus
 
 STATUS_INTERVAL_S = 1.0
 GC_BUDGET_PERIODS = 0.5  # collect only when half a period is left before the next release
+PROFILE_ENV = "ESCOOTER_PROFILE_DIR"  # docs/performance.md: where each node's profile goes
 
 
 @runtime_checkable
@@ -74,15 +78,11 @@ class ScenarioClock(Protocol):
 
 @dataclass(frozen=True)
 class NodeSetup:
+    plan: RunPlan  # its bus is the node's (never None: a node is real time)
     board: str
-    scenario: Scenario  # the variant this run is
-    db: object  # cantools Database
-    spec: BusSpec
     out: Path | None  # the run's folder (None: nothing is written)
-    scheduling: str  # "fifo" or "normal" (hil.running.realtime.host)
-    supervised: bool
+    link: SupervisorLink | None = None  # supervised: the orchestrator's lines on stdin
     instance: int = 0  # which power-up of the board this process is (hil.faults.kills)
-    stall: tuple[float, float] | None = None  # test hook: (board time, seconds) to sleep once
 
 
 def run_node(setup: NodeSetup) -> int:
@@ -96,28 +96,27 @@ class _Node:
     """A node from power-up to report; ``files`` closes what it opened, in reverse order."""
 
     def __init__(self, setup: NodeSetup, files: ExitStack):
-        self.setup = setup
-        sc, name = setup.scenario, setup.board
-        self.joins_s, self.ends = kills.life(sc.outages, name, setup.instance)
-        self.supervised = setup.supervised
-        self.parent = os.getppid() if setup.supervised else None
+        self.setup, self.plan, self.link = setup, setup.plan, setup.link
+        plan, name = setup.plan, setup.board
+        self.joins_s, self.ends = kills.life(plan.faults.outages, name, setup.instance)
+        self.parent = os.getppid() if self.link is not None else None
         self.files = files
         self.states: StatesWriter | None = None
-        self.board = build_board(name, sc, setup.db, Peripherals(
+        self.board = build_board(name, plan.scenario, plan.db, Peripherals(
             log=sys.stderr, make_display=self._display, make_states=self._states))
-        self.limit: TimeoutLimit | None = tightest_timeouts(setup.db, sc.control_rate_hz).get(
-            self.board.node)
+        self.limit: TimeoutLimit | None = tightest_timeouts(
+            plan.db, plan.scenario.control_rate_hz).get(self.board.node)
         self.stop_requested = StopSignals()
         self.policy = ""
         self.fault_log: TextIO | None = None
-        self.fault_record = FaultRecord(None)  # stays empty when no rule acts at this board
-        self.journal: TxJournal | None = None
-        self.link: SupervisorLink | None = None
+        self.fault_record = self._fault_record()
+        self.journal: TxJournal | None = self._journal()
         self.collector = Collector(GC_BUDGET_PERIODS * self.board.period_s)
+        self.runner: NodeRunner | None = None
 
     # -- peripherals, made on demand by the board that has them --------------------------------
     def _display(self) -> Display:
-        interactive = sys.stdout.isatty() and not self.supervised
+        interactive = sys.stdout.isatty() and self.link is None
         return TerminalDisplay(sys.stdout) if interactive else LogDisplay(sys.stderr)
 
     def _states(self) -> Callable[[tuple], None] | None:
@@ -126,14 +125,36 @@ class _Node:
         self.states = self.files.enter_context(closing(StatesWriter(self.setup.out / STATES_CSV)))
         return self.states.write
 
+    def _fault_record(self) -> FaultRecord:
+        """Where this board's injected faults go: its own fault log, merged into faults.log by
+        `run`; a record that stays empty when nothing of the plan acts at this board."""
+        setup = self.setup
+        if setup.out is not None and self.plan.faults.acts_at(setup.board):
+            self.fault_log = self.files.enter_context(
+                open(logs_dir(setup.out) / f"faults-{setup.board}.log", "a", encoding="utf-8"))
+        return FaultRecord(self.fault_log, iface_label(self._bus_spec))
+
+    def _journal(self) -> TxJournal | None:
+        """Supervised, the node journals what it sends: `run` merges the journals into bus.log."""
+        setup = self.setup
+        if self.link is None or setup.out is None:
+            return None
+        return self.files.enter_context(closing(
+            TxJournal(journal_path(logs_dir(setup.out), setup.board), iface_label(self._bus_spec))))
+
+    @property
+    def _bus_spec(self):
+        assert self.plan.bus is not None, "a node runs on a real bus"
+        return self.plan.bus
+
     # -- life ----------------------------------------------------------------------------------
     def run(self) -> None:
         setup, board = self.setup, self.board
         # a replacement has no bus until it is up
-        bus = open_bus(setup.spec) if self.joins_s is None else None
+        bus = open_bus(self._bus_spec) if self.joins_s is None else None
         self.policy, why_not = use_scheduling(
-            setup.scheduling,
-            rate_monotonic_priority(board.period_s, setup.scenario.master_config().period_s))
+            self.plan.scheduling,
+            rate_monotonic_priority(board.period_s, self.plan.scenario.master_config().period_s))
         if why_not:
             print(f"{setup.board}: {why_not}; running under {self.policy}, host stalls are more likely",
                   file=sys.stderr)
@@ -142,9 +163,9 @@ class _Node:
         power_on_at = None
         if self.joins_s is not None:  # a replacement: powered off, and off the bus, until restart_at_s
             power_on_at, epoch = self._wait_for_power(epoch)
-            bus = open_bus(setup.spec)
+            bus = open_bus(self._bus_spec)
         assert bus is not None
-        runner = self._runner(bus, epoch, power_on_at)
+        runner = self.runner = self._runner(bus, epoch, power_on_at)
         if self.joins_s is None:
             # Everything built so far lives for the whole run: keep the cyclic GC from walking
             # it (a full collection over numpy/scipy's objects is a multi-millisecond pause).
@@ -163,68 +184,51 @@ class _Node:
     def _wait_for_start(self, why_not: str | None) -> float | None:
         """The shared epoch: the orchestrator's start time, or the next whole second."""
         setup = self.setup
-        if not self.supervised:
-            print(f"{setup.board}: {setup.spec}, {self.board.period_s * 1e3:g} ms period, starting",
-                  file=sys.stderr)
+        if self.link is None:
+            print(f"{setup.board}: {self._bus_spec}, {self.board.period_s * 1e3:g} ms period, "
+                  "starting", file=sys.stderr)
             return math.ceil(time.monotonic()) + 1.0
         _emit(protocol.Ready(setup.board, os.getpid(), self.policy, why_not))
-        self.link = SupervisorLink(self.stop_requested)
-        return self.link.wait_for_start()
+        return self.link.wait_for_start(self.stop_requested)
 
     def _wait_for_power(self, epoch: float | None) -> tuple[float | None, float | None]:
         """A replacement sleeps, imported, until its kill's restart_at_s: (power-on, epoch)."""
-        open_bus(self.setup.spec).shutdown()  # a first open imports the interface (ms): not at power-up
+        open_bus(self._bus_spec).shutdown()  # a first open imports the interface (ms): not at power-up
         self.collector.start()  # its start-up pause now, not in its first period
         assert self.joins_s is not None
-        power_on_at = (self.link.wait_for_power(epoch, self.joins_s)
+        power_on_at = (self.link.wait_for_power(epoch, self.joins_s, self.stop_requested)
                        if epoch is not None and self.link is not None else None)
         # stopped, or the run ended, before it came back
         return power_on_at, (epoch if power_on_at is not None else None)
 
+    def _release(self) -> Callable[[], float | None]:
+        """Where the scenario's release is read: the plant knows it, the others are told it."""
+        board, link = self.board, self.link
+        if isinstance(board, ScenarioClock):
+            return lambda: board.release_time
+        return link.release if link is not None else lambda: None
+
     def _runner(self, bus: can.BusABC, epoch: float | None, power_on_at: float | None) -> NodeRunner:
-        setup = self.setup
-        runner = NodeRunner(self.board, bus, epoch if epoch is not None else time.monotonic(),
-                            self.limit, stall=setup.stall, collector=self.collector,
-                            faults=self._faults(), journal=self._journal(),
-                            power_off_after_s=self.ends.down_s if self.ends is not None else None,
-                            on_power_off=self._power_off, power_on_at=power_on_at,
-                            before_power_cut=self._above_every_board)
-        self.runner = runner
+        power = Power(cut_after_s=self.ends.down_s if self.ends is not None else None,
+                      on_cut=self._power_off, before_cut=self._above_every_board, on_at=power_on_at)
+        runner = NodeRunner(RunnerSetup(
+            name=self.setup.board, board=self.board, bus=bus,
+            epoch=epoch if epoch is not None else time.monotonic(), release=self._release(),
+            faults=self.plan.faults, record=self.fault_record, limit=self.limit,
+            journal=self.journal, collector=self.collector, power=power))
         if epoch is None:  # stopped (or orphaned) before the start
             runner.stop.set()
-        if self.link is not None:
-            self.link.runner = runner
         return runner
 
     def _above_every_board(self) -> None:
         """The power cut is not the board's to delay: it preempts every board."""
-        use_scheduling(self.setup.scheduling, RT_PRIORITY + 1)
-
-    def _faults(self):
-        setup = self.setup
-        targets = resolve(setup.scenario.faults, setup.db, BOARD_NAMES)
-        if not any(t.board == setup.board for t in targets):
-            return None
-        if setup.out is not None:  # merged into faults.log by `run`
-            self.fault_log = self.files.enter_context(
-                open(logs_dir(setup.out) / f"faults-{setup.board}.log", "a", encoding="utf-8"))
-        self.fault_record = FaultRecord(self.fault_log, iface_label(setup.spec))
-        return setup.board, targets, setup.scenario.seed, self.fault_record
-
-    def _journal(self) -> TxJournal | None:
-        """Supervised, the node journals what it sends: `run` merges the journals into bus.log."""
-        setup = self.setup
-        if not (self.supervised and setup.out is not None):
-            return None
-        self.journal = self.files.enter_context(
-            closing(TxJournal(journal_path(logs_dir(setup.out), setup.board), iface_label(setup.spec))))
-        return self.journal
+        use_scheduling(self.plan.scheduling, RT_PRIORITY + 1)
 
     def _power_off(self, at_s: float) -> None:
         """A kill fault: what was sent and recorded is on disk, then the power goes."""
-        if self.supervised and self.ends is not None:
-            runner = self.runner
-            due = (runner.release_time or 0.0) + self.ends.down_s
+        runner = self.runner
+        if self.link is not None and self.ends is not None and runner is not None:
+            due = (runner.release() or 0.0) + self.ends.down_s
             aimed = runner.aimed_at_cut_s
             late = runner.stats.lateness
             _emit(protocol.Killed(self.ends.rule.index, round(at_s, 6), round(due, 6),
@@ -245,7 +249,7 @@ class _Node:
         if signal_name:  # on the node's log, which `run` quotes if it matters
             print(f"{setup.board}: stopped by {signal_name}", file=sys.stderr, flush=True)
         report = protocol.NodeReport(
-            board=setup.board, **runner.stats.as_dict(), stopped_by=signal_name,
+            board=setup.board, host=runner.stats.report(), stopped_by=signal_name,
             scheduling=self.policy,
             timeout_limit=protocol.TimeoutLimitReport(
                 limit.message, round(limit.timeout_s * 1e3, 3),
@@ -257,15 +261,23 @@ class _Node:
             faults=self.fault_record.counts(), gc_collections=self.collector.collections,
             dropped_own_frames=edge.dropped_own, cpu_s=round(time.process_time(), 3),
             cpu_in_loop_s=round(time.process_time() - cpu_at_start, 3),
-            **board.report_fields())  # type: ignore[arg-type]  # the board's own, by name
+            own=_board_report(board))
         if setup.out is not None and runner.stats.periods:  # a replacement never up reports nothing
             (setup.out / f"node-{setup.board}.json").write_text(
                 json.dumps(report.to_json(), indent=2) + "\n")
-        if self.supervised:
+        if self.link is not None:
             try:
                 _emit(report)
             except (BrokenPipeError, OSError):
                 pass
+
+
+def _board_report(board) -> protocol.BoardReport | None:
+    own = board.report()
+    if own is not None and not isinstance(own, protocol.BOARD_REPORTS):
+        raise TypeError(f"{type(board).__name__}.report() gave a {type(own).__name__}, which the "
+                        "protocol cannot carry (hil.running.realtime.protocol.BOARD_REPORTS)")
+    return own
 
 
 class _PeriodHooks:
@@ -287,21 +299,21 @@ class _PeriodHooks:
             self.joined_told = True
         if self.clock is not None:
             self._scenario_clock(self.clock)
-        if node.supervised and time.monotonic() >= self.next_status:
+        if node.link is not None and time.monotonic() >= self.next_status:
             self.next_status += STATUS_INTERVAL_S
-            _emit(protocol.Status(node.setup.board, **runner.stats.counters(),
-                                  faults_injected=sum(node.fault_record.injected.values())))
+            _emit(runner.stats.status(node.setup.board, sum(node.fault_record.injected.values())))
 
     def _scenario_clock(self, clock: ScenarioClock) -> None:
-        """The plant knows the release first-hand; the others hear it from the orchestrator."""
+        """The plant knows the release first-hand: it tells the orchestrator, which tells the
+        other nodes (their fault windows count from it)."""
         node, runner = self.node, self.runner
+        supervised = node.link is not None
         if not self.release_told and clock.release_time is not None:
-            runner.release_time = clock.release_time
-            if node.supervised:
-                _emit(protocol.Released(clock.release_time))  # the other nodes' fault windows
+            if supervised:
+                _emit(protocol.Released(clock.release_time))
             self.release_told = True
         if clock.finished:
-            if not node.supervised:
+            if not supervised:
                 runner.stop.set()
             elif not self.finished_told:
                 _emit(protocol.Finished(clock.fell, clock.scenario_time))
@@ -316,7 +328,7 @@ def _emit(event: protocol.Event) -> None:
 @contextmanager
 def _profiled(board: str) -> Iterator[None]:
     """ESCOOTER_PROFILE_DIR=DIR: developers see where a node's time goes (DIR/<board>.prof)."""
-    folder = os.environ.get("ESCOOTER_PROFILE_DIR")
+    folder = os.environ.get(PROFILE_ENV)
     if not folder:
         yield
         return
@@ -328,64 +340,3 @@ def _profiled(board: str) -> Iterator[None]:
         profiler.disable()
         Path(folder).mkdir(parents=True, exist_ok=True)
         profiler.dump_stats(str(Path(folder) / f"{board}.prof"))
-
-
-class SupervisorLink:
-    """The orchestrator's lines on stdin: ``start EPOCH`` once, ``release T`` (the plant's
-    release, board time) when it happens, which fault windows count from."""
-
-    def __init__(self, stop_requested: StopSignals):
-        self.stop_requested = stop_requested
-        self.epoch: float | None = None
-        self._runner: NodeRunner | None = None
-        self._started = threading.Event()
-        self._release: float | None = None
-        self.gone = False
-        threading.Thread(target=self._read, daemon=True).start()
-
-    def _read(self) -> None:
-        for line in sys.stdin:
-            command = protocol.parse_command(line)
-            if command is None:
-                continue
-            what, value = command
-            if what == "start" and self.epoch is None:
-                self.epoch = value
-                self._started.set()
-            elif what == "release":
-                self._release = value
-                if self.runner is not None:
-                    self.runner.release_time = value
-        self.gone = True
-        self._started.set()  # EOF: the orchestrator is gone
-
-    def wait_for_start(self) -> float | None:
-        """Block until 'start EPOCH'; None on EOF or a signal."""
-        while not self._started.wait(0.1):
-            if self.stop_requested.stopped:
-                return None
-        return self.epoch
-
-    def wait_for_power(self, epoch: float, after_release_s: float) -> float | None:
-        """A replacement board: sleep until ``after_release_s`` after the plant's release
-        (restart_at_s) and return that board time; None on EOF or a signal first."""
-        while not (self.stop_requested.stopped or self.gone):
-            if self._release is None:
-                time.sleep(SLEEP_SLICE_S)
-                continue
-            left = epoch + self._release + after_release_s - time.monotonic()
-            if left <= 0:
-                return self._release + after_release_s
-            time.sleep(min(left, SLEEP_SLICE_S))
-        return None
-
-    @property
-    def runner(self) -> NodeRunner | None:
-        return self._runner
-
-    @runner.setter
-    def runner(self, runner: NodeRunner | None) -> None:
-        self._runner = runner
-        if runner is not None and self._release is not None:
-            runner.release_time = self._release
-

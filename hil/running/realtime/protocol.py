@@ -1,17 +1,27 @@
 """The lines a supervised node and the orchestrator exchange, typed.
 
 A node writes one line per event on its stdout, ``@escooter KIND {json}``; everything else it
-prints is ignored. The orchestrator writes ``start EPOCH`` (once) and ``release T`` (the
-plant's release, board time) on the node's stdin. Each event is a dataclass here; ``encode``
-and ``decode`` are the only places that know the wire spelling, so a field read on one side
+prints is ignored. The orchestrator writes on the node's stdin first ``plan DATA`` (the run's
+``RunPlan``, pickled and base64-encoded: the node runs on the plan the orchestrator checked, not
+on text to parse again), then ``start EPOCH`` (once) and ``release T`` (the plant's release,
+board time). Each event is a dataclass here; ``encode`` and ``decode`` (and ``plan_line`` and
+``read_plan``) are the only places that know the wire spelling, so a field read on one side
 was written on the other.
 """
 
 from __future__ import annotations
 
+import base64
 import json
+import pickle
 from dataclasses import asdict, dataclass, fields
-from typing import Any, ClassVar
+from typing import IO, TYPE_CHECKING, Any, ClassVar
+
+from firmware.boards.master import MasterReport
+from plant.board import PlantReport
+
+if TYPE_CHECKING:
+    from hil.running.plan import RunPlan
 
 PREFIX = "@escooter"  # marks the protocol's lines on a node's stdout
 
@@ -84,14 +94,8 @@ class TimeoutLimitReport:
 
 
 @dataclass(frozen=True)
-class NodeReport:
-    """What a node ran and measured, at its exit (also written to ``node-<board>.json``).
-
-    The host's figures come from ``hil.running.realtime.runner.DeadlineStats``; the last group is what
-    the board itself reports (``Board.report_fields``): only the boards that have them set them.
-    """
-    kind: ClassVar[str] = "exit"
-    board: str
+class HostFigures:
+    """What a node measured of its host (``hil.running.realtime.runner.DeadlineStats``)."""
     periods: int
     deadline_misses: int
     skipped_periods: int
@@ -99,7 +103,7 @@ class NodeReport:
     lateness_p50_ms: float
     lateness_p99_ms: float
     lateness_max_ms: float
-    late_wakeups: int
+    late_wakeups: int  # releases more than half a period late
     longest_stall_ms: float
     longest_stall_at_s: float
     longest_gap_ms: float
@@ -108,6 +112,21 @@ class NodeReport:
     overruns: list[dict[str, float]]  # the first ones: {"at_s", "gap_ms"}
     frames_received: int
     tx_errors: int
+
+
+# What a board says of itself (``Board.report``): the boards that have something to say.
+BoardReport = MasterReport | PlantReport
+BOARD_REPORTS: tuple[type[MasterReport] | type[PlantReport], ...] = (MasterReport, PlantReport)
+
+
+@dataclass(frozen=True)
+class NodeReport:
+    """What a node ran and measured, at its exit (also written to ``node-<board>.json``, one
+    flat object): its host's figures, the node's own counts, and what its board says of itself
+    (``own``: None for a board with nothing to say)."""
+    kind: ClassVar[str] = "exit"
+    board: str
+    host: HostFigures
     stopped_by: str | None  # the signal that stopped it, if one did
     scheduling: str
     timeout_limit: TimeoutLimitReport | None
@@ -121,32 +140,34 @@ class NodeReport:
     dropped_own_frames: int
     cpu_s: float
     cpu_in_loop_s: float
-    # the board's own fields
-    state: str | None = None  # master: its state machine's state at the end
-    fault: str | None = None  # master: its latched fault
-    release_time_s: float | None = None  # plant: when it let go (board time)
-    fell: bool | None = None  # plant
-    fall_time_s: float | None = None  # plant: after release
+    own: BoardReport | None = None
 
     def to_json(self) -> dict[str, Any]:
-        """As written to node-<board>.json: the board's own fields only where it has them."""
-        out = asdict(self)
-        for group in BOARD_FIELDS:
-            if all(out[name] is None for name in group):
-                for name in group:
-                    del out[name]
-        return out
+        """As written to node-<board>.json: the parts' fields side by side."""
+        node = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in _PARTS}
+        limit = self.timeout_limit
+        node["timeout_limit"] = asdict(limit) if limit is not None else None
+        host = asdict(self.host)
+        return {"board": node.pop("board"), **host, **node,
+                **(asdict(self.own) if self.own is not None else {})}
 
     @classmethod
     def from_json(cls, payload: dict[str, Any]) -> NodeReport:
+        host = {f.name for f in fields(HostFigures)}
+        mine = {f.name for f in fields(cls)} - set(_PARTS)
+        rest = set(payload) - host - mine
+        own = next((c(**{k: payload[k] for k in rest}) for c in BOARD_REPORTS
+                    if rest and {f.name for f in fields(c)} == rest), None)
+        if rest and own is None:
+            raise TypeError(f"fields no part of a node's report has: {sorted(rest)}")
         limit = payload.get("timeout_limit")
-        faults = {int(k): v for k, v in (payload.get("faults") or {}).items()}
-        return cls(**{**payload, "faults": faults,
-                      "timeout_limit": TimeoutLimitReport(**limit) if limit else None})
+        values = {k: payload[k] for k in mine}
+        values["faults"] = {int(k): v for k, v in (payload.get("faults") or {}).items()}
+        values["timeout_limit"] = TimeoutLimitReport(**limit) if limit else None
+        return cls(host=HostFigures(**{k: payload[k] for k in host}), own=own, **values)
 
 
-# the boards' own fields, by the board that has them (the master, the plant)
-BOARD_FIELDS = (("state", "fault"), ("release_time_s", "fell", "fall_time_s"))
+_PARTS = ("host", "own")  # NodeReport's fields that are parts of their own
 EVENTS: dict[str, type] = {cls.kind: cls for cls in
                            (Ready, Released, Finished, Status, Killed, Joined, NodeReport)}
 Event = Ready | Released | Finished | Status | Killed | Joined | NodeReport
@@ -177,8 +198,21 @@ def decode(line: str) -> Event | Garbled | None:
         if cls is None or set(payload) != {f.name for f in fields(cls)}:
             return Garbled(line)
         return cls(**payload)
-    except (ValueError, TypeError):
+    except (ValueError, TypeError, KeyError):
         return Garbled(line)
+
+
+def plan_line(plan: RunPlan) -> str:
+    return "plan " + base64.b64encode(pickle.dumps(plan)).decode("ascii")
+
+
+def read_plan(stream: IO[str]) -> RunPlan:
+    """The plan a supervised node is started with: the first line on its stdin."""
+    line = stream.readline()
+    word, _, data = line.strip().partition(" ")
+    if word != "plan" or not data:
+        raise ValueError(f"a supervised node expects its plan first on stdin, not {line[:60]!r}")
+    return pickle.loads(base64.b64decode(data))
 
 
 def start_line(epoch: float) -> str:

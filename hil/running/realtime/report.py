@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any, Protocol, TypeVar
 
 import can_dbc
+from firmware.boards.master import MasterReport
 from hil.evidence.recorder import frame_counts
 from hil.evidence.run_folder import STATES_CSV, logs_dir
 from hil.evidence.states import figures_of_states, first_push, sensor_gap
@@ -16,8 +17,11 @@ from hil.evidence.summary import ExternalEvidence, RealtimeEvidence, RunSummary
 from hil.evidence.verdict import decide
 from hil.faults.record import FAULTS_LOG, add_counts, merge_logs, summary_of
 from hil.running.realtime.journal import MergeCounts
-from hil.running.realtime.protocol import NodeReport, Ready, TimeoutLimitReport
+from hil.running.realtime.protocol import HostFigures, NodeReport, Ready, TimeoutLimitReport
 from hil.scenarios.scenario import Scenario
+from plant.board import PlantReport
+
+COMPLETED = ("scenario complete", "fell")  # stopped_because of a run that ran to its end
 
 
 @dataclass
@@ -43,16 +47,16 @@ class RunRecord:
     external_missing: list[str] = field(default_factory=list)
 
 
-class _HostFigures(Protocol):
+class _ReportsOverruns(Protocol):
     """What ``host_overruns`` reads of a node's report."""
     @property
     def timeout_limit(self) -> TimeoutLimitReport | None: ...
 
     @property
-    def overruns(self) -> list[dict[str, float]]: ...
+    def host(self) -> HostFigures: ...
 
 
-def host_overruns(reports: Mapping[str, _HostFigures | None], release_time_s: float | None,
+def host_overruns(reports: Mapping[str, _ReportsOverruns | None], release_time_s: float | None,
                   duration_s: float) -> list[dict]:
     """Every scheduling gap the nodes reported as longer than their timeouts allow, the
     longest first, with its time after release (t_s) where the plant said when that was.
@@ -62,7 +66,7 @@ def host_overruns(reports: Mapping[str, _HostFigures | None], release_time_s: fl
         if r is None:
             continue
         limit = r.timeout_limit
-        for o in r.overruns:
+        for o in r.host.overruns:
             t = round(o["at_s"] - release_time_s, 4) if release_time_s is not None else None
             if t is not None and t >= duration_s:
                 continue
@@ -72,19 +76,30 @@ def host_overruns(reports: Mapping[str, _HostFigures | None], release_time_s: fl
     return sorted(out, key=lambda o: -o["gap_ms"])
 
 
+@dataclass(frozen=True)
+class _Ending:
+    """How the run ended, from the plant's word (or the master's, beside an external plant)."""
+    fell: bool
+    fall_time_s: float | None
+    release_time_s: float | None
+    completed: bool
+
+
+def _ending(run: RunRecord, plant: PlantReport | None, master: MasterReport | None) -> _Ending:
+    if "plant" in run.external:  # the physics is the user's: a fall is what our master saw
+        return _Ending(master is not None and master.fault == "TILT_LIMIT", None, run.release_time,
+                       run.stopped_because in COMPLETED)
+    fell = run.finished_fell if run.finished_fell is not None else bool(plant is not None and plant.fell)
+    return _Ending(fell, plant.fall_time_s if plant is not None else None,
+                   plant.release_time_s if plant is not None else None,
+                   run.stopped_because in COMPLETED)
+
+
 def summarise_realtime(run: RunRecord) -> dict[str, Any]:
     sc, reports = run.scenario, run.reports
-    plant, master = reports.get("plant"), reports.get("master")
-    if "plant" in run.external:  # the physics is the user's: a fall is what our master saw
-        fell = master is not None and master.fault == "TILT_LIMIT"
-    elif run.finished_fell is not None:
-        fell = run.finished_fell
-    else:
-        fell = bool(plant is not None and plant.fell)
-    release_time_s = (run.release_time if "plant" in run.external
-                      else plant.release_time_s if plant is not None else None)
-    completed = run.stopped_because in ("scenario complete", "fell")
-    overruns = host_overruns(reports, release_time_s, sc.duration_s)
+    plant, master = _own(reports.get("plant"), PlantReport), _own(reports.get("master"), MasterReport)
+    ending = _ending(run, plant, master)
+    overruns = host_overruns(reports, ending.release_time_s, sc.duration_s)
     if sc.faults:
         merge_logs(sorted(logs_dir(run.out).glob("faults-*.log")), run.out / FAULTS_LOG)
     names = can_dbc.frame_names(run.db)
@@ -97,23 +112,21 @@ def summarise_realtime(run: RunRecord) -> dict[str, Any]:
     foreign = {m: n for m, n in foreign.items() if m not in theirs}
     window = run.window_s
     figures = figures_of_states(run.out / STATES_CSV, first_push(sc.pushes), sensor_gap(sc.faults))
+    plant_report = reports.get("plant")
+    plant_periods = plant_report.host.periods if plant_report is not None else 0
     return RunSummary(
         figures,
         # An external board that never came: no firmware was asked anything, a host stall
         # meanwhile judges nothing.
-        verdict=decide(completed, fell, [] if run.external_missing else overruns,
+        verdict=decide(ending.completed, ending.fell, [] if run.external_missing else overruns,
                        evidence_complete=not not_recorded and isinstance(run.evidence, MergeCounts)),
-        fell=fell,
-        completed=completed,
-        stopped_because=run.stopped_because,
-        fall_time_s=plant.fall_time_s if plant is not None else None,
-        sim_time_s=round(figures.t_last or 0.0, 6),
-        release_time_s=release_time_s,
+        fell=ending.fell, completed=ending.completed, stopped_because=run.stopped_because,
+        fall_time_s=ending.fall_time_s, sim_time_s=round(figures.t_last or 0.0, 6),
+        release_time_s=ending.release_time_s,
         wall_time_s=round(window, 3) if window else None,
         # simulated time the plant advanced (periods it ran) per wall second: 1.0 unless the
         # plant process skipped periods
-        realtime_factor=round((plant.periods if plant else 0) * sc.master_config().period_s
-                              / window, 3) if window else None,
+        realtime_factor=round(plant_periods * sc.master_config().period_s / window, 3) if window else None,
         master_state=master.state if master is not None else None,
         master_fault=master.fault if master is not None else None,
         rejected_frames=_per_board(reports, lambda r: r.rejected_frames),
@@ -130,6 +143,15 @@ def summarise_realtime(run: RunRecord) -> dict[str, Any]:
     ).as_dict()
 
 
+R = TypeVar("R", MasterReport, PlantReport)
+
+
+def _own(report: NodeReport | None, kind: type[R]) -> R | None:
+    """What a board said of itself, when it reported and said that kind of thing."""
+    own = report.own if report is not None else None
+    return own if isinstance(own, kind) else None
+
+
 def _evidence(run: RunRecord, overruns: list[dict], merged: MergeCounts, not_recorded: dict[str, int],
               foreign: dict[str, int], names: dict[int, str]) -> RealtimeEvidence:
     reports, window = run.reports, run.window_s
@@ -140,11 +162,11 @@ def _evidence(run: RunRecord, overruns: list[dict], merged: MergeCounts, not_rec
     return RealtimeEvidence(
         host_overruns=overruns,
         scheduling={n: r.scheduling if r is not None else None for n, r in run.ready.items()},
-        deadline_misses=_per_board(reports, lambda r: r.deadline_misses),
+        deadline_misses=_per_board(reports, lambda r: r.host.deadline_misses),
         lateness_ms={n: _lateness(r) for n, r in reports.items()},
-        longest_gap_ms=_per_board(reports, lambda r: r.longest_gap_ms),
-        periods=_per_board(reports, lambda r: r.periods),
-        tx_errors=_per_board(reports, lambda r: r.tx_errors),
+        longest_gap_ms=_per_board(reports, lambda r: r.host.longest_gap_ms),
+        periods=_per_board(reports, lambda r: r.host.periods),
+        tx_errors=_per_board(reports, lambda r: r.host.tx_errors),
         exit_status=run.exit_status,
         frames_sent_by_message=sent,
         frames_not_recorded=not_recorded,
@@ -176,7 +198,8 @@ def _fault_counts(reports: Mapping[str, NodeReport | None]) -> dict[int, dict[st
 def _lateness(r: NodeReport | None) -> dict[str, float | None]:
     if r is None:
         return {"p50": None, "p99": None, "max": None}
-    return {"p50": r.lateness_p50_ms, "p99": r.lateness_p99_ms, "max": r.lateness_max_ms}
+    host = r.host
+    return {"p50": host.lateness_p50_ms, "p99": host.lateness_p99_ms, "max": host.lateness_max_ms}
 
 
 T = TypeVar("T")

@@ -14,6 +14,12 @@ It measures the host, not the firmware: the lateness of every release, deadline 
 that ends after the next release, or releases skipped because the process was not scheduled),
 and every scheduling gap (time between two ticks) longer than ``overrun_gap_s``: such a gap can
 trip a receive timeout somewhere, so it is a host overrun and is written to the board's log.
+A stall fault (``hil.faults.stalls``) holds the task up on purpose: the runner sleeps through
+its window, and the periods it left out are the fault's, on record, not the host's.
+
+Everything the runner needs is one ``RunnerSetup``. The scenario's release (board time), which
+fault windows and a kill's power cut count from, is read through ``setup.release`` and written
+by one party only: the plant's board itself, or the supervisor's line on the other nodes' stdin.
 """
 
 from __future__ import annotations
@@ -33,10 +39,13 @@ import numpy as np
 import can_dbc
 from firmware.boards.base import Board
 from hil.evidence.verdict import TimeoutLimit
+from hil.faults import stalls
 from hil.faults.bus import FaultBus
+from hil.faults.plan import FaultPlan
 from hil.faults.record import FaultRecord
 from hil.running.realtime.host import Collector
 from hil.running.realtime.journal import TxJournal
+from hil.running.realtime.protocol import HostFigures, Status
 from hil.transport.edge import EdgeBus
 from hil.transport.filters import acceptance_filters
 
@@ -62,91 +71,95 @@ class DeadlineStats:
     def __post_init__(self) -> None:
         self.lateness = array.array("d")
 
-    def counters(self) -> dict:
+    def status(self, board: str, faults_injected: int) -> Status:
         """Cheap enough to report from inside the loop (no percentiles: their first numpy call
         alone stalled the loop by ~30 ms)."""
-        return {"periods": self.periods, "deadline_misses": self.misses,
-                "skipped_periods": self.skipped,
-                "longest_stall_ms": round(self.longest_stall_s * 1e3, 3),
-                "host_overruns": self.overrun_count}
+        return Status(board, self.periods, self.misses, self.skipped,
+                      round(self.longest_stall_s * 1e3, 3), self.overrun_count, faults_injected)
 
-    def as_dict(self) -> dict:
+    def report(self) -> HostFigures:
         late = np.frombuffer(self.lateness, dtype=float) if len(self.lateness) else np.zeros(1)
-        return {
-            "periods": self.periods,
-            "deadline_misses": self.misses,
-            "skipped_periods": self.skipped,
-            "misses_per_10k": round(1e4 * self.misses / self.periods, 2) if self.periods else None,
-            "lateness_p50_ms": round(float(np.percentile(late, 50)) * 1e3, 4),
-            "lateness_p99_ms": round(float(np.percentile(late, 99)) * 1e3, 4),
-            "lateness_max_ms": round(float(late.max()) * 1e3, 4),
+        return HostFigures(
+            periods=self.periods,
+            deadline_misses=self.misses,
+            skipped_periods=self.skipped,
+            misses_per_10k=round(1e4 * self.misses / self.periods, 2) if self.periods else None,
+            lateness_p50_ms=round(float(np.percentile(late, 50)) * 1e3, 4),
+            lateness_p99_ms=round(float(np.percentile(late, 99)) * 1e3, 4),
+            lateness_max_ms=round(float(late.max()) * 1e3, 4),
             # releases more than half a period late: what cyclictest's late wake-ups are
             # counted as in hil/bench/realtime_holds.py
-            "late_wakeups": int(np.count_nonzero(late > 0.5 * self.period_s)),
-            "longest_stall_ms": round(self.longest_stall_s * 1e3, 3),
-            "longest_stall_at_s": round(self.longest_stall_at_s, 3),
-            "longest_gap_ms": round(self.longest_gap_s * 1e3, 3),
-            "longest_gap_at_s": round(self.longest_gap_at_s, 3),
-            "host_overruns": self.overrun_count,
-            "overruns": [{"at_s": round(at, 4), "gap_ms": round(gap * 1e3, 3)}
-                         for at, gap in self.overruns],
-            "frames_received": self.frames_received,
-            "tx_errors": self.tx_errors,
-        }
+            late_wakeups=int(np.count_nonzero(late > 0.5 * self.period_s)),
+            longest_stall_ms=round(self.longest_stall_s * 1e3, 3),
+            longest_stall_at_s=round(self.longest_stall_at_s, 3),
+            longest_gap_ms=round(self.longest_gap_s * 1e3, 3),
+            longest_gap_at_s=round(self.longest_gap_at_s, 3),
+            host_overruns=self.overrun_count,
+            overruns=[{"at_s": round(at, 4), "gap_ms": round(gap * 1e3, 3)} for at, gap in self.overruns],
+            frames_received=self.frames_received,
+            tx_errors=self.tx_errors,
+        )
+
+
+@dataclass(frozen=True)
+class Power:
+    """A kill fault's power cut and a replacement's power-up, as the runner meets them."""
+
+    cut_after_s: float | None = None  # after release: the power goes (None: it never does)
+    on_cut: Callable[[float], None] | None = None  # at the cut, with its board time
+    before_cut: Callable[[], None] | None = None  # once, when the cut is the next wake-up
+    on_at: float | None = None  # board time a replacement's power came (its first period)
+
+
+@dataclass(frozen=True)
+class RunnerSetup:
+    """One board's loop: what it runs, on which bus, from when, with which faults."""
+
+    name: str  # the board's command-line name: where fault rules act
+    board: Board
+    bus: can.BusABC  # the transport's; the runner puts the edge and the fault layer on it
+    epoch: float  # on ``clock``: board time 0
+    release: Callable[[], float | None]  # the scenario's release, board time (None: not yet)
+    faults: FaultPlan | None = None
+    record: FaultRecord = field(default_factory=lambda: FaultRecord(None))
+    limit: TimeoutLimit | None = None  # the tightest receive timeout on its frames
+    journal: TxJournal | None = None
+    collector: Collector | None = None
+    power: Power = Power()
+    clock: Callable[[], float] = time.monotonic
+    wall: Callable[[], float] = time.time
 
 
 class NodeRunner:
     """Drives one board in real time until ``stop`` is set, or until its power is cut.
 
-    ``limit`` is the tightest receive timeout on the board's frames (``hil.evidence.verdict``);
-    ``stall`` = (board time, seconds) makes the process sleep once, on purpose: a test-only
-    hook that stands for a host that did not schedule it. ``faults`` = (board name, targets,
-    seed, record) stacks the fault layer on the edge; ``release_time`` (board time) is when
-    the plant let go, which fault windows count from (the orchestrator passes it on).
-    ``power_off_after_s`` (after release) is a kill fault's power cut: the loop sleeps to it
-    as to a release, between ticks if need be, calls ``on_power_off(board time)`` and ends
-    without a shutdown frame (``before_power_cut()`` first, once it is the next wake-up);
-    ``power_on_at`` (board time) is when a replacement's power came.
+    A kill's power cut (``setup.power``, after release) is slept to as a release is, between
+    ticks if need be; the loop then calls ``power.on_cut(board time)`` and ends without a
+    shutdown frame (``power.before_cut()`` first, once it is the next wake-up).
     """
 
-    def __init__(self, board: Board, bus: can.BusABC, epoch: float, limit: TimeoutLimit | None = None,
-                 clock: Callable[[], float] = time.monotonic, wall: Callable[[], float] = time.time,
-                 stall: tuple[float, float] | None = None, collector: Collector | None = None,
-                 faults: tuple[str, list, int, FaultRecord] | None = None,
-                 journal: TxJournal | None = None, power_off_after_s: float | None = None,
-                 on_power_off: Callable[[float], None] | None = None,
-                 power_on_at: float | None = None,
-                 before_power_cut: Callable[[], None] | None = None):
-        self.board = board
-        db = board.port.db
-        self.epoch = epoch
-        self.clock = clock
-        self.wall = wall
+    def __init__(self, setup: RunnerSetup):
+        self.setup = setup
+        board, db, clock = setup.board, setup.board.port.db, setup.clock
+        self.board, self.epoch, self.clock, self.release = board, setup.epoch, clock, setup.release
         # Wall-clock time of the epoch: receive timestamps minus this are on the board's clock.
-        self.wall_epoch = epoch + (wall() - clock())
-        self.journal = journal
-        self.edge = EdgeBus(bus, drop_ids=board.port.tx_ids, can_filters=acceptance_filters(board.rx_ids),
-                            known_ids={m.frame_id for m in db.messages}, clock_offset=self.wall_epoch,
-                            journal=journal, wall=wall)
+        wall_epoch = setup.epoch + (setup.wall() - clock())
+        self.edge = EdgeBus(setup.bus, drop_ids=board.port.tx_ids,
+                            can_filters=acceptance_filters(board.rx_ids),
+                            known_ids={m.frame_id for m in db.messages}, clock_offset=wall_epoch,
+                            journal=setup.journal, wall=setup.wall)
         self.now = 0.0  # board time of the current tick
-        self.release_time: float | None = None
         self.bus: can.BusABC = self.edge
-        self.fault_bus: FaultBus | None = None
-        if faults is not None and any(t.board == faults[0] for t in faults[1]):
-            name, targets, seed, record = faults
-            self.fault_bus = self.bus = FaultBus(self.edge, name, targets, seed, db,
-                                                 clock=lambda: self.now,
-                                                 release=lambda: self.release_time, record=record)
-        self.limit = limit
-        self.overrun_gap_s = limit.overrun_gap_s(board.period_s) if limit else float("inf")
-        self.stall = stall
-        self.collector = collector
+        self.stalls: tuple[stalls.Stall, ...] = ()
+        if setup.faults is not None:
+            self.bus = setup.faults.layer(self.edge, setup.name, db, clock=lambda: self.now,
+                                          release=setup.release, record=setup.record)
+            self.stalls = tuple(s for s in setup.faults.stalls if s.board == setup.name)
+        self.fault_bus = self.bus if isinstance(self.bus, FaultBus) else None
+        self.limit = setup.limit
+        self.overrun_gap_s = setup.limit.overrun_gap_s(board.period_s) if setup.limit else float("inf")
         self.stop = threading.Event()
         self.stats = DeadlineStats(board.period_s)
-        self.power_off_after_s = power_off_after_s
-        self.on_power_off = on_power_off
-        self.power_on_at = power_on_at  # board time a replacement's power came (its first period)
-        self.before_power_cut = before_power_cut  # once, when the cut is the next wake-up
         self.powered_off_at: float | None = None  # board time of the power cut, once it came
         # board time the loop began to sleep to the cut: a cut that comes later than due, aimed
         # at in time, is a wake-up the host made late
@@ -157,9 +170,10 @@ class NodeRunner:
 
     def _power_cut(self) -> float | None:
         """Board time of the power cut, once the release it counts from is known."""
-        if self.power_off_after_s is None or self.release_time is None:
+        after, release = self.setup.power.cut_after_s, self.release()
+        if after is None or release is None:
             return None
-        return self.release_time + self.power_off_after_s
+        return release + after
 
     def _send(self, frames) -> None:
         for msg in frames:
@@ -173,8 +187,8 @@ class NodeRunner:
                 if getattr(exc, "error_code", None) not in (errno.ENOBUFS, None):
                     raise
                 self.stats.tx_errors += 1
-        if self.journal is not None:
-            self.journal.flush()
+        if self.setup.journal is not None:
+            self.setup.journal.flush()
 
     def _overrun(self, at: float, gap: float) -> None:
         stats = self.stats
@@ -192,7 +206,8 @@ class NodeRunner:
         board, period, epoch = self.board, self.board.period_s, self.epoch
         # A replacement ticks from its first period since its power came, late by the ms its
         # set-up took; any other board started late joins at the next period, none missed.
-        since = self.clock() - epoch if self.power_on_at is None else self.power_on_at
+        on_at = self.setup.power.on_at
+        since = self.clock() - epoch if on_at is None else on_at
         k = max(0, math.ceil(since / period - board.phase - 1e-9))
         while not self.stop.is_set():
             release = epoch + (k + board.phase) * period
@@ -200,9 +215,9 @@ class NodeRunner:
                 break
             if self._cut_power_if_due():
                 return  # the power is gone: no shutdown frame
-            if self.stall is not None and release - epoch >= self.stall[0]:
-                time.sleep(self.stall[1])  # test hook: the host does not run us for a while
-                self.stall = None
+            if self._held_up(release - epoch):
+                k = max(k + 1, math.ceil((self.clock() - epoch) / period - board.phase - 1e-9))
+                continue  # the periods inside the stall were the fault's: none is run
             skipped = self._measure(release)
             k += skipped
             self._tick(release + skipped * period)
@@ -216,18 +231,35 @@ class NodeRunner:
         if self.stats.periods:
             self._send(board.shutdown(self.now))
 
+    def _held_up(self, now: float) -> bool:
+        """A stall fault due at board time ``now``: put on record, slept through (its CAN
+        controller receiving meanwhile); the next tick's gap is not the host's."""
+        stall = stalls.holding(self.stalls, self.setup.name, self.release(), now)
+        if stall is None:
+            return False
+        record = self.setup.record
+        record.match(stall.rule.index)
+        record.inject(now, stall.rule, self.setup.name, "task", stall.action(), None)
+        self.board.log(now, f"task held up by the scenario (fault {stall.rule.index}: "
+                            f"{stall.rule.text})")
+        _, ends = stall.window(self.release() or 0.0)
+        while not self.stop.is_set() and (left := self.epoch + ends - self.clock()) > 0:
+            time.sleep(min(left, SLEEP_SLICE_S))
+        self._last_start = None  # the gap was the fault's: no host overrun, no longest gap
+        return True
+
     def _sleep_to(self, release: float) -> bool:
         """Sleep to the release (or to a power cut before it); False when stopped meanwhile.
         Frames are only taken at ticks (time-triggered): waking per frame would cost every
         process a context switch per frame on the bus."""
-        clock, epoch = self.clock, self.epoch
+        clock, epoch, power = self.clock, self.epoch, self.setup.power
         while not self.stop.is_set():
             cut = self._power_cut()
             if cut is not None and epoch + cut < release and self.aimed_at_cut_s is None:
                 # the cut is the next wake-up: from now on the loop sleeps to it
                 self.aimed_at_cut_s = clock() - epoch
-                if self.before_power_cut is not None:
-                    self.before_power_cut()  # e.g. a priority above every board's: on time
+                if power.before_cut is not None:
+                    power.before_cut()  # e.g. a priority above every board's: on time
             left = (release if cut is None else min(release, epoch + cut)) - clock()
             if left <= 0:
                 return True
@@ -239,8 +271,8 @@ class NodeRunner:
         if cut is None or now < cut:
             return False
         self.powered_off_at = now
-        if self.on_power_off is not None:
-            self.on_power_off(now)
+        if self.setup.power.on_cut is not None:
+            self.setup.power.on_cut(now)
         return True
 
     def _measure(self, release: float) -> int:
@@ -285,8 +317,8 @@ class NodeRunner:
         left = release + board.period_s - self.clock()
         if left < 0:
             stats.misses += 1
-        elif self.collector is not None:
-            self.collector.in_slack(left)
+        elif self.setup.collector is not None:
+            self.setup.collector.in_slack(left)
         stats.periods += 1
 
     def sent_by_message(self) -> dict[str, int]:

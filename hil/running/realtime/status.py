@@ -1,8 +1,10 @@
-"""The live view of a real-time run: what the HMI shows, the bus, and the boards' deadlines.
+"""The status line of a real-time run on its terminal: what the HMI shows, the bus, and the
+boards' deadlines (the browser's dashboard is ``hil.watch``).
 
 ``BusMonitor`` is a python-can Listener on the orchestrator's own bus handle: it counts frames per
-message over a sliding second, turns them into bus load at worst-case stuffing, and decodes the
-MASTER_HMI frames (speed, pitch, state) the HMI slave also shows.
+message over a sliding second, turns them into bus load at worst-case stuffing, and reads the
+MASTER_HMI frames (speed, pitch, state) the HMI slave also shows and the plant's heartbeat,
+each judged as a receiving board judges it (``FrameCheck``); a frame that fails is not shown.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ from typing import TextIO
 import can
 
 import can_dbc
+from firmware.hal.can_port import FrameCheck
 from hil.transport.busload import frame_bits
 
 WINDOW_S = 1.0
@@ -24,8 +27,11 @@ WINDOW_S = 1.0
 class BusMonitor(can.Listener):
     def __init__(self, db, bitrate: int | None = None, clock=time.monotonic):
         self._names = can_dbc.frame_names(db)
-        self._hmi = db.get_message_by_name("MASTER_HMI")
-        self._plant_hb = db.get_message_by_name("PLANT_HEARTBEAT")
+        # No counter check: the view shows the newest value, whatever came before.
+        self._hmi = FrameCheck(db.get_message_by_name("MASTER_HMI"), sequence=False)
+        plant_hb = db.get_message_by_name("PLANT_HEARTBEAT")
+        self._checks = {self._hmi.frame_id: self._hmi,
+                        plant_hb.frame_id: FrameCheck(plant_hb, sequence=False)}
         self.bitrate = bitrate or can_dbc.bitrate(db)
         self.clock = clock
         self._recent: collections.deque = collections.deque()  # (time, id, bits)
@@ -39,16 +45,17 @@ class BusMonitor(can.Listener):
             self._recent.append((now, msg.arbitration_id, frame_bits(len(msg.data))))
             while self._recent and self._recent[0][0] < now - WINDOW_S:
                 self._recent.popleft()
-        if msg.arbitration_id == self._hmi.frame_id:
-            try:
-                self.hmi = self._hmi.decode(msg.data)
-            except Exception:  # a corrupted frame on the bus: the view just keeps the last one
-                pass
-        elif msg.arbitration_id == self._plant_hb.frame_id:
-            try:
-                self.plant_state = str(self._plant_hb.decode(msg.data)["NodeState"])
-            except Exception:
-                pass
+        check = self._checks.get(msg.arbitration_id)
+        if check is None or msg.is_remote_frame or msg.is_extended_id:
+            return
+        values = check.check(msg.data)
+        if isinstance(values, str):  # a frame a board would reject: the view keeps the last one
+            return
+        named = _choices_named(check.msg, values)
+        if check is self._hmi:
+            self.hmi = named
+        else:
+            self.plant_state = str(named["NodeState"])
 
     def rates(self) -> tuple[float, float, dict[str, float]]:
         """(frames/s, load fraction, frames/s per message) over the last second."""
@@ -61,7 +68,7 @@ class BusMonitor(can.Listener):
             k: v / WINDOW_S for k, v in sorted(per.items())}
 
 
-class Dashboard:
+class StatusLine:
     """Redraws in place on a terminal; one line per second otherwise."""
 
     def __init__(self, monitor: BusMonitor, stream: TextIO | None = None):
@@ -107,3 +114,12 @@ class Dashboard:
             self.stream.write(" | ".join(lines) + "\n")
             self._next_line = time.monotonic() + 1.0
         self.stream.flush()
+
+
+def _choices_named(msg, values: dict) -> dict:
+    """A check's raw values with each choice by its DBC name (``State``: BALANCE)."""
+    out = dict(values)
+    for sig in msg.signals:
+        if sig.choices and sig.name in out:
+            out[sig.name] = sig.choices.get(out[sig.name], out[sig.name])
+    return out
