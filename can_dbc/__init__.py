@@ -108,3 +108,19 @@ def timeout_s(msg, control_rate_hz: float | None = None) -> float | None:
     cycles = message_attribute(msg, "SilTimeoutCycles") or 0
     cycle = cycle_s(msg, control_rate_hz)
     return cycles * cycle if cycles and cycle else None
+
+
+def choice_names(signal) -> dict[int, str]:
+    """A signal's value table (DBC ``VAL_``), value -> name; empty when it has none."""
+    return {int(value): str(name) for value, name in (signal.choices or {}).items()}
+
+
+def named(msg, values: dict) -> dict:
+    """A frame's raw signal values (a receiver's check gives them) with each value of a signal
+    that has a value table by its name (``State``: ``BALANCE``); a value the table lacks stays
+    the number."""
+    out = dict(values)
+    for sig in msg.signals:
+        if sig.choices and sig.name in out:
+            out[sig.name] = choice_names(sig).get(int(out[sig.name]), out[sig.name])
+    return out

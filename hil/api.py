@@ -28,6 +28,7 @@ import can
 import numpy as np
 
 import can_dbc
+from firmware.hal.can_port import FrameCheck
 from hil import scenarios as scenario_mod
 from hil.evidence import run_folder
 from hil.evidence.run_folder import BUS_LOG, LOGS_DIR, STATES_CSV
@@ -71,14 +72,18 @@ class Result:
         return {name: rows[:, i] for i, name in enumerate(STATE_COLUMNS)}
 
     def frames(self, message: str) -> list[dict]:
-        """Every frame of a DBC message on the wire, decoded, with its time ``t`` (board time,
-        as in bus.log) and choices by name (``FaultCode: 'SENSOR_TIMEOUT'``)."""
+        """Every frame of a DBC message on the wire that a receiving board would take (its
+        length, its CRC where E2E-protects it; ``FrameCheck``), decoded, with its time ``t``
+        (board time, as in bus.log) and choices by name (``FaultCode: 'SENSOR_TIMEOUT'``)."""
         msg = self._db.get_message_by_name(message)
+        check = FrameCheck(msg, sequence=False)  # every frame as it is, not its place in a sequence
         out = []
         with can.LogReader(str(self.out / BUS_LOG)) as reader:
             for frame in reader:
-                if frame.arbitration_id == msg.frame_id and len(frame.data) == msg.length:
-                    out.append({"t": frame.timestamp, **msg.decode(frame.data)})
+                if frame.arbitration_id == msg.frame_id and not frame.is_remote_frame:
+                    values = check.check(frame.data)
+                    if not isinstance(values, str):
+                        out.append({"t": frame.timestamp, **can_dbc.named(msg, values)})
         return out
 
     @property

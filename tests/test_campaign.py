@@ -145,21 +145,26 @@ def test_wilson_interval_against_its_closed_forms_and_a_textbook_value():
 
 def test_time_in_fault_counts_each_emergency_episode_to_one_cycle_past_its_last_frame():
     import can_dbc
+    from firmware.hal.e2e import frame_crc
 
     db = can_dbc.default_database()
     watch = job.ReactionWatch(db, 500.0)
     emergency, status = db.get_message_by_name("EMERGENCY"), db.get_message_by_name("MOTOR_L_STATUS")
 
-    def frame(msg, t, **signals):
+    def frame(msg, t, good_crc=True, **signals):
         full = {s.name: 0 for s in msg.signals} | signals
-        return can.Message(arbitration_id=msg.frame_id, data=msg.encode(full, strict=False),
-                           timestamp=t, is_extended_id=False)
+        data = bytearray(msg.encode(full, strict=False))
+        if "CRC" in full:  # as its sender makes it (or one off: what its receivers reject)
+            data[-1] = frame_crc(msg.frame_id, data) ^ (0 if good_crc else 1)
+        return can.Message(arbitration_id=msg.frame_id, data=data, timestamp=t, is_extended_id=False)
 
     for t in (1.0, 1.1, 1.2, 3.0, 3.1):  # two episodes, 100 ms cycle
         watch.on_message_received(frame(emergency, t, FaultCode=1, MasterState=3))
     assert watch.time_in_fault_s(end=3.15) == pytest.approx((1.3 - 1.0) + (3.15 - 3.0))
     for t, faults in ((2.0, 0), (2.002, 8), (2.004, 8), (2.006, 0), (2.008, 4)):
         watch.on_message_received(frame(status, t, Faults=faults))
+    # a status frame its receivers would reject (a corrupted one) is no reaction of the slave's
+    watch.on_message_received(frame(status, 2.010, good_crc=False, Faults=2))
     assert watch.reactions == [(2.002, "MOTOR_L_STATUS Faults=0x8"), (2.008, "MOTOR_L_STATUS Faults=0x4")]
 
 

@@ -17,6 +17,7 @@ import can
 import pytest
 
 import can_dbc
+from firmware.hal.e2e import frame_crc
 from hil import scenarios as scenario_mod
 from hil.cli import main as cli
 from hil.cli.replay import outgoing
@@ -173,9 +174,13 @@ def test_decoding_names_the_message_and_decodes_choices():
     db = can_dbc.default_database()
     decode = Decoder(db)
     msg = db.get_message_by_name("MASTER_TORQUE_CMD_L")
-    data = msg.encode({"TorqueCmd": -1.25, "Enable": 1, "Counter": 3, "CRC": 0x5A})
+    data = bytearray(msg.encode({"TorqueCmd": -1.25, "Enable": 1, "Counter": 3, "CRC": 0}))
+    data[-1] = frame_crc(0x100, data)
     assert decode(frame(0x100, data)) == \
-        "MASTER_TORQUE_CMD_L TorqueCmd=-1.25 N.m Enable=ON Counter=3 CRC=90"
+        f"MASTER_TORQUE_CMD_L TorqueCmd=-1.25 N.m Enable=ON Counter=3 CRC={data[-1]}"
+    data[-1] ^= 1  # as its receivers judge it: shown, and said to be rejected
+    assert decode(frame(0x100, data)) == (f"MASTER_TORQUE_CMD_L TorqueCmd=-1.25 N.m Enable=ON "
+                                          f"Counter=3 CRC={data[-1]} (bad CRC: its receivers reject it)")
     assert decode(frame(0x555, b"\x00")) == ""  # not in the DBC
     assert decode(frame(0x100, b"\x00")) == "MASTER_TORQUE_CMD_L (wrong length: 1 bytes, the DBC says 4)"
 

@@ -88,18 +88,33 @@ class FrameCheck:
         ``BAD_CRC``, ``UNDECODABLE``, "repeated" or "out_of_sequence"."""
         if len(data) != self.length:
             return WRONG_LENGTH
-        if self.protected and frame_crc(self.frame_id, data) != data[-1]:
+        if not self.crc_ok(data):
             return BAD_CRC
+        signals = self.values(data)
+        if isinstance(signals, str):
+            return signals
+        if self.sequence is not None:
+            verdict, self.lost = self.sequence.check(signals["Counter"])
+            if verdict != "ok":
+                return verdict
+        return signals
+
+
+    def crc_ok(self, data: bytes | bytearray) -> bool:
+        """Whether the CRC matches, where the message is E2E-protected (always, where not)."""
+        return not self.protected or frame_crc(self.frame_id, data) == data[-1]
+
+    def values(self, data: bytes | bytearray) -> dict | str:
+        """What the payload decodes to, its CRC and counter left unjudged (a bus tool shows a
+        frame its receivers reject), or ``WRONG_LENGTH`` / ``UNDECODABLE``."""
+        if len(data) != self.length:
+            return WRONG_LENGTH
         try:
             # cantools' types say bytes only (it decodes a bytearray as well) and a result that
             # may be a container message's list (ours are plain messages: a dict).
             signals: dict = self.msg.decode(data, decode_choices=False)  # type: ignore[arg-type,assignment]
         except (cantools.database.DecodeError, ValueError, KeyError, IndexError):
             return UNDECODABLE  # e.g. a multiplexer selector the DBC does not list
-        if self.sequence is not None:
-            verdict, self.lost = self.sequence.check(signals["Counter"])
-            if verdict != "ok":
-                return verdict
         return signals
 
 

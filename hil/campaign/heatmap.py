@@ -21,13 +21,37 @@ def draw(path: Path, matrix: Matrix, summary: list[Cell]) -> Path:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    import numpy as np
 
     axes = dict(matrix.axes)
     x = matrix.map_axes[0] if matrix.map_axes else None
     y = matrix.map_axes[1] if len(matrix.map_axes) > 1 else None
     xs = [cell_text(v) for v in axes[x]] if x else [""]
     ys = [cell_text(v) for v in axes[y]] if y else [""]
+    fig, ax = plt.subplots(figsize=(max(4.0, 1.2 + 1.1 * len(xs)), 1.6 + 0.6 * len(ys)),
+                           layout="constrained")
+    if matrix.map_longest is not None:
+        image, title, label = _longest(ax, matrix, summary, xs, ys)
+    else:
+        image, title, label = _fall_rate(ax, matrix, summary, (x, xs), (y, ys))
+    ax.set_xticks(range(len(xs)), xs)
+    ax.set_yticks(range(len(ys)), ys)
+    ax.set_xlabel(x or "")
+    ax.set_ylabel(y or "")
+    pooled = [a for a in matrix.axis_names if a not in (*matrix.map_axes, matrix.map_longest)]
+    if pooled:
+        title += f"\npooled over {', '.join(pooled)} and {len(matrix.seeds)} seeds"
+    ax.set_title(title, fontsize=10)
+    fig.colorbar(image, ax=ax, label=label)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _fall_rate(ax, matrix: Matrix, summary: list[Cell], x_axis, y_axis):
+    """Each cell's falls/runs, coloured by the rate: (image, title, colour bar label)."""
+    import numpy as np
+
+    (x, xs), (y, ys) = x_axis, y_axis
     falls = np.zeros((len(ys), len(xs)))
     runs = np.zeros((len(ys), len(xs)))
     for c in summary:
@@ -37,40 +61,29 @@ def draw(path: Path, matrix: Matrix, summary: list[Cell]) -> Path:
         falls[i, j] += c.falls
         runs[i, j] += c.runs
     rate = np.divide(falls, runs, out=np.full_like(falls, np.nan), where=runs > 0)
+    image = ax.imshow(rate, cmap="Reds", vmin=0.0, vmax=1.0, aspect="auto")
+    for i in range(len(ys)):
+        for j in range(len(xs)):
+            text = f"{int(falls[i, j])}/{int(runs[i, j])}" if runs[i, j] else "-"
+            ax.text(j, i, text, ha="center", va="center",
+                    color="white" if rate[i, j] > 0.6 else "black", fontsize=9)
+    return image, f"{matrix.name}: fall rate (falls/runs, {len(matrix.seeds)} seeds per cell)", "fall rate"
 
-    fig, ax = plt.subplots(figsize=(max(4.0, 1.2 + 1.1 * len(xs)), 1.6 + 0.6 * len(ys)),
-                           layout="constrained")
-    pooled = [a for a in matrix.axis_names if a not in (*matrix.map_axes, matrix.map_longest)]
-    if matrix.map_longest is not None:
-        longest = longest_survived(matrix, summary)
-        top = max(float(v) for v in axes[matrix.map_longest])
-        value = np.full((len(ys), len(xs)), np.nan)
-        for i, v in enumerate(ys):
-            for j, u in enumerate(xs):
-                got = longest.get((u, v))
-                value[i, j] = 0.0 if got is None else float(got) if got else np.nan
-                ax.text(j, i, "none" if got is None else got or "-", ha="center", va="center",
-                        color="white" if value[i, j] > 0.6 * top else "black", fontsize=9)
-        image = ax.imshow(value, cmap="Greens", vmin=0.0, vmax=top, aspect="auto")
-        title = f"{matrix.name}: longest {matrix.map_longest}\nsurvived in every run"
-        label = matrix.map_longest
-    else:
-        image = ax.imshow(rate, cmap="Reds", vmin=0.0, vmax=1.0, aspect="auto")
-        for i in range(len(ys)):
-            for j in range(len(xs)):
-                text = f"{int(falls[i, j])}/{int(runs[i, j])}" if runs[i, j] else "-"
-                ax.text(j, i, text, ha="center", va="center",
-                        color="white" if rate[i, j] > 0.6 else "black", fontsize=9)
-        title = f"{matrix.name}: fall rate (falls/runs, {len(matrix.seeds)} seeds per cell)"
-        label = "fall rate"
-    ax.set_xticks(range(len(xs)), xs)
-    ax.set_yticks(range(len(ys)), ys)
-    ax.set_xlabel(x or "")
-    ax.set_ylabel(y or "")
-    if pooled:
-        title += f"\npooled over {', '.join(pooled)} and {len(matrix.seeds)} seeds"
-    ax.set_title(title, fontsize=10)
-    fig.colorbar(image, ax=ax, label=label)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+
+def _longest(ax, matrix: Matrix, summary: list[Cell], xs: list[str], ys: list[str]):
+    """Each cell's longest value of [map] longest survived in every run: (image, title, label)."""
+    import numpy as np
+
+    assert matrix.map_longest is not None
+    longest = longest_survived(matrix, summary)
+    top = max(float(v) for v in dict(matrix.axes)[matrix.map_longest])
+    value = np.full((len(ys), len(xs)), np.nan)
+    for i, v in enumerate(ys):
+        for j, u in enumerate(xs):
+            got = longest.get((u, v))
+            value[i, j] = 0.0 if got is None else float(got) if got else np.nan
+            ax.text(j, i, "none" if got is None else got or "-", ha="center", va="center",
+                    color="white" if value[i, j] > 0.6 * top else "black", fontsize=9)
+    image = ax.imshow(value, cmap="Greens", vmin=0.0, vmax=top, aspect="auto")
+    return (image, f"{matrix.name}: longest {matrix.map_longest}\nsurvived in every run",
+            matrix.map_longest)

@@ -24,6 +24,7 @@ import can
 
 import can_dbc
 from firmware.boards.base import DEBUG_LINE
+from firmware.hal.can_port import FrameCheck
 from hil.campaign.matrix import Run
 from hil.evidence import run_folder
 from hil.evidence.run_folder import LOGS_DIR
@@ -45,8 +46,10 @@ class ReactionWatch(can.Listener):
     """The firmware's reactions that show on the bus only, in board time."""
 
     def __init__(self, db, control_rate_hz: float):
-        self._status = {db.get_message_by_name(n).frame_id: db.get_message_by_name(n)
-                        for n in ("MOTOR_L_STATUS", "MOTOR_R_STATUS")}
+        # A status frame a receiving board would reject says nothing: judged as they judge it.
+        self._status = {check.frame_id: check for check in
+                        (FrameCheck(db.get_message_by_name(n), sequence=False)
+                         for n in ("MOTOR_L_STATUS", "MOTOR_R_STATUS"))}
         emergency = db.get_message_by_name("EMERGENCY")
         self._emergency_id = emergency.frame_id
         cycle = can_dbc.cycle_s(emergency, control_rate_hz)
@@ -67,9 +70,12 @@ class ReactionWatch(can.Listener):
             episodes[-1][1] = t
             return
         status = self._status.get(msg.arbitration_id)
-        if status is None or len(msg.data) != status.length:
+        if status is None or msg.is_remote_frame:
             return
-        faults = int(status.decode(msg.data)["Faults"])
+        values = status.check(msg.data)
+        if isinstance(values, str):
+            return
+        faults = int(values["Faults"])
         if faults and faults != self._faults.get(msg.arbitration_id):
             self.reactions.append((t, f"{status.name} Faults=0x{faults:X}"))
         self._faults[msg.arbitration_id] = faults

@@ -51,7 +51,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     require("campaign", "a campaign")  # Dask is an extra: refused before any folder is made
-    from hil.campaign import driver, engine, heatmap, results
+    from hil.campaign import driver, engine, results
     from hil.campaign import matrix as matrix_mod
 
     if args.workers is not None and args.scheduler is not None:
@@ -79,6 +79,14 @@ def main(args: argparse.Namespace) -> int:
               "command finishes the campaign", file=sys.stderr, flush=True)
         return 143 if isinstance(exc, Terminated) else 130
 
+    _report(matrix, out, outcome)
+    return EXIT_RUNS_FAILED if outcome.errors else 0
+
+
+def _report(matrix, out: Path, outcome) -> None:
+    """summary.csv, the table, the onsets, map.png and the last line."""
+    from hil.campaign import heatmap, results
+
     results.write_summary(out / results.SUMMARY_CSV, matrix, outcome.cells)
     print(results.format_table(matrix, outcome.cells))
     for line in results.onsets(matrix, outcome.cells):
@@ -101,4 +109,3 @@ def main(args: argparse.Namespace) -> int:
         text += f"; first failure: run {errors[0]['run']} ({errors[0]['cell']}, seed " \
                 f"{errors[0]['seed']}): {errors[0]['error']}"
     print(text, flush=True)
-    return EXIT_RUNS_FAILED if errors else 0

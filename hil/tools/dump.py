@@ -10,6 +10,8 @@ import time
 
 import can
 
+import can_dbc
+from firmware.hal.can_port import WRONG_LENGTH, FrameCheck
 from hil.errors import BusError
 from hil.transport.filters import passes
 
@@ -17,26 +19,30 @@ POLL_S = 0.1  # how often a blocked receive looks at the stop flag
 
 
 class Decoder:
-    """``NAME Signal=value unit ...`` of a frame the DBC knows, choices by name; else ''."""
+    """``NAME Signal=value unit ...`` of a frame the DBC knows, choices by name; else ''. The
+    frame is judged as its receivers judge it (``FrameCheck``): a wrong length or a payload that
+    does not decode is said instead of values, a CRC that does not match is said after them."""
 
     def __init__(self, db):
-        self._messages = {(m.frame_id, m.is_extended_frame): m for m in db.messages}
+        self._checks = {(m.frame_id, bool(m.is_extended_frame)): FrameCheck(m, sequence=False)
+                        for m in db.messages}
 
     def __call__(self, msg: can.Message) -> str:
-        m = self._messages.get((msg.arbitration_id, msg.is_extended_id))
-        if m is None or msg.is_remote_frame or msg.is_error_frame:
+        check = self._checks.get((msg.arbitration_id, bool(msg.is_extended_id)))
+        if check is None or msg.is_remote_frame or msg.is_error_frame:
             return ""
-        if len(msg.data) != m.length:  # cantools would decode a longer frame without a word
-            return f"{m.name} (wrong length: {len(msg.data)} bytes, the DBC says {m.length})"
-        try:
-            values = m.decode(bytes(msg.data), decode_choices=True)
-        except Exception as exc:  # cantools: DecodeError on a wrong length, among others
-            return f"{m.name} (cannot decode: {' '.join(str(exc).split())})"
-        parts = [m.name]
-        for name, value in values.items():
-            unit = m.get_signal_by_name(name).unit
+        values = check.values(msg.data)
+        if values == WRONG_LENGTH:  # cantools would decode a longer frame without a word
+            return f"{check.name} (wrong length: {len(msg.data)} bytes, the DBC says {check.length})"
+        if isinstance(values, str):
+            return f"{check.name} (cannot decode)"
+        parts = [check.name]
+        for name, value in can_dbc.named(check.msg, values).items():
+            unit = check.msg.get_signal_by_name(name).unit
             text = f"{value:.10g}" if isinstance(value, float) else str(value)
             parts.append(f"{name}={text}" + (f" {unit}" if unit and unit != "-" else ""))
+        if not check.crc_ok(msg.data):
+            parts.append("(bad CRC: its receivers reject it)")
         return " ".join(parts)
 
 

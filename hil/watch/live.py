@@ -69,11 +69,6 @@ def id_label(frame_id: int, extended: bool) -> str:
     return f"0x{frame_id:08X}" if extended else f"0x{frame_id:03X}"
 
 
-def choice_names(signal) -> dict[int, str]:
-    """A signal's value table (DBC ``VAL_``), value -> name; empty when it has none."""
-    return {int(value): str(name) for value, name in (signal.choices or {}).items()}
-
-
 class BoardState(NamedTuple):
     state: str  # the heartbeat's NodeState by its value-table name (the number without one)
     heard_s: float  # when its last heartbeat came (t, s)
@@ -138,9 +133,9 @@ class LiveView(can.Listener):
             track = _Track(FrameCheck(m), plotted)
             if m.name.endswith(HEARTBEAT_SUFFIX) and STATE_SIGNAL in signals:
                 track.board = m.name[: -len(HEARTBEAT_SUFFIX)]
-                track.state_names = choice_names(signals[STATE_SIGNAL])
+                track.state_names = can_dbc.choice_names(signals[STATE_SIGNAL])
             if FAULT_SIGNAL in signals:
-                track.fault_names = choice_names(signals[FAULT_SIGNAL])
+                track.fault_names = can_dbc.choice_names(signals[FAULT_SIGNAL])
             self._tracks[(m.frame_id, bool(m.is_extended_frame))] = track
         #: the series this DBC carries, in ``series`` order (a signal it lacks has none)
         self.series = tuple(series_name(m, s) for m, s in series if series_name(m, s) in names)

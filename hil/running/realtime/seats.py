@@ -136,7 +136,8 @@ class ExternalWatch(can.Listener):
         self._seen = {name: _Seen() for name in boards}
         self._lock = threading.Lock()
         self.newest = -math.inf  # the newest receive time of any frame
-        self._drives = ({db.get_message_by_name(n).frame_id: db.get_message_by_name(n)
+        self._drives = ({db.get_message_by_name(n).frame_id:
+                         FrameCheck(db.get_message_by_name(n), sequence=False)
                          for n in DRIVE_MESSAGES} if watch_release else {})
         self.release_at: float | None = None  # wall time of the first drive frame, gates on
 
@@ -149,12 +150,10 @@ class ExternalWatch(can.Listener):
             if hit is not None:
                 self._heard(self._seen[hit[0]], hit[1], msg, t)
         drive = self._drives.get(msg.arbitration_id)
-        if drive is not None and self.release_at is None:
-            try:
-                if drive.decode(bytes(msg.data), decode_choices=False)["GateEnable"]:
-                    self.release_at = t
-            except (ValueError, KeyError, IndexError):
-                pass  # the receiver counts it; it releases nothing
+        if drive is not None and self.release_at is None and not msg.is_remote_frame:
+            values = drive.check(msg.data)  # a frame the plant would reject releases nothing
+            if not isinstance(values, str) and values["GateEnable"]:
+                self.release_at = t
 
     @staticmethod
     def _heard(seen: _Seen, check: FrameCheck, msg: can.Message, t: float) -> None:

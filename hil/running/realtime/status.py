@@ -51,7 +51,7 @@ class BusMonitor(can.Listener):
         values = check.check(msg.data)
         if isinstance(values, str):  # a frame a board would reject: the view keeps the last one
             return
-        named = _choices_named(check.msg, values)
+        named = can_dbc.named(check.msg, values)
         if check is self._hmi:
             self.hmi = named
         else:
@@ -114,12 +114,3 @@ class StatusLine:
             self.stream.write(" | ".join(lines) + "\n")
             self._next_line = time.monotonic() + 1.0
         self.stream.flush()
-
-
-def _choices_named(msg, values: dict) -> dict:
-    """A check's raw values with each choice by its DBC name (``State``: BALANCE)."""
-    out = dict(values)
-    for sig in msg.signals:
-        if sig.choices and sig.name in out:
-            out[sig.name] = sig.choices.get(out[sig.name], out[sig.name])
-    return out
