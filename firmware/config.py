@@ -22,7 +22,7 @@ WHEEL_RADIUS_M = 0.2  # R
 TRACK_WIDTH_M = 0.6  # D
 WHEEL_MASS_KG = 7.0  # M_W
 BODY_MASS_KG = 26.0  # M_B
-# Yaw gain of eq. (30), delta'' = C3 C_delta (spec section 3).
+# Yaw gain of eq. (30), delta'' = C3 C_delta (equations.md section 3).
 NOMINAL_C3 = 6.0 / ((9.0 * WHEEL_MASS_KG + BODY_MASS_KG) * WHEEL_RADIUS_M * TRACK_WIDTH_M)
 
 

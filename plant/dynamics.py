@@ -1,4 +1,4 @@
-"""The scooter's equations of motion (spec section 3), as ``f(t, x, u, params)``.
+"""The scooter's equations of motion (equations.md section 3), as ``f(t, x, u, params)``.
 
 States (``STATE_NAMES``): pitch theta (+ = leaning forward), its rate, forward position x of the
 axle midpoint, its rate, yaw delta (+ = turning right: the left wheel runs ahead), its rate.

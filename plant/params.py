@@ -1,6 +1,6 @@
-"""Physical parameters of the scooter (spec section 2, paper Table 1) and of its rider.
+"""Physical parameters of the scooter (equations.md section 2, paper Table 1) and of its rider.
 
-Every value the spec marks **[choice]** is a field here with the spec's default, so a scenario
+Every value docs/equations.md marks **[choice]** is a field here with its default, so a scenario
 can change it. The rider is merged into the body as one rigid pendulum: combined mass, combined
 centre-of-gravity distance ``L`` and combined inertia about that centre (parallel-axis theorem).
 """

@@ -4,7 +4,7 @@ Each analog part is described by datasheet-like figures (``AnalogSensor``): outp
 sensitivity, full-scale range. The firmware holds the same figures as calibration constants
 (``firmware.hal.calibration``) to turn counts back into SI units; a test keeps the two in step.
 
-Accelerometer models (spec section 8):
+Accelerometer models (equations.md section 8):
 - ``gravity``: sees gravity only, the paper's Simulink assumption;
 - ``specific_force`` (default, physical): gravity plus the acceleration of its mounting point,
   ``mount_height_m`` above the axle along the body.
@@ -134,7 +134,7 @@ class SensorSuite:
         self._rng = random.Random(seed)
 
     def specific_force(self, x, xdot) -> tuple[float, float]:
-        """(f_fwd, f_up) in m/s^2 along the body axes at the sensor (spec section 8)."""
+        """(f_fwd, f_up) in m/s^2 along the body axes at the sensor (equations.md section 8)."""
         theta, theta_dot = x[0], x[1]
         s, c, g = math.sin(theta), math.cos(theta), self.gravity
         if self.config.accel_model == "gravity":

@@ -2,7 +2,7 @@
 
 Criteria (issue "Scooter physics..."): from theta0 = 0.1 and -0.15 rad (Fig. 7-10), |theta| <
 10 % of |theta0| by 0.5 s and < 0.5 deg from 1 s on; g1_hat, tau_hat bounded. Physical
-accelerometer (spec section 8): rest RMS < 0.15 deg (Fig. 18), starts from -3 and 2.3 deg settle
+accelerometer (equations.md section 8): rest RMS < 0.15 deg (Fig. 18), starts from -3 and 2.3 deg settle
 within 0.5 deg within 2 s (Fig. 20-21). Yaw (Fig. 11). Riders 0-120 kg (the paper's claim).
 """
 

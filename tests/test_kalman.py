@@ -1,4 +1,4 @@
-"""Kalman filter of spec section 6: matrices, convergence of angle and bias."""
+"""Kalman filter of equations.md section 6: matrices, convergence of angle and bias."""
 
 import random
 

@@ -1,4 +1,4 @@
-"""Plant model against spec section 3: equilibrium, fall direction, eigenvalues, yaw, RK4 order."""
+"""Plant model against equations.md section 3: equilibrium, fall direction, eigenvalues, yaw, RK4 order."""
 
 import math
 
@@ -53,7 +53,7 @@ def test_small_tilt_with_zero_torque_falls_its_own_way(theta0):
 
 
 def test_pitch_eigenvalues_match_hand_calculation():
-    # By hand at theta = 0, theta' = 0 (spec section 3): theta'' = (B1 + C1 C_th)/A with
+    # By hand at theta = 0, theta' = 0 (equations.md section 3): theta'' = (B1 + C1 C_th)/A with
     #   A  = (2 M_W + M_B) - 0.75 (M_W R + M_B L)/L = 40 - 0.75*17/0.6 = 18.75
     #   dB1/dtheta = 0.75 g (2 M_W + M_B)/L = 0.75*9.8*40/0.6 = 490
     # so theta'' = (490/18.75) theta = 26.133 theta: eigenvalues +/- sqrt(26.133) = +/-5.112 1/s.

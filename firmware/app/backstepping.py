@@ -1,4 +1,4 @@
-"""Adaptive integral backstepping balance controller (spec section 4, paper eq. 61).
+"""Adaptive integral backstepping balance controller (equations.md section 4, paper eq. 61).
 
 With x1 = theta, x2 = theta' and the pitch dynamics g1 * x2' = C_theta - h, the law is::
 
@@ -36,7 +36,7 @@ class BacksteppingGains:
         if self.k1 <= 0 or self.k2 <= 0 or self.c1 < 0:
             raise ValueError("backstepping gains need k1 > 0, k2 > 0, c1 >= 0")
         if self.k4 <= 0 or self.k5 >= 0:
-            raise ValueError("adaptive gains need k4 > 0 and k5 < 0 (spec section 4)")
+            raise ValueError("adaptive gains need k4 > 0 and k5 < 0 (equations.md section 4)")
         if not (self.g1_hat_min < self.g1_hat0 < self.g1_hat_max < 0):
             raise ValueError("g1_hat0 must lie inside the negative interval (g1_hat_min, g1_hat_max)")
 

@@ -1,4 +1,4 @@
-"""The master's control law: backstepping pitch + PD yaw -> wheel torques (spec sections 4-5)."""
+"""The master's control law: backstepping pitch + PD yaw -> wheel torques (equations.md sections 4-5)."""
 
 from __future__ import annotations
 

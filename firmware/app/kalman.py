@@ -1,4 +1,4 @@
-"""Pitch angle / gyro bias Kalman filter of spec section 6, on filterpy.
+"""Pitch angle / gyro bias Kalman filter of equations.md section 6, on filterpy.
 
 x = [angle, bias], x' = A x + B u with u the gyro rate, z = the accelerometer's tilt angle.
 """
@@ -26,7 +26,7 @@ class KalmanTuning:
 # The values of the paper's extraction: Q = diag(1e-5, 0.1), R = 0.03, P0 = diag(0.5, 0.5).
 PAPER_TUNING = KalmanTuning(q_angle=1e-5, q_bias=0.1, r=0.03)
 # The firmware's default: the same but a bias random walk 1e5 times smaller, so the bias state
-# cannot soak up the accelerometer's acceleration error (spec section 8).
+# cannot soak up the accelerometer's acceleration error (equations.md section 8).
 FIRMWARE_TUNING = KalmanTuning(q_angle=1e-5, q_bias=1e-6, r=0.03)
 
 

@@ -1,6 +1,6 @@
 """Pitch and pitch-rate estimate from the IMU: gyro offset, acceleration compensation, Kalman.
 
-The accelerometer's tilt is only right when it feels gravity alone (spec section 8). Two remedies
+The accelerometer's tilt is only right when it feels gravity alone (equations.md section 8). Two remedies
 are available, both switchable in ``MasterConfig``:
 - the gyro zero-rate offset, measured while held still (``GyroCalibrator``), is subtracted, so the
   Kalman bias state can be kept stiff (small Q_bias) and the filter gyro-dominant;

@@ -1,4 +1,4 @@
-"""Pitch and yaw torques -> wheel torques (spec section 5), saturated to the motors' limit."""
+"""Pitch and yaw torques -> wheel torques (equations.md section 5), saturated to the motors' limit."""
 
 from __future__ import annotations
 

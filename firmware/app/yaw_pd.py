@@ -1,4 +1,4 @@
-"""PD left/right turning controller (spec section 5).
+"""PD left/right turning controller (equations.md section 5).
 
 The yaw plant is G(s) = C3 / s^2, so (Kp + Kd s) closes the loop to
 (Kd s + Kp) C3 / (s^2 + Kd C3 s + Kp C3); matching s^2 + 2 zeta wn s + wn^2 gives

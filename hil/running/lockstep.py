@@ -42,7 +42,7 @@ from hil.faults import kills, stalls
 from hil.faults.bus import FaultBus
 from hil.faults.record import FAULTS_LOG, FaultRecord, summary_of
 from hil.running.boards import BOARD_NAMES, Peripherals, build_board
-from hil.running.plan import RunPlan
+from hil.running.plan import RELEASE_TIMEOUT_S, RunPlan
 from hil.scenarios.scenario import Scenario
 from hil.transport.filters import acceptance_filters
 from hil.transport.inproc import FrozenMessage, InProcessBus
@@ -68,7 +68,6 @@ class Progress(Protocol):
 
 
 LOCKSTEP_IFACE = "sil0"  # interface name the frames carry in bus.log
-RELEASE_TIMEOUT_S = 5.0  # simulated time after calibration for the master to start balancing
 PROGRESS_EVERY = 50  # plant ticks between two progress reports
 _channel_ids = itertools.count()
 

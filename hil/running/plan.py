@@ -25,6 +25,8 @@ from hil.scenarios.scenario import Scenario
 from hil.transport.spec import BusSpec
 
 SCHEDULING = "fifo"  # the board processes' policy unless told otherwise (hil.running.realtime.host)
+# Both modes: time after calibration for the master to start balancing, or the run stops.
+RELEASE_TIMEOUT_S = 5.0
 
 
 @dataclass(frozen=True)

@@ -31,8 +31,7 @@ from hil.errors import RunError, Terminated
 from hil.evidence.run_folder import logs_dir
 from hil.evidence.summary import write_summary
 from hil.faults import kills
-from hil.running.lockstep import RELEASE_TIMEOUT_S
-from hil.running.plan import RunPlan
+from hil.running.plan import RELEASE_TIMEOUT_S, RunPlan
 from hil.running.realtime import protocol
 from hil.running.realtime.children import BoardProcesses
 from hil.running.realtime.events import NodeEvents
