@@ -279,10 +279,10 @@ def test_a_crashing_run_is_a_row_with_its_error_and_is_tried_again_next_time(tin
     m = matrix_mod.load(path)
     real = job.run_lockstep
 
-    def crash_on_seed_2(scenario, *args, **kwargs):
-        if scenario.seed == 2:
+    def crash_on_seed_2(plan, *args, **kwargs):
+        if plan.scenario.seed == 2:
             raise RuntimeError("boom in the run")
-        return real(scenario, *args, **kwargs)
+        return real(plan, *args, **kwargs)
 
     monkeypatch.setattr(job, "run_lockstep", crash_on_seed_2)
     with engine.cluster(2, processes=False) as client:  # threads: the patch reaches the workers
