@@ -11,7 +11,7 @@ from firmware.boards.master import FaultCode, MasterBoard, MasterState
 from firmware.hal.calibration import GYRO
 from firmware.hal.can_port import CanPort, is_protected
 from firmware.hal.e2e import crc8_sae_j1850
-from hil.transport.busload import bus_load, frame_bits
+from hil.canbus.busload import bus_load, frame_bits
 from tests.cli import escooter
 
 DB = cantools.database.load_file(str(can_dbc.DBC_PATH), strict=True)

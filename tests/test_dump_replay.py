@@ -19,6 +19,7 @@ import pytest
 import can_dbc
 from firmware.hal.e2e import frame_crc
 from hil import scenarios as scenario_mod
+from hil.canbus.timing import analyse
 from hil.cli import main as cli
 from hil.cli.replay import outgoing
 from hil.errors import EscooterError, LogReadError
@@ -186,31 +187,53 @@ def test_decoding_names_the_message_and_decodes_choices():
 
 
 # -- a recorded run replayed into one board -----------------------------------------------------
-@pytest.fixture(scope="module")
-def fig7_run(tmp_path_factory):
-    """A 1 s paper_fig7 lockstep run: (scenario, folder with bus.log)."""
+def fig7_run_on(tmp_path_factory, bus_model: str):
+    """A 1 s paper_fig7 lockstep run on a bus model: (scenario, folder with bus.log)."""
     sc = scenario_mod.load("paper_fig7").with_overrides(duration_s=1.0)
-    out = tmp_path_factory.mktemp("fig7")
+    sc = sc.with_values({("bus", "model"): bus_model}, "test")
+    out = tmp_path_factory.mktemp(f"fig7-{bus_model}")
     run_lockstep(RunPlan.build(sc, can_dbc.default_database()), out)
     return sc, out
 
 
-def test_replaying_bus_log_into_a_lone_master_gives_its_torque_commands(fig7_run):
-    sc, out = fig7_run
-    db = can_dbc.default_database()
+@pytest.fixture(scope="module")
+def fig7_run(tmp_path_factory):
+    return fig7_run_on(tmp_path_factory, "can")
+
+
+@pytest.fixture(scope="module")
+def fig7_ideal(tmp_path_factory):
+    return fig7_run_on(tmp_path_factory, "ideal")
+
+
+def replayed_master(run):
+    sc, out = run
     with can.LogReader(out / "bus.log") as reader:
         recorded = list(reader)
-    master = build_board("master", sc, db)
-    produced = replay_into_board(recorded, master)
+    master = build_board("master", sc, can_dbc.default_database())
+    return recorded, replay_into_board(recorded, master), master
 
-    def torque(frames):
-        return [(m.arbitration_id, bytes(m.data), f"{m.timestamp:f}") for m in frames
-                if m.arbitration_id in TORQUE_IDS]
 
+def torque(frames):
+    return [(m.arbitration_id, bytes(m.data), m.timestamp) for m in frames
+            if m.arbitration_id in TORQUE_IDS]
+
+
+def test_replaying_bus_log_into_a_lone_master_gives_its_torque_commands(fig7_run, fig7_ideal):
+    # On the ideal bus a frame arrives when it is sent: the same frames at the same times.
+    recorded, produced, master = replayed_master(fig7_ideal)
     want, got = torque(recorded), torque(produced)
-    assert len(want) > 1000
-    assert len(got) == len(want)
-    assert got == want  # byte-identical, same (log-resolution) timestamps
+    assert len(want) > 1000 and len(got) == len(want)
+    assert [(i, d, f"{t:f}") for i, d, t in got] == [(i, d, f"{t:f}") for i, d, t in want]
+    assert master.state.name == "BALANCE"
+    # On the modelled bus, bus.log has each at its end of frame: the same bytes, each within the
+    # analysis's worst-case response after the tick that sent it (0.305 ms for the left one,
+    # 0.400 ms for the right at 1 Mbit/s: escooter-sil dbc --timing).
+    recorded, produced, master = replayed_master(fig7_run)
+    want, got = torque(recorded), torque(produced)
+    assert [(i, d) for i, d, _ in got] == [(i, d) for i, d, _ in want]
+    worst = {r.msg.frame_id: r.response_s for r in analyse(can_dbc.default_database(), 500.0, 1_000_000)}
+    assert all(0 < t_bus - t_sent <= worst[i] for (i, _, t_sent), (_, _, t_bus) in zip(got, want))
     assert master.state.name == "BALANCE"
 
 

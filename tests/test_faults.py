@@ -14,6 +14,7 @@ from firmware.boards.master import MasterBoard
 from firmware.hal.can_port import CanPort
 from hil import api as sil
 from hil import scenarios as scenario_mod
+from hil.canbus.timing import analyse
 from hil.errors import ScenarioError
 from hil.faults import kills
 from hil.faults.bus import FaultBus
@@ -32,7 +33,9 @@ def drop_runs(result, rule: int = 1) -> list[int]:
              if line.split()[2] == str(rule)]
     runs, last = [], None
     for t in times:
-        if last is not None and abs(t - last - T) < 1e-6:
+        # one frame a period: the next one T later, give or take its stuff bits' microseconds
+        # on the bus (its end of frame is its time); two periods later, one got through between
+        if last is not None and abs(t - last - T) < T / 4:
             runs[-1] += 1
         else:
             runs.append(1)
@@ -97,7 +100,9 @@ def test_permanent_sensor_loss_faults_within_half_a_second_whatever_the_strategy
     assert limit + T < 0.5
     emergencies = r.frames("EMERGENCY")
     assert emergencies[0]["FaultCode"] == "SENSOR_TIMEOUT"
-    assert emergencies[0]["t"] == pytest.approx(float(fault.group(1)), abs=1e-9)
+    # on the bus at its end of frame: within its worst-case response after the faulting tick
+    emergency = next(m for m in analyse(DB, 500.0, 1_000_000) if m.msg.name == "EMERGENCY")
+    assert 0 < emergencies[0]["t"] - float(fault.group(1)) <= emergency.response_s
     after = r.states["t"] > 1.0 + limit + 2 * T
     assert (r.states["C_L"][after] == 0).all() and (r.states["C_R"][after] == 0).all()
 

@@ -8,6 +8,7 @@ import pytest
 
 import can_dbc
 from hil import api as sil
+from hil.canbus.frames import frame_time, worst_case_bits
 from hil.errors import ScenarioError
 from tests.cli import read_summary, refused, run_cmd, short_run, udp_bus
 from tests.processes import READY_WAIT_S, Proc, wait_gone
@@ -41,7 +42,10 @@ def test_a_stalled_master_runs_no_tick_inside_the_window_and_the_slaves_time_it_
     assert inside == []  # 20 ticks not run, so 20 commands not sent
     before = max(t for t in times if t < begins)
     after = min(t for t in times if t >= begins)
-    assert after - before == pytest.approx(0.040 + T)  # the first tick from the window's end
+    # the first tick from the window's end, 20 ticks + 1 later; bus.log has each at its end of
+    # frame, which its stuff bits move by at most the span of a 4-byte frame's length (16 bits)
+    span = (worst_case_bits(4) - frame_time(TORQUE_L, bytes([0x55] * 4)).total + 1) * 1e-6
+    assert after - before == pytest.approx(0.040 + T, abs=span)
     # The motor slave saw its commands stop for longer than their timeout: its reaction, logged.
     log = result.log("motor-left")
     assert f"no MASTER_TORQUE_CMD_L for 22 ms, limit {COMMAND_TIMEOUT_S * 1e3:.0f} ms" in log

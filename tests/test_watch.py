@@ -26,9 +26,9 @@ import pytest
 import can_dbc
 from firmware.hal.e2e import frame_crc
 from hil import scenarios as scenario_mod
+from hil.canbus.busload import frame_bits
 from hil.running.lockstep import run_lockstep
 from hil.running.plan import RunPlan
-from hil.transport.busload import frame_bits
 from hil.watch.live import LiveView
 from tests.cli import ROOT, escooter, escooter_cmd, refused, run_cmd, udp_bus
 from tests.processes import READY_WAIT_S, Proc, pids_with, reap

@@ -25,6 +25,7 @@ import can
 import cantools
 
 import can_dbc
+from firmware.hal.can_driver import CanController, CanDriver, IdealController
 from firmware.hal.can_port import CanPort
 from firmware.hal.timer import Every
 
@@ -46,13 +47,20 @@ class Board(ABC):
         self.phase = phase
         self.port = CanPort(db, self.node)
         self.debug_port = log
+        # Its CAN controller: none of its own until the bench wires one (an ideal one so far).
+        self.can = CanDriver(IdealController(), self.log)
         self._heartbeat = Every(HEARTBEAT_INTERVAL_S)
         self._heartbeat_name = f"{self.node}_HEARTBEAT"
         self._alive = 0
         self.ticks = 0
 
     # -- fixed public loop ------------------------------------------------------------------
+    def connect(self, controller: CanController) -> None:
+        """Wire the board's CAN controller (hardware: the bench gives it), read by its driver."""
+        self.can = CanDriver(controller, self.log)
+
     def tick(self, now: float, frames: Iterable[can.Message] = ()) -> list[can.Message]:
+        self.can.poll(now)
         decode = self.port.decode
         for frame in frames:
             decoded = decode(frame)

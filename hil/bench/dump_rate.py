@@ -25,8 +25,8 @@ from pathlib import Path
 
 import can
 
+from hil.canbus.busload import frame_bits
 from hil.tools.dump import wait_listening  # the same wait the dump tests use
-from hil.transport.busload import frame_bits
 from hil.transport.spec import fresh_group, open_bus, parse_spec
 
 QUIET_S = 1.0  # dump --timeout: the bus is quiet once the sender is done
@@ -106,7 +106,7 @@ def main(argv=None) -> None:
     else:
         print("no rate was followed without loss in every run")
     print(f"classic CAN at 1 Mbit/s carries {worst:.0f} 8-byte frames/s with worst-case bit "
-          f"stuffing, {best:.0f} without (hil.transport.busload.frame_bits)")
+          f"stuffing, {best:.0f} without (hil.canbus.busload.frame_bits)")
 
 
 def measure(rates, seconds: float, repeats: int, report: bool = False) -> float | None:

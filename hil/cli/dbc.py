@@ -1,10 +1,14 @@
-"""Print the CAN matrix and its nominal bus load (worst-case bit stuffing).
+"""Print the CAN matrix and its nominal bus load (worst-case bit stuffing), or with --timing
+every vehicle message's worst-case response time against its deadline.
 
 Control-loop frames (DBC attribute SilControlLoop) follow the control rate; the others keep
 their GenMsgCycleTime. Two loads are printed: the vehicle frames (SilRole "vehicle": what the
 real scooter's bus carries) and all frames (the emulator's bus also carries the bench I/O frames
 that stand for wiring: ADC samples, power-stage outputs, the plant's heartbeat). Exits 1 when
-the vehicle load is above --max-load.
+the vehicle load is above --max-load. With --timing (``hil.canbus.timing``): the analysis of
+Davis, Burns, Bril and Lukkien (2007) per message, beside the longest response the modelled bus
+gives at the critical instant (every message queued together); exits 1 when a message's response
+can pass its deadline.
 """
 
 from __future__ import annotations
@@ -14,10 +18,10 @@ from pathlib import Path
 
 import can_dbc
 from firmware.config import DEFAULT_CONTROL_RATE_HZ, check_control_rate
+from hil.canbus.busload import bus_load
 from hil.cli.common import add_dbc_argument
 from hil.errors import EscooterError
 from hil.running.boards import load_dbc
-from hil.transport.busload import bus_load
 
 NAME = "dbc"
 HELP = "print the CAN matrix and the nominal bus load"
@@ -31,6 +35,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="bus bitrate in bit/s (default: the DBC's Baudrate attribute)")
     p.add_argument("--max-load", type=float, default=50.0, metavar="PERCENT",
                    help="vehicle-frame load above which the command exits 1 (default: 50)")
+    p.add_argument("--timing", action="store_true",
+                   help="print every vehicle message's worst-case response time against its "
+                        "deadline, and the modelled bus's at the critical instant; exit 1 if one "
+                        "can miss its deadline (default: the matrix and its load)")
     p.add_argument("--contract", action="store_true",
                    help="print the board contract (Markdown: every board's frames, timing, the "
                         "E2E scheme; docs/board-contract.md is this at the default rate) "
@@ -59,6 +67,12 @@ def main(args: argparse.Namespace) -> int:
         print(render(db, args.rate), end="")
         return 0
     bitrate = args.bitrate or can_dbc.bitrate(db)
+    if args.timing:
+        from hil.canbus.report import timing_table
+
+        table, misses = timing_table(db, args.rate, bitrate)
+        print(table)
+        return 1 if misses else 0
     rows, vehicle_load, total_load = bus_load(db, args.rate, bitrate)
     print(f"{'ID':>5}  {'message':<20} {'role':<7} {'sender':<8} {'receivers':<20} {'DLC':>3} "
           f"{'cycle ms':>8} {'timeout':>7} {'frames/s':>8} {'bits':>5} {'load %':>7}  E2E")

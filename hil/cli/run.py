@@ -40,6 +40,7 @@ from hil.running.progress import Progress
 if TYPE_CHECKING:
     from hil.transport.spec import BusSpec
 
+BUS_MODELS = ("can", "ideal")  # hil.scenarios.schema's [bus] model, without importing it for --help
 EXTERNAL_TIMEOUT_S = 30.0  # hil.running.realtime.external.DEFAULT_TIMEOUT_S, without importing it for --help
 NAME = "run"
 HELP = "run a scenario (real time, or --lockstep on a simulated clock)"
@@ -74,6 +75,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--lockstep", action="store_true",
                    help="run all boards in one process on a simulated clock (default: off: one "
                         "real-time process per board on a CAN bus)")
+    p.add_argument("--bus-model", choices=BUS_MODELS, default=None,
+                   help="lockstep's bus: can = arbitration, exact frame lengths and error "
+                        "confinement at the bitrate; ideal = every frame at its receivers at "
+                        "once, for comparison (default: the scenario's, can); a real-time run's "
+                        "bus is its transport's own")
     p.add_argument("--out", metavar="DIR", default=None,
                    help="output folder, new or empty (default: a new folder under runs/)")
     p.add_argument("--overwrite", action="store_true",
@@ -112,6 +118,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def load_scenario(args: argparse.Namespace) -> scenario_mod.Scenario:
     sc = scenario_mod.load(args.scenario) if args.scenario else scenario_mod.default()
     sc = sc.with_overrides(seed=args.seed, duration_s=args.duration, control_rate_hz=args.rate)
+    # python-can's -b/--bitrate (the interface's, with -i) is the bus's bitrate in lockstep too
+    bus = {("bus", "model"): getattr(args, "bus_model", None),
+           ("bus", "bitrate"): getattr(args, "bitrate", None)}
+    sc = sc.with_values({k: v for k, v in bus.items() if v is not None}, "command line")
     return sc.with_faults(args.fault)
 
 
@@ -195,6 +205,10 @@ def _refuse_impossible(args: argparse.Namespace) -> None:
     if args.plot and "plant" in external:
         raise EscooterError("--plot draws the plant's states.csv, which an external plant "
                             "does not write to this run")
+    if args.bus_model is not None and not args.lockstep:
+        raise EscooterError(f"--bus-model {args.bus_model}: a real-time run's bus is its transport's "
+                            "(udp_multicast and vcan have no timing of their own, a real can0 the "
+                            "hardware's); the model is lockstep's (--lockstep)")
     if not args.external_timeout > 0:
         raise EscooterError(f"--external-timeout {args.external_timeout:g}: give a time > 0 s")
 

@@ -27,7 +27,8 @@ KEY_ORDER = (
     "rejected_frames", "lost_frames", "receive_errors", "tx_errors", "exit_status", "faults",
     "injected_faults", "frames_by_message", "frames_sent_by_message", "frames_not_recorded",
     "frames_from_elsewhere", "frames_missed_by_tap", "bus_log_error", "journal_errors",
-    "frame_window_s", "recording_started_unix", "mode", "bus", "seed", "scenario",
+    "frame_window_s", "recording_started_unix", "mode", "bus", "bus_model", "tx_overruns",
+    "frames_late", "response_time_ms", "can_controllers", "seed", "scenario",
     "control_rate_hz", "paper", "external", "external_boards", "external_missing",
     "frames_from_external",
 )
@@ -53,6 +54,17 @@ class RealtimeEvidence:
     frame_window_s: float | None
     recording_started_unix: float | None
     bus: str
+
+
+@dataclass
+class BusEvidence:
+    """What the bus did: lockstep's modelled CAN bus (``hil.canbus``), or what a real-time run's
+    transport is."""
+    bus_model: str
+    tx_overruns: dict[str, int] | None = None  # per message: an instance replaced before it went out
+    frames_late: dict[str, int] | None = None  # per message: end of frame past its deadline
+    response_time_ms: dict[str, dict[str, float]] | None = None  # per message: max, p99
+    can_controllers: dict[str, dict[str, Any]] | None = None  # per board: its controller's figures
 
 
 @dataclass
@@ -89,6 +101,7 @@ class RunSummary:
     total_sim_time_s: float | None = None  # lockstep: the simulated time, calibration included
     realtime: RealtimeEvidence | None = None
     external: ExternalEvidence | None = None
+    bus: BusEvidence | None = None
 
     def as_dict(self) -> dict[str, Any]:
         d: dict[str, Any] = {**_figures(self.figures)}
@@ -107,6 +120,8 @@ class RunSummary:
         for group in (self.realtime, self.external):
             if group is not None:
                 d.update(asdict(group))
+        if self.bus is not None:  # what a bus without a model cannot say, it does not
+            d.update({k: v for k, v in asdict(self.bus).items() if v is not None})
         unknown = set(d) - set(KEY_ORDER)
         if unknown:
             raise ValueError(f"summary keys without a place in KEY_ORDER: {sorted(unknown)}")

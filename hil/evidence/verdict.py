@@ -147,6 +147,7 @@ def problem_counts(summary: dict) -> list[str]:
     for board, n in (summary.get("tx_errors") or {}).items():
         if n:
             out.append(f"{n} {_plural('frame{s}', n)} {board} could not send")
+    out.extend(_bus_counts(summary))
     foreign = sum((summary.get("frames_from_elsewhere") or {}).values())
     if foreign:
         out.append(f"{foreign} {_plural('frame{s}', foreign)} on the bus that no board of this run "
@@ -157,6 +158,29 @@ def problem_counts(summary: dict) -> list[str]:
     for board, n in (summary.get("journal_errors") or {}).items():
         if n:
             out.append(f"{n} failed {_plural('write{s}', n)} to {board}'s journal")
+    return out
+
+
+def _bus_counts(summary: dict) -> list[str]:
+    """What the CAN bus did to the frames (lockstep's modelled bus), never silent."""
+    out = []
+    overruns = summary.get("tx_overruns") or {}
+    if sum(overruns.values()):
+        worst = max(overruns, key=lambda m: overruns[m])
+        n = sum(overruns.values())
+        out.append(f"{n} transmit {_plural('overrun{s}', n)} (most: {worst} {overruns[worst]})")
+    late = summary.get("frames_late") or {}
+    if sum(late.values()):
+        worst = max(late, key=lambda m: late[m])
+        n = sum(late.values())
+        out.append(f"{n} {_plural('frame{s}', n)} past {'its' if n == 1 else 'their'} deadline "
+                   f"(most: {worst} {late[worst]})")
+    for board, c in (summary.get("can_controllers") or {}).items():
+        if c.get("bus_off_events"):
+            n = c["bus_off_events"]
+            out.append(f"{n} {_plural('bus-off{s}', n)} at {board}")
+        elif c.get("error_passive_events"):
+            out.append(f"{board}'s CAN controller error-passive")
     return out
 
 

@@ -21,16 +21,18 @@ from hil.errors import ScenarioError
 from hil.faults import kills, stalls
 from hil.faults.bus import FaultBus
 from hil.faults.record import FaultRecord
-from hil.faults.rules import FaultRule, Target, resolve
+from hil.faults.rules import WIRE_KINDS, FaultRule, Target, resolve
 
 
 @dataclass(frozen=True)
 class FaultPlan:
     rules: tuple[FaultRule, ...]
     seed: int  # every rule's random stream is drawn from it (and the rule)
-    targets: tuple[Target, ...]  # the frame rules, placed
+    targets: tuple[Target, ...]  # the frame rules, placed at the boards' edges
     outages: tuple[kills.Outage, ...]  # the kill rules, in time order
     stalls: tuple[stalls.Stall, ...]  # the stall rules, in time order
+    wire: tuple[Target, ...] = ()  # bit errors at their senders, babble at its node
+    dominant: tuple[FaultRule, ...] = ()  # a stuck bus: the whole bus's
 
     @classmethod
     def build(cls, rules: Iterable[FaultRule], seed: int, db, boards: dict[str, str],
@@ -39,17 +41,21 @@ class FaultPlan:
         does not fit, or that needs control of an ``external`` board, is a ``ScenarioError``
         naming it."""
         rules = tuple(rules)
-        targets = tuple(resolve(rules, db, boards))
-        _refuse_control(rules, targets, set(external))
-        return cls(rules, seed, targets, kills.schedule(rules), stalls.schedule(rules))
+        placed = tuple(resolve(rules, db, boards))
+        _refuse_control(rules, placed, set(external))
+        return cls(rules, seed, tuple(t for t in placed if t.rule.kind not in WIRE_KINDS),
+                   kills.schedule(rules), stalls.schedule(rules),
+                   tuple(t for t in placed if t.rule.kind in WIRE_KINDS),
+                   tuple(r for r in rules if r.kind == "bus_dominant"))
 
     def at(self, board: str) -> tuple[Target, ...]:
         """The frame rules that act at ``board`` (as receiver or sender)."""
         return tuple(t for t in self.targets if t.board == board)
 
     def acts_at(self, board: str) -> bool:
-        """Whether anything of the plan happens at ``board``'s edge (a record is kept there)."""
-        return bool(self.at(board)) or any(s.board == board for s in self.stalls)
+        """Whether anything of the plan happens at ``board`` (a record is kept there)."""
+        return (bool(self.at(board)) or any(s.board == board for s in self.stalls)
+                or any(t.board == board for t in self.wire))
 
     def layer(self, bus: can.BusABC, board: str, db, clock: Callable[[], float],
               release: Callable[[], float | None], record: FaultRecord) -> can.BusABC:

@@ -23,7 +23,8 @@ import can_dbc
 from firmware.hal.can_port import is_protected
 from hil.errors import ScenarioError
 
-KINDS = ("drop", "delay", "corrupt", "duplicate", "stale", "silence", "kill", "stall")
+KINDS = ("drop", "delay", "corrupt", "duplicate", "stale", "silence", "kill", "stall", "bit_error",
+         "babble", "bus_dominant")
 COMMON_KEYS = ("kind", "message", "board", "direction", "start_s", "end_s", "duration_s", "p")
 KIND_KEYS = {
     "drop": ("burst", "p_good_bad", "p_bad_good", "loss_bad"),
@@ -34,19 +35,28 @@ KIND_KEYS = {
     "silence": (),
     "kill": ("restart_at_s",),
     "stall": ("duration_ms",),
+    "bit_error": (),
+    "babble": ("rate_hz", "load", "dlc"),
+    "bus_dominant": (),
 }
 # Every key a rule may have, in the order --fault's help lists them.
 KEYS = COMMON_KEYS + tuple(key for keys in KIND_KEYS.values() for key in keys)
 DIRECTIONS = ("rx", "tx")  # at the receiving board, at the sender
 NOT_FOR = {"silence": ("direction",), "kill": ("message", "direction", "p", "end_s", "duration_s"),
-           "stall": ("message", "direction", "p", "end_s", "duration_s")}
+           "stall": ("message", "direction", "p", "end_s", "duration_s"),
+           "bit_error": ("direction",), "babble": ("direction", "p"),
+           "bus_dominant": ("message", "board", "direction", "p")}
 REQUIRED = {"delay": ("delay_ms",), "silence": ("board",), "kill": ("board", "start_s"),
-            "stall": ("board", "start_s", "duration_ms")}
+            "stall": ("board", "start_s", "duration_ms"), "babble": ("message",),
+            "bus_dominant": ("start_s",)}
 # The board's task, not its frames: placed by their schedules (hil.faults.kills, .stalls).
 TASK_KINDS = ("kill", "stall")
 # Keys added to the grammar since seeded runs were first recorded: spelled in a rule's identity
 # only when given, so that a new key never changes the faults of an existing seeded run.
-KEYS_WHEN_GIVEN = ("duration_ms",)
+KEYS_WHEN_GIVEN = ("duration_ms", "rate_hz", "load", "dlc")
+# On the wire: the CAN controllers' and the bus's business (hil.canbus), not a board's edge's.
+WIRE_KINDS = ("bit_error", "babble", "bus_dominant")
+BABBLER = "babbler"  # the node a babble rule brings onto the bus when it names no board
 GILBERT_ELLIOTT = ("p_good_bad", "p_bad_good", "loss_bad")
 # Keys whose value is a name, taken as written (message=0x080 stays the text "0x080").
 NAME_KEYS = ("kind", "message", "board", "direction")
@@ -73,6 +83,9 @@ class FaultRule:
     valid_crc: bool = False
     restart_at_s: float | None = None  # kill: when a fresh board starts, after release
     duration_ms: float | None = None  # stall: how long the board's task is held up
+    rate_hz: float | None = None  # babble: frames per second
+    load: float | None = None  # babble: its share of the bus instead of a rate
+    dlc: int | None = None  # babble: its frames' length (8)
 
     @property
     def gilbert_elliott(self) -> bool:
@@ -151,6 +164,11 @@ def from_values(values: dict, index: int, text: str, where: str) -> FaultRule:
                             f"{', '.join(GILBERT_ELLIOTT)}")
     if ge and "burst" in values:
         raise ScenarioError(f"{where}: give burst or the Gilbert-Elliott keys, not both")
+    if kind == "babble" and ("rate_hz" in values) == ("load" in values):
+        raise ScenarioError(f"{where}: a babble fault needs rate_hz (frames per second) or load "
+                            "(its share of the bus), one of them")
+    if kind == "bus_dominant" and "end_s" not in values and "duration_s" not in values:
+        raise ScenarioError(f"{where}: a bus_dominant fault needs its window's end: end_s or duration_s")
     if "valid_crc" in values and "bits" in values:
         raise ScenarioError(f"{where}: give bits (the CRC fails) or valid_crc = true, not both")
     if "duration_s" in values:  # the window by its length: what a gap sweep varies
@@ -186,10 +204,13 @@ def resolve(rules, db, boards: dict[str, str]) -> list[Target]:
     by_node = {node: name for name, node in boards.items()}
     out = []
     for rule in rules:
-        if rule.kind in TASK_KINDS:
-            continue  # the runner's business, not the bus's
+        if rule.kind in TASK_KINDS or rule.kind == "bus_dominant":
+            continue  # the runner's business, or the whole bus's: no board's frames
         where = f"fault {rule.index} ({rule.text})"
-        direction = "tx" if rule.kind == "silence" else rule.direction
+        if rule.kind == "babble":
+            out.append(_babbler(rule, db, where))
+            continue
+        direction = "tx" if rule.kind in ("silence", "bit_error") else rule.direction
         crc_must_fail = rule.kind == "corrupt" and not rule.valid_crc
         if rule.message is None:
             msgs = [m for m in db.messages if not can_dbc.is_io(m)]
@@ -218,6 +239,22 @@ def resolve(rules, db, boards: dict[str, str]) -> list[Target]:
         for board, ids in placed.items():
             out.append(Target(rule, board, direction, frozenset(ids)))
     return out
+
+
+def _babbler(rule: FaultRule, db, where: str) -> Target:
+    """A babble rule where it acts: its board (or a node of its own) and the ID it floods,
+    a DBC message or any 11-bit ID."""
+    assert rule.message is not None
+    if rule.message.lower().startswith("0x"):
+        try:
+            frame_id = int(rule.message, 16)
+        except ValueError:
+            raise ScenarioError(f"{where}: message {rule.message!r} is no hexadecimal ID") from None
+        if not 0 <= frame_id <= 0x7FF:
+            raise ScenarioError(f"{where}: {rule.message} is no 11-bit ID (0x000 .. 0x7FF)")
+    else:
+        frame_id = _message(db, rule.message, where).frame_id
+    return Target(rule, rule.board or BABBLER, "tx", frozenset({frame_id}))
 
 
 def _message(db, text: str, where: str):

@@ -16,6 +16,7 @@ from firmware.boards.base import Board
 from firmware.boards.hmi import HmiBoard
 from firmware.boards.master import MasterBoard
 from firmware.boards.motor import MotorBoard
+from firmware.hal.can_driver import CanController
 from firmware.hal.display import Display
 from hil.errors import DbcError
 from hil.scenarios.scenario import Scenario
@@ -32,6 +33,7 @@ class Peripherals:
     log: TextIO | None = None
     make_display: Callable[[], Display] | None = None
     make_states: Callable[[], Callable[[tuple], None] | None] | None = None
+    controller: CanController | None = None  # its CAN controller (None: an ideal one)
 
     def display(self) -> Display | None:
         return self.make_display() if self.make_display is not None else None
@@ -43,6 +45,13 @@ class Peripherals:
 def build_board(name: str, scenario: Scenario, db, peripherals: Peripherals | None = None) -> Board:
     """One board of the scenario, wired to its peripherals."""
     io = peripherals or Peripherals()
+    board = _board(name, scenario, db, io)
+    if io.controller is not None:
+        board.connect(io.controller)
+    return board
+
+
+def _board(name: str, scenario: Scenario, db, io: Peripherals) -> Board:
     master_cfg = scenario.master_config()
     period = master_cfg.period_s
     if name == "plant":

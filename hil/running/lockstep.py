@@ -32,11 +32,12 @@ import can
 from firmware.boards.base import Board
 from firmware.boards.master import MasterBoard
 from firmware.hal.display import Display, LogDisplay
+from hil.canbus.segment import Segment
 from hil.errors import Terminated
 from hil.evidence.recorder import RunRecorder
 from hil.evidence.run_folder import logs_dir
 from hil.evidence.states import first_push, sensor_gap
-from hil.evidence.summary import RunSummary, receive_errors, write_summary
+from hil.evidence.summary import BusEvidence, RunSummary, receive_errors, write_summary
 from hil.evidence.verdict import decide
 from hil.faults import kills, stalls
 from hil.faults.bus import FaultBus
@@ -68,6 +69,7 @@ class Progress(Protocol):
 
 
 LOCKSTEP_IFACE = "sil0"  # interface name the frames carry in bus.log
+IDEAL_BUS = "ideal: every frame at its receivers at once (--bus-model ideal)"
 PROGRESS_EVERY = 50  # plant ticks between two progress reports
 _channel_ids = itertools.count()
 
@@ -94,16 +96,23 @@ class _Bench:
         self.boards: dict[str, Board] = {}
         self.buses: dict[str, DrainingBus] = {}
         self.fault_buses: dict[str, FaultBus] = {}
+        # The modelled CAN bus (None: the ideal one, every frame at once through the channel).
+        self.segment = (Segment(self.db, plan.bitrate, plan.scenario.control_rate_hz, plan.faults,
+                                fault_record, LOCKSTEP_IFACE, lambda: self.plant.release_time)
+                        if plan.bus_model == "can" else None)
 
     def attach(self, name: str) -> None:
-        log = self.logs[name]
+        log, segment = self.logs[name], self.segment
+        controller = segment.controller_for(name) if segment is not None else None
         board = build_board(name, self.plan.scenario, self.db, Peripherals(
             log=log, make_display=lambda: self.display or LogDisplay(log),
-            make_states=lambda: self.recorder.on_state))
+            make_states=lambda: self.recorder.on_state, controller=controller))
         # Frames nobody can change: the bus hands each to every receiver, no copy per receiver.
         board.port.frame_type, board.port.frame_channel = FrozenMessage, LOCKSTEP_IFACE
         bus: can.BusABC = InProcessBus(channel=self.channel, iface=LOCKSTEP_IFACE,
                                        can_filters=acceptance_filters(board.rx_ids))
+        if segment is not None and controller is not None:
+            bus = segment.board_bus(name, board, controller, bus, clock=lambda: self.state.now)
         if self.edge is not None:
             bus = self.edge(name, bus)
         bus = self.plan.faults.layer(bus, name, self.db, clock=lambda: self.state.now,
@@ -128,6 +137,8 @@ class _Bench:
     def detach(self, name: str) -> None:
         self.buses.pop(name).shutdown()
         self.fault_buses.pop(name, None)
+        if self.segment is not None:
+            self.segment.detach(name)
 
     def shutdown(self) -> None:
         for bus in self.buses.values():
@@ -278,6 +289,8 @@ class _Simulation:
     def _period(self, now: float, rank: int, k: int, name: str) -> bool:
         """One board's tick (or its power cut, or its stall); False when the run is over."""
         bench, kill = self.bench, self.kills
+        if bench.segment is not None:
+            bench.segment.advance(now)  # every frame on the bus by now, at its end of frame
         if not kill.power_up_if_back(name, now) and kill.cut_if_due(name, now, rank, self.queue):
             return self.state.stopped_because is None  # a killed plant: the world stopped
         board = bench.boards[name]
@@ -306,7 +319,8 @@ class _Simulation:
         return not plant.finished
 
     def _record(self) -> None:
-        for frame in self.tap.drain():
+        frames, segment = self.tap.drain(), self.bench.segment
+        for frame in segment.recorded(frames) if segment is not None else frames:
             self.bench.recorder.on_frame(frame)
 
 
@@ -353,6 +367,8 @@ def _finish(scenario: Scenario, out_dir: Path, bench: _Bench, fault_record: Faul
         frames_by_message=recorder.frame_counts,
         mode="lockstep",
         scenario=scenario,
+        bus=(bench.segment.evidence() if bench.segment is not None
+             else BusEvidence(IDEAL_BUS)),
     ).as_dict()
     write_summary(out_dir, summary)
     return summary

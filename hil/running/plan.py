@@ -19,6 +19,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+import can_dbc
 from hil.faults.plan import FaultPlan
 from hil.running.boards import BOARD_NAMES, load_dbc
 from hil.scenarios.scenario import Scenario
@@ -37,6 +38,8 @@ class RunPlan:
     bus: BusSpec | None = None  # None: lockstep's in-process bus
     external: tuple[str, ...] = ()  # boards whose seats the user's own take
     scheduling: str = SCHEDULING
+    bus_model: str = "can"  # lockstep's bus: "can" (hil.canbus) or "ideal" (every frame at once)
+    bitrate: int = 1_000_000  # the bus's, from the scenario or the DBC's Baudrate
     db: Any = field(default=None, compare=False, repr=False)  # the loaded DBC (cantools)
 
     @classmethod
@@ -47,8 +50,9 @@ class RunPlan:
             raise ValueError(f"{scenario.name}: a plan is one variant; build one per variants()")
         external = tuple(dict.fromkeys(external))
         faults = FaultPlan.build(scenario.faults, scenario.seed, db, BOARD_NAMES, external)
+        bitrate = scenario.get("bus", "bitrate") or can_dbc.bitrate(db)
         return cls(scenario, faults, Path(dbc).resolve() if dbc is not None else None, bus,
-                   external, scheduling, db)
+                   external, scheduling, scenario.get("bus", "model"), bitrate, db)
 
     @property
     def emulated(self) -> tuple[str, ...]:
@@ -62,8 +66,8 @@ class RunPlan:
     def __reduce__(self):
         # Pickled without the loaded DBC (cantools objects): the receiver loads it from its path.
         return (_restored, (self.scenario, self.faults, self.dbc, self.bus, self.external,
-                            self.scheduling))
+                            self.scheduling, self.bus_model, self.bitrate))
 
 
-def _restored(scenario, faults, dbc, bus, external, scheduling) -> RunPlan:
-    return RunPlan(scenario, faults, dbc, bus, external, scheduling, load_dbc(dbc))
+def _restored(scenario, faults, dbc, bus, external, scheduling, bus_model, bitrate) -> RunPlan:
+    return RunPlan(scenario, faults, dbc, bus, external, scheduling, bus_model, bitrate, load_dbc(dbc))

@@ -125,6 +125,15 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "valid_crc": F("bool", FaultRule.valid_crc, help="corrupt: change a value and recompute the CRC"),
         "restart_at_s": F("float", None, 0, 600, "s", "kill: when a fresh board starts, after release"),
         "duration_ms": F("float", None, 0.001, 60_000, "ms", "stall: how long the board's task is held up"),
+        "rate_hz": F("float", None, 0.1, 100_000, "Hz", "babble: frames per second"),
+        "load": F("float", None, 0.001, 1.0, "", "babble: its share of the bus (instead of rate_hz)"),
+        "dlc": F("int", None, 0, 8, "bytes", "babble: its frames' length (default 8)"),
+    },
+    "bus": {  # lockstep's CAN bus (a real-time run's is the transport's: hil.transport.spec)
+        "model": F("choice", "can", choices=("can", "ideal"),
+                   help="can: arbitration, frame lengths and error confinement at the bitrate; "
+                        "ideal: every frame at once"),
+        "bitrate": F("int", None, 10_000, 1_000_000, "bit/s", "the bus's (default: the DBC's Baudrate)"),
     },
     "sensors": {
         "accel_model": F("choice", SensorConfig.accel_model, choices=ACCEL_MODELS,

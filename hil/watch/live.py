@@ -11,7 +11,7 @@ guards both sides. It keeps
 - each board's state (its heartbeat's NodeState, by the DBC's value-table name), the master's
   FaultCode and Warnings (MASTER_HMI), EMERGENCY (how many, the last FaultCode);
 - frames per message (totals) and the bus load per message over the last second of bus time
-  (worst-case stuffed frame lengths, ``hil.transport.busload.frame_bits``, against the DBC's bitrate);
+  (worst-case stuffed frame lengths, ``hil.canbus.busload.frame_bits``, against the DBC's bitrate);
 - rejections, counted and never raised: on E2E-protected messages (Counter and CRC signals) a
   wrong CRC, a repeated or out-of-sequence counter, as the receiving boards judge them; on any
   message a wrong length, a remote frame, a payload cantools cannot decode; frames whose ID is
@@ -30,7 +30,7 @@ import can
 
 import can_dbc
 from firmware.hal.can_port import FrameCheck
-from hil.transport.busload import frame_bits
+from hil.canbus.busload import frame_bits
 
 # (message, signal) of every time series kept; a series is named "MESSAGE.Signal".
 SERIES = (

@@ -19,7 +19,7 @@ import can
 
 import can_dbc
 from firmware.hal.can_port import FrameCheck
-from hil.transport.busload import frame_bits
+from hil.canbus.busload import frame_bits
 
 WINDOW_S = 1.0
 

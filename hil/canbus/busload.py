@@ -15,13 +15,12 @@ from cantools.database.can import Message
 
 import can_dbc
 from can_dbc import cycle_s
+from hil.canbus.frames import worst_case_bits
 
 
 def frame_bits(dlc: int, worst_case_stuffing: bool = True) -> int:
-    bits = 8 * dlc + 47
-    if worst_case_stuffing:
-        bits += (34 + 8 * dlc - 1) // 4
-    return bits
+    """A standard frame's bits on the wire, intermission included (``hil.canbus.frames``)."""
+    return worst_case_bits(dlc) if worst_case_stuffing else 8 * dlc + 47
 
 
 @dataclass(frozen=True)
