@@ -27,13 +27,14 @@ REPORT = dict(
     journal_errors=0, faults={2: {"matched": 3, "injected": 1, "first_at_s": 0.5}},
     gc_collections=0, dropped_own_frames=4055, cpu_s=1.27, cpu_in_loop_s=0.75)
 PLANT = PlantReport(release_time_s=0.506, fell=False, fall_time_s=None)
-# node-<board>.json's keys, as users and benchmarks read them (unchanged since they were first written)
+# node-<board>.json's keys, as users and benchmarks read them
 NODE_JSON_KEYS = [
     "board", "periods", "deadline_misses", "skipped_periods", "misses_per_10k", "lateness_p50_ms",
     "lateness_p99_ms", "lateness_max_ms", "late_wakeups", "longest_stall_ms", "longest_stall_at_s",
     "longest_gap_ms", "longest_gap_at_s", "host_overruns", "overruns", "frames_received", "tx_errors",
     "stopped_by", "scheduling", "timeout_limit", "rejected_frames", "lost_frames", "receive_errors",
-    "sent", "journal_errors", "faults", "gc_collections", "dropped_own_frames", "cpu_s", "cpu_in_loop_s"]
+    "sent", "journal_errors", "faults", "gc_collections", "dropped_own_frames", "cpu_s", "cpu_in_loop_s",
+    "can_controller"]  # the board's emulated CAN controller (hil.canbus.realtime), since the bus model
 
 
 @pytest.mark.parametrize("event", [

@@ -22,6 +22,7 @@ real-time wrapper (``hil.canbus.realtime``) tells it what happened on the wire.
 
 from __future__ import annotations
 
+import bisect
 from collections import Counter
 from dataclasses import dataclass, field
 
@@ -102,14 +103,17 @@ class CanController:
         if self.bus_off:
             self.lost_in_bus_off += 1
             return False
+        frame_id = frame.arbitration_id
         for place in (self.queue, self.hardware):
             for i, p in enumerate(place):
-                if p.frame.arbitration_id == frame.arbitration_id and not p.on_wire:
-                    self.overruns[frame.arbitration_id] += 1
+                if p.frame.arbitration_id == frame_id and not p.on_wire:
+                    self.overruns[frame_id] += 1
                     place[i] = Pending(frame, now)  # the newest instance replaces the stale one
                     return True
-        self.queue.append(Pending(frame, now))
-        self.queue.sort(key=lambda p: p.frame.arbitration_id)
+        if not self.queue and len(self.hardware) < self.buffers:
+            self.hardware.append(Pending(frame, now))  # a buffer is free: straight into it
+            return True
+        bisect.insort(self.queue, Pending(frame, now), key=lambda p: p.frame.arbitration_id)
         self._fill()
         return True
 
@@ -124,9 +128,15 @@ class CanController:
     # -- what happened on the wire -----------------------------------------------------------
     def sent(self, pending: Pending) -> None:
         self.hardware.remove(pending)
-        self._fill()
-        self.tec = max(0, self.tec - 1)
-        self._track()
+        if self.queue:
+            self._fill()
+        self.transmitted()
+
+    def transmitted(self) -> None:
+        """A frame of its own went out well."""
+        if self.tec:
+            self.tec -= 1
+            self._track()
 
     def transmit_error(self, pending: Pending | None = None, n: int = TRANSMIT_ERROR) -> None:
         """Its own transmission destroyed (or, with no frame, errors counted as a transmitter:

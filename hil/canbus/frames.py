@@ -70,8 +70,25 @@ def _stuff_table() -> dict[tuple[int, int], list[tuple[int, int, int]]]:
     return table
 
 
+def _flat_stuff_table(width: int) -> list[list[tuple[int, int]]]:
+    """Per state (last * STUFF_RUN + run, after the first bit), per ``width``-bit chunk: (stuff
+    bits inserted, the state after it)."""
+    rows = []
+    for state in range(2 * STUFF_RUN):
+        row = []
+        for chunk in range(1 << width):
+            count, last, run = 0, state // STUFF_RUN, state % STUFF_RUN
+            for i in range(width - 1, -1, -1):
+                n, last, run = _stuff_step(last, run, (chunk >> i) & 1)
+                count += n
+            row.append((count, last * STUFF_RUN + run))
+        rows.append(row)
+    return rows
+
+
 _CRC = _crc_table()
 _STUFF = _stuff_table()
+_STUFF8, _STUFF7 = _flat_stuff_table(8), _flat_stuff_table(7)
 
 
 def crc15(value: int, nbits: int) -> int:
@@ -131,9 +148,58 @@ class FrameTime:
 
 def frame_time(arbitration_id: int, data: bytes, extended: bool = False, remote: bool = False,
                dlc: int | None = None) -> FrameTime:
+    if not extended and not remote and (dlc is None or dlc == len(data)):
+        return _standard_data_frame(arbitration_id, data)
     region, nbits = stuffed_region(arbitration_id, data, extended, remote, dlc)
     stuffed = stuff_bits(region, nbits)
     return FrameTime(stuffed, nbits + stuffed + TRAILER_BITS)
+
+
+# A standard data frame's header (SOF to DLC), worked once per ID and length: the CRC register
+# after it, the stuff bits it needed and the stuffing state it ends in.
+_HEADS: dict[tuple[int, int], tuple[int, int, int]] = {}
+
+
+def eof_bits(arbitration_id: int, data: bytes, extended: bool = False, remote: bool = False,
+             dlc: int | None = None) -> int:
+    """``frame_time(...).to_eof``, the hot path of lockstep's bus: bits from SOF to EOF."""
+    if not extended and not remote and (dlc is None or dlc == len(data)):
+        return _standard_stuffed(arbitration_id, data) + 8 * len(data) + _STANDARD_FIXED_BITS
+    return frame_time(arbitration_id, data, extended, remote, dlc).to_eof
+
+
+_STANDARD_FIXED_BITS = STANDARD_HEADER_BITS + CRC_BITS + TRAILER_BITS
+
+
+def _standard_data_frame(arbitration_id: int, data: bytes) -> FrameTime:
+    stuffed = _standard_stuffed(arbitration_id, data)
+    return FrameTime(stuffed, stuffed + 8 * len(data) + _STANDARD_FIXED_BITS)
+
+
+def _standard_stuffed(arbitration_id: int, data: bytes) -> int:
+    """The stuff bits of a standard data frame: its header from the cache, then a byte at a
+    time through the tables."""
+    n = len(data)
+    head = _HEADS.get((arbitration_id, n))
+    if head is None:
+        bits = arbitration_id << 7 | n
+        crc, count, last, run = 0, 0, -1, 0
+        for i in range(STANDARD_HEADER_BITS - 1, -1, -1):
+            bit = (bits >> i) & 1
+            crc = _crc_bit(crc, bit)
+            k, last, run = _stuff_step(last, run, bit)
+            count += k
+        head = _HEADS[(arbitration_id, n)] = (crc, count, last * STUFF_RUN + run)
+    crc, count, state = head
+    crc_table, stuff8 = _CRC, _STUFF8
+    for byte in data:
+        crc = ((crc << 8) & 0x7FFF) ^ crc_table[((crc >> 7) ^ byte) & 0xFF]
+        k, state = stuff8[state][byte]
+        count += k
+    k, state = _STUFF7[state][crc >> 8]  # the CRC's first 7 bits, then its last byte
+    count += k
+    k, state = stuff8[state][crc & 0xFF]
+    return count + k
 
 
 def worst_case_bits(dlc: int, extended: bool = False) -> int:

@@ -19,8 +19,9 @@ import numpy as np
 import can_dbc
 from firmware.boards.base import Board
 from hil.canbus.controller import CanController, ControllerFigures
-from hil.canbus.model import CanBusModel, ModelledBus, Node, WireFaults, frames_for
+from hil.canbus.model import CanBusModel, ModelledBus, Node, frames_for
 from hil.canbus.timing import deadline_s
+from hil.canbus.wire import WireFaults
 from hil.evidence.summary import BusEvidence
 from hil.faults.plan import FaultPlan
 from hil.faults.record import FaultRecord

@@ -69,7 +69,8 @@ class EdgeBus(can.BusABC):
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         msg.timestamp = self.wall()  # as a CAN controller stamps a frame it transmits
         self.inner.send(msg, timeout)  # raises when the frame could not go out: not journalled
-        self.sent[msg.arbitration_id] += 1
+        if not msg.is_error_frame:  # an error frame is no message's: journalled, not counted
+            self.sent[msg.arbitration_id] += 1
         if self.journal is not None:
             self.journal.write(msg)
 
@@ -102,6 +103,9 @@ class EdgeBus(can.BusABC):
             if msg.arbitration_id in self.drop_ids:
                 self.dropped_own += 1
                 continue
+            if msg.is_error_frame:  # every controller sees an error, whatever its filters
+                msg.timestamp -= self.clock_offset
+                return msg, True
             if self._exact_ids is not None and msg.arbitration_id not in self._exact_ids:
                 continue
             msg.timestamp -= self.clock_offset  # each process has its own Message objects

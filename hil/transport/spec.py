@@ -262,3 +262,21 @@ def _tune_udp_socket(bus: can.BusABC, size: int = 4 << 20) -> None:
 
 def is_process_local(spec: BusSpec) -> bool:
     return spec.interface in ("virtual", "escooter_inproc")
+
+
+def has_bus_timing(spec: BusSpec) -> bool:
+    """Whether the bus has arbitration, frame times and CAN controllers of its own (a real
+    interface: socketcan can0, an adapter's driver); udp_multicast and vcan have none, and a
+    real-time run emulates each board's controller over them (``hil.canbus.realtime``)."""
+    if spec.interface in ("udp_multicast", "virtual", "escooter_inproc"):
+        return False
+    return not (spec.interface == "socketcan" and str(spec.channel or "").startswith("vcan"))
+
+
+def timing_of(spec: BusSpec) -> str:
+    """What a real-time run's summary says of its bus's timing."""
+    if has_bus_timing(spec):
+        return f"{spec}: the hardware's own (arbitration, frame times, its controllers)"
+    return (f"{spec}: no bus timing of its own (every frame as fast as the host sends it); each "
+            "board's CAN controller emulated: fault confinement, bus-off, no arbitration")
+

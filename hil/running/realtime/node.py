@@ -25,13 +25,15 @@ import sys
 import time
 from collections.abc import Callable, Iterator
 from contextlib import ExitStack, closing, contextmanager
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Protocol, TextIO, runtime_checkable
 
 import can
 
+import can_dbc
 from firmware.hal.display import Display, LogDisplay, TerminalDisplay
+from hil.canbus.controller import CanController
 from hil.evidence.run_folder import STATES_CSV, logs_dir
 from hil.evidence.states import StatesWriter
 from hil.evidence.summary import receive_errors
@@ -50,10 +52,10 @@ from hil.running.realtime.host import (
 )
 from hil.running.realtime.journal import TxJournal, journal_path
 from hil.running.realtime.link import SupervisorLink
-from hil.running.realtime.runner import NodeRunner, Power, RunnerSetup
+from hil.running.realtime.runner import ControllerBusSpec, NodeRunner, Power, RunnerSetup
 from hil.signals import StopSignals
 from hil.transport.candump import iface_label
-from hil.transport.spec import open_bus
+from hil.transport.spec import has_bus_timing, open_bus
 
 STATUS_INTERVAL_S = 1.0
 GC_BUDGET_PERIODS = 0.5  # collect only when half a period is left before the next release
@@ -102,8 +104,12 @@ class _Node:
         self.parent = os.getppid() if self.link is not None else None
         self.files = files
         self.states: StatesWriter | None = None
+        # Over a transport with no controllers of its own, the board's is emulated.
+        self.controller = (None if has_bus_timing(self._bus_spec)
+                           else CanController(name, can_dbc.frame_names(plan.db)))
         self.board = build_board(name, plan.scenario, plan.db, Peripherals(
-            log=sys.stderr, make_display=self._display, make_states=self._states))
+            log=sys.stderr, make_display=self._display, make_states=self._states,
+            controller=self.controller))
         self.limit: TimeoutLimit | None = tightest_timeouts(
             plan.db, plan.scenario.control_rate_hz).get(self.board.node)
         self.stop_requested = StopSignals()
@@ -215,10 +221,16 @@ class _Node:
             name=self.setup.board, board=self.board, bus=bus,
             epoch=epoch if epoch is not None else time.monotonic(), release=self._release(),
             faults=self.plan.faults, record=self.fault_record, limit=self.limit,
-            journal=self.journal, collector=self.collector, power=power))
+            journal=self.journal, collector=self.collector, power=power,
+            controller=ControllerBusSpec(self.controller, self._io_ids(), self.plan.bitrate,
+                                         self._bus_spec.interface == "udp_multicast")
+            if self.controller is not None else None))
         if epoch is None:  # stopped (or orphaned) before the start
             runner.stop.set()
         return runner
+
+    def _io_ids(self) -> frozenset[int]:
+        return frozenset(m.frame_id for m in self.plan.db.messages if can_dbc.is_io(m))
 
     def _above_every_board(self) -> None:
         """The power cut is not the board's to delay: it preempts every board."""
@@ -261,6 +273,7 @@ class _Node:
             faults=self.fault_record.counts(), gc_collections=self.collector.collections,
             dropped_own_frames=edge.dropped_own, cpu_s=round(time.process_time(), 3),
             cpu_in_loop_s=round(time.process_time() - cpu_at_start, 3),
+            can_controller=asdict(self.controller.figures()) if self.controller is not None else None,
             own=_board_report(board))
         if setup.out is not None and runner.stats.periods:  # a replacement never up reports nothing
             (setup.out / f"node-{setup.board}.json").write_text(

@@ -41,6 +41,7 @@ from hil.running.realtime.seats import DEFAULT_TIMEOUT_S, ExternalSeats, boards_
 from hil.running.realtime.status import BusMonitor, StatusLine
 from hil.running.realtime.tap import Tap, write_bus_log
 from hil.signals import StopSignals
+from hil.transport.spec import timing_of
 
 START_DELAY_S = 0.3  # between sending the start time and the first period
 # SIGTERM, then this long for the nodes to write their reports and exit, then SIGKILL: a node
@@ -164,7 +165,7 @@ class Orchestrator:
                 stopped_because: str) -> RunRecord:
         up, events, epoch = self.boards.up, self.events, self.events.epoch
         return RunRecord(
-            out=self.out, scenario=self.sc, db=self.db, bus=str(self.spec),
+            out=self.out, scenario=self.sc, db=self.db, bus=str(self.spec), bus_timing=timing_of(self.spec),
             stopped_because=stopped_because,
             window_s=stop_time - epoch if epoch is not None else None,
             wall_start=self.wall_start,

@@ -140,6 +140,7 @@ class NodeReport:
     dropped_own_frames: int
     cpu_s: float
     cpu_in_loop_s: float
+    can_controller: dict[str, Any] | None = None  # its emulated controller's figures (none on can0)
     own: BoardReport | None = None
 
     def to_json(self) -> dict[str, Any]:

@@ -13,7 +13,7 @@ from firmware.boards.master import MasterReport
 from hil.evidence.recorder import frame_counts
 from hil.evidence.run_folder import STATES_CSV, logs_dir
 from hil.evidence.states import figures_of_states, first_push, sensor_gap
-from hil.evidence.summary import ExternalEvidence, RealtimeEvidence, RunSummary
+from hil.evidence.summary import BusEvidence, ExternalEvidence, RealtimeEvidence, RunSummary
 from hil.evidence.verdict import decide
 from hil.faults.record import FAULTS_LOG, add_counts, merge_logs, summary_of
 from hil.running.realtime.journal import MergeCounts
@@ -31,6 +31,7 @@ class RunRecord:
     scenario: Scenario
     db: Any
     bus: str  # the bus spec, as printed
+    bus_timing: str  # what its timing is (hil.transport.spec.timing_of)
     stopped_because: str
     window_s: float | None  # wall time from the start to the stop
     wall_start: float | None  # unix time of the start
@@ -140,6 +141,9 @@ def summarise_realtime(run: RunRecord) -> dict[str, Any]:
         realtime=_evidence(run, overruns, merged, not_recorded, foreign, names),
         external=ExternalEvidence(list(run.external), run.external_report, run.external_missing,
                                   from_external) if run.external else None,
+        bus=BusEvidence(run.bus_timing, can_controllers={
+            n: r.can_controller for n, r in reports.items() if r is not None and r.can_controller}
+            or None),
     ).as_dict()
 
 

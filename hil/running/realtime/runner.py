@@ -38,6 +38,9 @@ import numpy as np
 
 import can_dbc
 from firmware.boards.base import Board
+from hil.canbus.controller import CanController
+from hil.canbus.realtime import ControllerBus
+from hil.canbus.wire import WireFaults
 from hil.evidence.verdict import TimeoutLimit
 from hil.faults import stalls
 from hil.faults.bus import FaultBus
@@ -112,6 +115,16 @@ class Power:
 
 
 @dataclass(frozen=True)
+class ControllerBusSpec:
+    """A board's CAN controller, emulated over the transport (``hil.canbus.realtime``)."""
+
+    controller: CanController
+    io_ids: frozenset[int]
+    bitrate: int
+    loops_back: bool = False  # the transport hands a sender its own frames (udp_multicast)
+
+
+@dataclass(frozen=True)
 class RunnerSetup:
     """One board's loop: what it runs, on which bus, from when, with which faults."""
 
@@ -125,6 +138,7 @@ class RunnerSetup:
     limit: TimeoutLimit | None = None  # the tightest receive timeout on its frames
     journal: TxJournal | None = None
     collector: Collector | None = None
+    controller: ControllerBusSpec | None = None  # its CAN controller over a transport without one
     power: Power = Power()
     clock: Callable[[], float] = time.monotonic
     wall: Callable[[], float] = time.time
@@ -150,9 +164,12 @@ class NodeRunner:
                             journal=setup.journal, wall=setup.wall)
         self.now = 0.0  # board time of the current tick
         self.bus: can.BusABC = self.edge
+        self.controller_bus = self._controller(setup)
+        if self.controller_bus is not None:
+            self.bus = self.controller_bus
         self.stalls: tuple[stalls.Stall, ...] = ()
         if setup.faults is not None:
-            self.bus = setup.faults.layer(self.edge, setup.name, db, clock=lambda: self.now,
+            self.bus = setup.faults.layer(self.bus, setup.name, db, clock=lambda: self.now,
                                           release=setup.release, record=setup.record)
             self.stalls = tuple(s for s in setup.faults.stalls if s.board == setup.name)
         self.fault_bus = self.bus if isinstance(self.bus, FaultBus) else None
@@ -167,6 +184,19 @@ class NodeRunner:
         self.first_sent_at: float | None = None  # board time of the tick of its first frame
         self._last_start: float | None = None  # clock of the last tick's start
         self._first_error_logged = False
+
+    def _controller(self, setup: RunnerSetup) -> ControllerBus | None:
+        """The board's CAN controller between its fault layer and the edge, where it has one."""
+        spec = setup.controller
+        if spec is None:
+            return None
+        faults = setup.faults
+        wire = WireFaults(faults.wire if faults else (), faults.dominant if faults else (),
+                          faults.seed if faults else 0, setup.release)
+        silences = [t for t in (faults.targets if faults else ()) if t.rule.kind == "silence"
+                    and t.rule.message is None and t.board == setup.name]
+        return ControllerBus(self.edge, setup.name, spec.controller, spec.io_ids, wire, silences,
+                             setup.record, lambda: self.now, spec.bitrate, spec.loops_back)
 
     def _power_cut(self) -> float | None:
         """Board time of the power cut, once the release it counts from is known."""
@@ -303,6 +333,8 @@ class NodeRunner:
         """One period of the board: the frames received since the last, its tick, its frames out."""
         board, stats = self.board, self.stats
         now = self.now = release - self.epoch
+        if self.controller_bus is not None:
+            self.controller_bus.poll(now)  # its controller's recovery, a stuck bus, its babble
         if self.fault_bus is not None:
             self.fault_bus.poll(now)  # frames delayed at this sender (journalled with the tick's)
         inbox = []
