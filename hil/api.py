@@ -104,14 +104,18 @@ class Result:
 
 def run(scenario: str | Path = "default", faults=(), *, seed: int | None = None,
         duration_s: float | None = None, rate_hz: float | None = None,
+        bus_model: str | None = None, bitrate: int | None = None,
         out: str | Path | None = None, dbc: str | Path | None = None,
         overwrite: bool = False) -> Result:
     """Run a scenario (a shipped name or a TOML file) in lockstep with fault rules, into ``out``
-    (new or empty; with ``overwrite``, a folder an earlier run wrote) or a new temporary folder."""
+    (new or empty; with ``overwrite``, a folder an earlier run wrote) or a new temporary folder.
+    ``bus_model`` ("can", "ideal") and ``bitrate`` override the scenario's ``[bus]``."""
     from hil.running.boards import load_dbc
 
     sc = scenario_mod.load(scenario)
     sc = sc.with_overrides(seed=seed, duration_s=duration_s, control_rate_hz=rate_hz)
+    bus = {("bus", "model"): bus_model, ("bus", "bitrate"): bitrate}
+    sc = sc.with_values({k: v for k, v in bus.items() if v is not None}, "hil.api.run")
     sc = sc.with_faults(list(faults))
     if sc.sweep:
         raise scenario_mod.ScenarioError(f"{scenario}: a scenario with a [sweep] runs several "
