@@ -410,3 +410,22 @@ def test_in_real_time_a_bit_error_is_sent_again_and_a_run_of_them_takes_its_send
     if s["verdict"] != "host overrun":
         assert res.returncode == 0, res.stdout[-2000:]
     assert wait_gone(reaper, 10) == []
+
+
+@pytest.mark.realtime
+def test_in_real_time_a_babble_rule_brings_its_own_node_onto_the_bus(tmp_path, reaper):
+    out = tmp_path / "run"
+    res = subprocess.run(run_cmd(out, udp_bus(), "--scenario", "rest_10s", "--duration", "1.5",
+                                 "--fault", "babble message=0x001 rate_hz=500 start_s=0.5 end_s=1.0"),
+                         cwd=ROOT, capture_output=True, text=True, timeout=READY_WAIT_S + 60)
+    s = json.loads((out / "summary.json").read_text())
+    # 500 Hz for 0.5 s from the release: 250 frames, each on record and in bus.log
+    assert s["faults"][0]["injected"] == 250
+    assert (out / "faults.log").read_text().count(" babbler tx babble ") == 250
+    assert s["frames_by_message"]["0x001"] == 250
+    assert s["can_controllers"]["babbler"]["state"] == "error-active"
+    # its ID is the run's own: no board counts it as a foreign frame
+    assert all(e.get("unknown_id", 0) == 0 for e in s["receive_errors"].values())
+    if s["verdict"] != "host overrun":
+        assert res.returncode == 0, res.stdout[-2000:]
+    assert wait_gone(reaper, 10) == []

@@ -39,7 +39,6 @@ from hil.faults.rules import Target
 from hil.transport.inproc import FrozenMessage
 
 ERROR_DELIMITER_BITS, SUSPEND_BITS = 8, 8
-BABBLER = "babbler"  # the node a babble rule brings when it names no board
 BY_TIME = operator.attrgetter("timestamp")
 ERROR_FRAME_ID = 0  # an error frame has no ID of its own (bus.log writes it as 20000080, CAN_ERR_FLAG)
 

@@ -146,6 +146,13 @@ def longest_payload(frame_id: int, dlc: int, extended: bool = False) -> bytes:
                key=lambda data: frame_time(frame_id, data, extended).to_eof)
 
 
+def blocking_frame_id(db, control_rate_hz: float) -> int:
+    """The frame the critical instant puts on the bus first: the longest (of the lowest
+    priority among the longest), whose own response is then only its length."""
+    msgs = [m for m in db.messages if not can_dbc.is_io(m) and can_dbc.cycle_s(m, control_rate_hz)]
+    return max(msgs, key=lambda m: (m.length, m.frame_id)).frame_id
+
+
 def worst_case_release(db, control_rate_hz: float, bitrate: int, duration_s: float | None = None
                        ) -> dict[int, float]:
     """The critical instant on the modelled bus (``hil.canbus.model``): every periodic vehicle
@@ -167,7 +174,7 @@ def worst_case_release(db, control_rate_hz: float, bitrate: int, duration_s: flo
         bus.attach(name, controller, frozenset())
     payloads = {m.frame_id: longest_payload(m.frame_id, m.length, m.is_extended_frame) for m in msgs}
     tau = 1.0 / bitrate
-    longest = max(msgs, key=lambda m: (m.length, m.frame_id)).frame_id
+    longest = blocking_frame_id(db, control_rate_hz)
     releases = sorted((k * periods[m.frame_id] + (0.0 if m.frame_id == longest else tau), m.frame_id, m)
                       for m in msgs for k in range(int(duration / periods[m.frame_id] + 1e-9)))
     for at, frame_id, m in releases:

@@ -57,6 +57,10 @@ class FaultPlan:
         return (bool(self.at(board)) or any(s.board == board for s in self.stalls)
                 or any(t.board == board for t in self.wire))
 
+    def babbled_ids(self) -> frozenset[int]:
+        """The IDs babble rules flood (some of them in no DBC)."""
+        return frozenset(i for t in self.wire if t.rule.kind == "babble" for i in t.frame_ids)
+
     def layer(self, bus: can.BusABC, board: str, db, clock: Callable[[], float],
               release: Callable[[], float | None], record: FaultRecord) -> can.BusABC:
         """``bus`` with the fault layer on it where a frame rule acts at ``board``; else ``bus``.

@@ -31,8 +31,10 @@ from hil.errors import RunError, Terminated
 from hil.evidence.run_folder import logs_dir
 from hil.evidence.summary import write_summary
 from hil.faults import kills
+from hil.faults.record import Counts
 from hil.running.plan import RELEASE_TIMEOUT_S, RunPlan
 from hil.running.realtime import protocol
+from hil.running.realtime.babbler import BabblingNode
 from hil.running.realtime.children import BoardProcesses
 from hil.running.realtime.events import NodeEvents
 from hil.running.realtime.journal import MergeCounts
@@ -89,6 +91,7 @@ class Orchestrator:
     def _run(self) -> dict:
         logs_dir(self.out)
         tap: Tap | None = None
+        babbler: BabblingNode | None = None
         stopped_because = "not started"
         try:
             self._spawn()
@@ -96,6 +99,11 @@ class Orchestrator:
             self._say_scheduling()
             tap = Tap(self.out, self.spec, self.db, [self.seats.watch, *self.listeners])
             self._start()
+            if BabblingNode.needed(self.plan):
+                assert self.events.epoch is not None
+                babbler = BabblingNode(self.plan, self.out, self.events.epoch,
+                                       lambda: self.events.release_time)
+                babbler.start()
             stopped_because = self._supervise(tap.monitor)
         except KeyboardInterrupt as exc:
             stopped_because = ("terminated (SIGTERM)" if isinstance(exc, Terminated)
@@ -110,9 +118,11 @@ class Orchestrator:
             self.boards.reports_from_files()
             if tap is not None:
                 tap.stop()
+            babbled = babbler.stop() if babbler is not None else None
             self._say("writing bus.log from the boards' journals ...")
             evidence = write_bus_log(self.out, self.record)
-            summary = summarise_realtime(self._record(evidence, tap, stop_time, stopped_because))
+            summary = summarise_realtime(self._record(evidence, tap, stop_time, stopped_because,
+                                                      babbled))
             if tap is not None:
                 tap.shutdown()
             write_summary(self.out, summary)
@@ -162,7 +172,7 @@ class Orchestrator:
         self.events.check_alive()
 
     def _record(self, evidence: MergeCounts | str, tap: Tap | None, stop_time: float,
-                stopped_because: str) -> RunRecord:
+                stopped_because: str, babbled: tuple[Counts, dict] | None) -> RunRecord:
         up, events, epoch = self.boards.up, self.events, self.events.epoch
         return RunRecord(
             out=self.out, scenario=self.sc, db=self.db, bus=str(self.spec), bus_timing=timing_of(self.spec),
@@ -179,7 +189,8 @@ class Orchestrator:
             evidence=evidence,
             external=self.external,
             external_report=self.seats.report(self.wall_start) if self.external else {},
-            external_missing=self.seats.missing)
+            external_missing=self.seats.missing,
+            babbler=babbled)
 
     def _say_scheduling(self) -> None:
         """One line when a board could not have SCHED_FIFO (the control boards' reason)."""

@@ -15,7 +15,8 @@ from hil.evidence.run_folder import STATES_CSV, logs_dir
 from hil.evidence.states import figures_of_states, first_push, sensor_gap
 from hil.evidence.summary import BusEvidence, ExternalEvidence, RealtimeEvidence, RunSummary
 from hil.evidence.verdict import decide
-from hil.faults.record import FAULTS_LOG, add_counts, merge_logs, summary_of
+from hil.faults.record import FAULTS_LOG, Counts, add_counts, merge_logs, summary_of
+from hil.faults.rules import BABBLER
 from hil.running.realtime.journal import MergeCounts
 from hil.running.realtime.protocol import HostFigures, NodeReport, Ready, TimeoutLimitReport
 from hil.scenarios.scenario import Scenario
@@ -46,6 +47,7 @@ class RunRecord:
     external: dict[str, Any] = field(default_factory=dict)  # name -> its ExternalBoard
     external_report: dict[str, Any] = field(default_factory=dict)
     external_missing: list[str] = field(default_factory=list)
+    babbler: tuple[Counts, dict] | None = None  # a babble rule's own node: its counts, its controller
 
 
 class _ReportsOverruns(Protocol):
@@ -133,7 +135,7 @@ def summarise_realtime(run: RunRecord) -> dict[str, Any]:
         rejected_frames=_per_board(reports, lambda r: r.rejected_frames),
         lost_frames=_per_board(reports, lambda r: r.lost_frames),
         receive_errors=_receive_errors(run),
-        faults=summary_of(sc.faults, _fault_counts(reports), run.injected),
+        faults=summary_of(sc.faults, _fault_counts(reports, run.babbler), run.injected),
         injected_faults=run.injected,
         frames_by_message=frame_counts(names, merged.in_bus_log),
         mode="realtime",
@@ -141,9 +143,7 @@ def summarise_realtime(run: RunRecord) -> dict[str, Any]:
         realtime=_evidence(run, overruns, merged, not_recorded, foreign, names),
         external=ExternalEvidence(list(run.external), run.external_report, run.external_missing,
                                   from_external) if run.external else None,
-        bus=BusEvidence(run.bus_timing, can_controllers={
-            n: r.can_controller for n, r in reports.items() if r is not None and r.can_controller}
-            or None),
+        bus=BusEvidence(run.bus_timing, can_controllers=_controllers(reports, run.babbler)),
     ).as_dict()
 
 
@@ -191,12 +191,24 @@ def _receive_errors(run: RunRecord) -> dict[str, dict[str, int] | None]:
     return out
 
 
-def _fault_counts(reports: Mapping[str, NodeReport | None]) -> dict[int, dict[str, Any]]:
-    counts: dict[int, dict[str, Any]] = {}
+def _fault_counts(reports: Mapping[str, NodeReport | None],
+                  babbler: tuple[Counts, dict] | None) -> Counts:
+    counts: Counts = {}
     for r in reports.values():
         if r is not None:
             add_counts(counts, r.faults)
+    if babbler is not None:
+        add_counts(counts, babbler[0])
     return counts
+
+
+def _controllers(reports: Mapping[str, NodeReport | None],
+                 babbler: tuple[Counts, dict] | None) -> dict[str, dict] | None:
+    """Every emulated controller's figures: the boards', and a babble rule's own node's."""
+    out = {n: r.can_controller for n, r in reports.items() if r is not None and r.can_controller}
+    if babbler is not None:
+        out[BABBLER] = babbler[1]
+    return out or None
 
 
 def _lateness(r: NodeReport | None) -> dict[str, float | None]:

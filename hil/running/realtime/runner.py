@@ -158,9 +158,12 @@ class NodeRunner:
         self.board, self.epoch, self.clock, self.release = board, setup.epoch, clock, setup.release
         # Wall-clock time of the epoch: receive timestamps minus this are on the board's clock.
         wall_epoch = setup.epoch + (setup.wall() - clock())
+        # A babble rule's ID is the run's own doing, not a foreign frame: the acceptance filter
+        # passes it by, as in lockstep.
+        babbled = setup.faults.babbled_ids() if setup.faults is not None else frozenset()
         self.edge = EdgeBus(setup.bus, drop_ids=board.port.tx_ids,
                             can_filters=acceptance_filters(board.rx_ids),
-                            known_ids={m.frame_id for m in db.messages}, clock_offset=wall_epoch,
+                            known_ids={m.frame_id for m in db.messages} | babbled, clock_offset=wall_epoch,
                             journal=setup.journal, wall=setup.wall)
         self.now = 0.0  # board time of the current tick
         self.bus: can.BusABC = self.edge
