@@ -69,7 +69,8 @@ def test_without_dask_bench_runs_the_other_parts_and_its_row_names_the_extra(mon
     monkeypatch.setitem(sys.modules, "distributed", None)  # as on a machine without the extra
     monkeypatch.setattr(lockstep_rtf, "measure", lambda *a, **k: {
         "scenario": "paper_fig12", "rate_hz": 500.0, "period_us": 380.0, "library_floor_us": 120.0,
-        "library_in_run_us": 170.0, "realtime_factor": 5.2, "reference_loop_us": 10.0})
+        "library_in_run_us": 170.0, "realtime_factor": 5.2, "reference_loop_us": 10.0,
+        "ideal_period_us": 320.0})
     monkeypatch.setattr(control_period, "measure", lambda *a, **k: {
         "plant": 40.0, "sensors": 18.0, "controller": 4.0})
     monkeypatch.setattr(realtime_holds, "floor_figures", lambda *a, **k: {

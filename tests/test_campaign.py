@@ -91,6 +91,12 @@ def test_the_shipped_matrices_load():
     assert strategies == set(STRATEGIES)
     assert {r.scenario.get("rider", "mass_kg") for r in gap.runs} == {0, 75, 120}
     assert len(gap.runs) == 4 * 3 * 3 * 12 * 3 and gap.map_longest == "fault.duration_s"
+    bus = matrix_mod.load("bus_timing")
+    assert len(bus.runs) == 4 * 3 * 5 * 3
+    # the rule axis: "none" is a cell without a rule, the others carry theirs as written
+    kinds = {r.cell.split("fault=")[1]: [f.kind for f in r.scenario.faults] for r in bus.runs}
+    assert kinds["none"] == [] and kinds["bit_error p=0.01"] == ["bit_error"]
+    assert {r.plan.bitrate for r in bus.runs} == {125_000, 250_000, 500_000, 1_000_000}
 
 
 @pytest.mark.parametrize("text,expect", first_fast(2, [
@@ -119,6 +125,11 @@ def test_the_shipped_matrices_load():
     ('scenario = "rest_10s"\n[axes]\n"controller.sensor_loss" = ["guess"]',
      "sensor_loss = 'guess' is not allowed"),
     ('scenario = "no_such_scenario"', "cannot read scenario"),
+    ('scenario = "rest_10s"\n[fault]\nkind = "drop"\n[axes]\nfault = ["none"]',
+     "cannot go with a [fault] table"),
+    ('scenario = "rest_10s"\n[axes]\nfault = ["none", 0.1]', "each value is a rule"),
+    ('scenario = "rest_10s"\n[axes]\nfault = ["none", "bit_error p=2"]',
+     "(cell fault=bit_error p=2): [fault] p = 2 is out of range"),
 ]))
 def test_a_bad_matrix_is_refused_in_one_line_before_anything_runs(tmp_path, text, expect):
     path = tmp_path / "m.toml"
@@ -395,3 +406,33 @@ def test_a_run_that_never_released_is_counted_stopped_not_stayed_up(tmp_path):
     assert outcome.rows[1]["verdict"] == "stopped"
     table = results.format_table(m, outcome.cells).splitlines()
     assert table[-1].split()[-2:] == ["1", "0"]  # stopped 1, errors 0
+
+
+def test_a_bus_campaign_reports_overruns_late_frames_and_torque_latency_per_cell(tmp_path):
+    """The same second of riding at 1 Mbit/s and at 125 kbit/s (a vehicle load of 208 %)."""
+    path = tmp_path / "m.toml"
+    path.write_text('scenario = "rest_10s"\nseeds = 1\n[axes]\nduration_s = [1.0]\n'
+                    '"bus.bitrate" = [1000000, 125000]\nfault = ["none", "bit_error p=0.01"]\n'
+                    '[map]\nx = "bus.bitrate"\ny = "fault"\n')
+    m = matrix_mod.load(path)
+    with engine.cluster(1, processes=False) as client:
+        outcome = driver.run(m, tmp_path / "out", client)
+    fast, fast_noise, slow, _ = outcome.cells
+    # 1 Mbit/s: no frame waits past its deadline; a torque command's longest response within
+    # the analysis (dbc --timing: R = 0.305 ms for MASTER_TORQUE_CMD_L, 0.400 ms for _R)
+    assert fast.tx_overruns == (0,) and fast.frames_late == (0,) and fast.bus_offs == (0,)
+    assert 0.09 < fast.worst_torque_latency <= 0.400
+    # bit errors: frames sent again, later, but nobody goes bus-off at 1 in 100
+    assert fast_noise.worst_torque_latency > fast.worst_torque_latency
+    assert fast_noise.bus_offs == (0,)
+    # 125 kbit/s cannot carry the frames: every torque command is late, many overrun
+    assert slow.tx_overruns[0] > 100 and slow.frames_late[0] > 100
+    head = results.format_table(m, outcome.cells).splitlines()[0]
+    assert "overruns/run" in head and "bus-offs/run" in head
+    assert float(slow.row()["mean_tx_overruns"]) == slow.tx_overruns[0]  # summary.csv's
+    # the onsets name the first bitrate with a late frame, with its counts
+    # the onsets name, per fault, the first bitrate with a late frame, from the fastest down
+    quiet, noisy = results.onsets(m, outcome.cells)
+    assert quiet.startswith("duration_s = 1.0, fault = none: never falls up to bus.bitrate = 125000; "
+                            "frames late from bus.bitrate = 125000 (")
+    assert noisy.startswith("duration_s = 1.0, fault = bit_error p=0.01: ")

@@ -1,5 +1,8 @@
 """Lockstep real-time factor of paper_fig12 at 500 Hz on one core, and where the time goes.
 
+The timed runs alternate the CAN bus model (the default) with ``--bus-model ideal``: the
+model's cost is the ratio of their median periods.
+
     python -m hil.bench.lockstep_rtf [--scenario paper_fig12] [--rate 500] [--repeats 3]
 
 Real-time factor = simulated seconds (calibration hold included) per wall second of the
@@ -154,9 +157,12 @@ def measure(scenario: str = "paper_fig12", rate: float = 500.0, repeats: int = 3
     sc = scenario_mod.load(scenario).with_overrides(control_rate_hz=rate)
     db = can_dbc.default_database()
     ref_us = reference_loop_us()
+    ideal_sc = sc.with_values({("bus", "model"): "ideal"}, "hil.bench.lockstep_rtf")
     with tempfile.TemporaryDirectory() as tmp:
-        rtfs = []
-        for i in range(repeats):
+        rtfs, ideal_rtfs = [], []
+        for i in range(repeats):  # the CAN model and the ideal bus in turns: one load for both
+            ideal = run_lockstep(RunPlan.build(ideal_sc, db), Path(tmp) / f"ideal{i}")
+            ideal_rtfs.append(ideal["total_sim_time_s"] / ideal["wall_time_s"])
             s = run_lockstep(RunPlan.build(sc, db), Path(tmp) / f"r{i}")
             rtfs.append(s["total_sim_time_s"] / s["wall_time_s"])
         prof = cProfile.Profile()
@@ -175,6 +181,8 @@ def measure(scenario: str = "paper_fig12", rate: float = 500.0, repeats: int = 3
     return {"scenario": sc.name, "rate_hz": rate, "sim_s": s["total_sim_time_s"],
             "frames": sum(s["frames_by_message"].values()), "realtime_factors": rtfs,
             "realtime_factor": rtf, "period_us": 1e6 / rate / rtf,
+            "ideal_realtime_factors": ideal_rtfs,
+            "ideal_period_us": 1e6 / rate / statistics.median(ideal_rtfs),
             "library_floor_us": sum(calls * us for _, calls, us in floor), "floor": floor,
             "library_in_run_us": sum(in_run_us.values()), "library_in_run": in_run_us,
             "areas": by_area, "reference_loop_us": ref_us, "stats": stats}
@@ -192,6 +200,9 @@ def main(argv=None) -> None:
     print(f"real-time factor: median {m['realtime_factor']:.2f}x of {args.repeats} runs "
           f"({', '.join(f'{r:.2f}' for r in m['realtime_factors'])}); wall per simulated period "
           f"{m['period_us']:.0f} us")
+    print(f"the CAN bus model's cost: {m['period_us']:.0f} us per period against "
+          f"{m['ideal_period_us']:.0f} us on --bus-model ideal (medians of {args.repeats} runs "
+          f"each, in turns), {m['period_us'] / m['ideal_period_us']:.2f}x")
     print(f"reference loop sum(range(1000)): {m['reference_loop_us']:.1f} us on this machine")
     print("\nwhere the time goes (cProfile own time, profiler overhead included):")
     total = sum(m["areas"].values())

@@ -32,9 +32,12 @@ from hil.running.lockstep import run_lockstep
 
 # A total sensor gap's figures (summary.json sensor_gap): empty in a run without one.
 GAP_COLUMNS = ("gap_max_abs_pitch_deg", "gap_pitch_error_deg", "gap_back_within_s")
+# The modelled bus's figures (summary.json): the longest torque command's response, and the
+# run's transmit overruns, frames past their deadline and bus-off events (empty: ideal bus).
+BUS_COLUMNS = ("torque_latency_max_ms", "tx_overruns", "frames_late", "bus_off_events")
 COLUMNS = ("run", "cell", "seed", "verdict", "fell", "max_abs_pitch_deg", "fall_time_s",
            "time_to_detect_s", "first_reaction", "time_in_fault_s", "master_fault",
-           "frames_injected", *GAP_COLUMNS, "sim_time_s", "error", "folder")
+           "frames_injected", *GAP_COLUMNS, *BUS_COLUMNS, "sim_time_s", "error", "folder")
 WALL_COLUMNS = ("wall_s", "worker")  # differ between two runs of one campaign; all else must not
 
 
@@ -124,11 +127,31 @@ def execute(run: Run, root: str) -> dict:
         watch = ReactionWatch(run.plan.db, run.scenario.control_rate_hz)
         summary = run_lockstep(run.plan, folder, listeners=[watch])
         row.update(outcome(summary, watch, logged_reactions(folder / LOGS_DIR)))
+        row.update(bus_figures(summary, torque_commands(run.plan.db)))
     except Exception as exc:  # a crashing run is a row with its error, never the campaign's end
         row["error"] = error_text(exc)
     row["wall_s"] = round(time.perf_counter() - wall0, 3)
     row["worker"] = f"{socket.gethostname()}:{os.getpid()}"
     return row
+
+
+def torque_commands(db) -> list[str]:
+    """The master's control-loop vehicle frames: the torque commands the motor slaves act on."""
+    return [m.name for m in db.messages if can_dbc.is_control_loop(m) and not can_dbc.is_io(m)
+            and m.senders == ["MASTER"]]
+
+
+def bus_figures(summary: dict, torque: list[str]) -> dict:
+    """What the modelled bus did in one run (nothing on the ideal bus)."""
+    responses = summary.get("response_time_ms")
+    if responses is None:
+        return {}
+    latencies = [responses[n]["max"] for n in torque if n in responses]
+    controllers = (summary.get("can_controllers") or {}).values()
+    return {"torque_latency_max_ms": max(latencies, default=None),
+            "tx_overruns": sum((summary.get("tx_overruns") or {}).values()),
+            "frames_late": sum((summary.get("frames_late") or {}).values()),
+            "bus_off_events": sum(c["bus_off_events"] for c in controllers)}
 
 
 def outcome(summary: dict, watch: ReactionWatch, logged: list[tuple[float, str]]) -> dict:

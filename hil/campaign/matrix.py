@@ -11,6 +11,8 @@
     "fault.p" = [0.0, 0.1, 0.2]   # fault.KEY: a key of the rule (the keys of [[fault]])
     "fault.message" = ["PLANT_SENSORS", "MOTOR_L_STATUS"]
     "rider.mass_kg" = [60, 120]   # section.key, or a top-level key: a scenario key
+    # "fault" = ["none", "bit_error p=0.001", "babble message=0x001 load=0.1"]
+    #                             # instead of [fault]: whole rules, "none" for a cell without
 
     [map]                         # the heat map's two axes (default: the first two)
     x = "fault.p"
@@ -46,6 +48,8 @@ from hil.running.plan import RunPlan
 SHIPPED = resources.files("hil.scenarios.campaigns")  # installed with the package
 TOP_KEYS = ("name", "description", "scenario", "seeds", "fault", "axes", "map")
 MAX_RUNS = 100_000
+RULE_AXIS = "fault"  # an axis of whole rules, as --fault takes them
+NO_RULE = "none"  # its value for a cell without a rule
 
 
 @dataclass(frozen=True)
@@ -176,7 +180,14 @@ def _axes(table, fault, where: str) -> list[tuple[str, tuple]]:
         if len({repr(v) for v in values}) != len(values):
             raise ScenarioError(f"{where}: [axes] {name} lists a value twice")
         section, _, key = name.rpartition(".")
-        if section == "fault":
+        if name == RULE_AXIS:
+            if fault is not None:
+                raise ScenarioError(f"{where}: [axes] fault lists whole rules; it cannot go with "
+                                    "a [fault] table")
+            if not all(isinstance(v, str) for v in values):
+                raise ScenarioError(f"{where}: [axes] fault: each value is a rule as --fault takes "
+                                    f"it, or {NO_RULE!r}")
+        elif section == "fault":
             if fault is None:
                 raise ScenarioError(f"{where}: [axes] {name}: there is no [fault] rule to vary")
             if key in fault:
@@ -226,15 +237,20 @@ def _build_runs(matrix: Matrix) -> list[Run]:
         cell = ",".join(f"{n}={_cell_spelling(v)}" for n, v in zip(names, combo)) or "all"
         where = f"{matrix.path} (cell {cell})"
         scenario_keys, fault_keys = {}, {}  # fault.KEY axes exist only beside a [fault] (_axes)
+        rules: list[str] = []  # the cell's rule: a [fault] completed by its axes, or the rule axis's
         for name, value in zip(names, combo):
             section, _, key = name.rpartition(".")
-            if section == "fault":
+            if name == RULE_AXIS:
+                rules = [] if value == NO_RULE else [value]
+            elif section == "fault":
                 fault_keys[key] = value
             else:
                 scenario_keys[(section, key)] = value
         sc = matrix.base.with_values(scenario_keys, where)
         if matrix.fault is not None:
-            sc = sc.with_faults([fault_text({**matrix.fault, **fault_keys})], where)
+            rules = [fault_text({**matrix.fault, **fault_keys})]
+        if rules:
+            sc = sc.with_faults(rules, where)
         for seed in matrix.seeds:
             try:
                 plan = RunPlan.build(sc.with_overrides(seed=seed), db)

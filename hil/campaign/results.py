@@ -28,7 +28,8 @@ SUMMARY_COLUMNS = ("runs", "falls", "fall_rate", "fall_rate_low", "fall_rate_hig
                    "median_max_abs_pitch_deg", "worst_max_abs_pitch_deg",
                    "median_time_to_detect_s", "median_gap_max_abs_pitch_deg",
                    "worst_gap_max_abs_pitch_deg", "median_abs_gap_pitch_error_deg",
-                   "median_gap_back_within_s", "stopped", "errors")
+                   "median_gap_back_within_s", "worst_torque_latency_ms", "mean_tx_overruns",
+                   "mean_frames_late", "mean_bus_off_events", "stopped", "errors")
 
 
 def columns(matrix: Matrix) -> list[str]:
@@ -106,6 +107,20 @@ class Cell:
     gap_pitches: tuple[float, ...] = ()
     gap_errors: tuple[float, ...] = ()
     gap_backs: tuple[float | None, ...] = ()
+    # The modelled bus's figures per run (none on the ideal bus): hil.campaign.job.BUS_COLUMNS.
+    torque_latencies: tuple[float, ...] = ()
+    tx_overruns: tuple[int, ...] = ()
+    frames_late: tuple[int, ...] = ()
+    bus_offs: tuple[int, ...] = ()
+
+    @property
+    def worst_torque_latency(self) -> float | None:
+        return max(self.torque_latencies, default=None)
+
+    @property
+    def bus_troubled(self) -> bool:
+        """Whether a frame of the cell waited too long or never went: its table shows why."""
+        return any(self.tx_overruns) or any(self.frames_late) or any(self.bus_offs)
 
     @property
     def fall_rate(self) -> float:
@@ -161,6 +176,9 @@ class Cell:
             "worst_gap_max_abs_pitch_deg": self.worst_gap_pitch,
             "median_abs_gap_pitch_error_deg": self.median_gap_error,
             "median_gap_back_within_s": self.median_gap_back,
+            "worst_torque_latency_ms": self.worst_torque_latency,
+            "mean_tx_overruns": _mean(self.tx_overruns), "mean_frames_late": _mean(self.frames_late),
+            "mean_bus_off_events": _mean(self.bus_offs),
             "stopped": self.stopped, "errors": self.errors,
         }
         return {**dict(self.values), **{k: cell_text(v) for k, v in figures.items()}}
@@ -170,6 +188,10 @@ def _median(values) -> float | None:
     return statistics.median(values) if values else None
 
 
+def _mean(values) -> float | None:
+    return statistics.fmean(values) if values else None
+
+
 def _gap_figures(ok: list[dict[str, str]]) -> dict:
     gap = [r for r in ok if r.get("gap_max_abs_pitch_deg")]
     return {"gap_pitches": tuple(float(r["gap_max_abs_pitch_deg"]) for r in gap),
@@ -177,6 +199,15 @@ def _gap_figures(ok: list[dict[str, str]]) -> dict:
                                 if r["gap_pitch_error_deg"]),
             "gap_backs": tuple(float(r["gap_back_within_s"]) if r["gap_back_within_s"] else None
                                for r in gap)}
+
+
+def _bus_figures(ok: list[dict[str, str]]) -> dict:
+    bus = [r for r in ok if r.get("tx_overruns")]  # empty on the ideal bus
+    return {"torque_latencies": tuple(float(r["torque_latency_max_ms"]) for r in bus
+                                      if r["torque_latency_max_ms"]),
+            "tx_overruns": tuple(int(r["tx_overruns"]) for r in bus),
+            "frames_late": tuple(int(r["frames_late"]) for r in bus),
+            "bus_offs": tuple(int(r["bus_off_events"]) for r in bus)}
 
 
 def cells(matrix: Matrix, rows: list[dict[str, str]]) -> list[Cell]:
@@ -197,7 +228,7 @@ def cells(matrix: Matrix, rows: list[dict[str, str]]) -> list[Cell]:
                         len(done) - len(finished),
                         tuple(float(r["max_abs_pitch_deg"]) for r in ok if r["max_abs_pitch_deg"]),
                         tuple(float(r["time_to_detect_s"]) for r in ok if r["time_to_detect_s"]),
-                        **_gap_figures(ok)))
+                        **_gap_figures(ok), **_bus_figures(ok)))
     return out
 
 
@@ -209,12 +240,16 @@ def write_summary(path: Path, matrix: Matrix, summary: list[Cell]) -> None:
 
 
 def format_table(matrix: Matrix, summary: list[Cell]) -> str:
-    """The per-cell table for the terminal; with a sensor gap, its figures too."""
+    """The per-cell table for the terminal; with a sensor gap, its figures too, and the bus's
+    where a frame of some cell waited past its deadline, was overrun or lost to a bus-off."""
     gaps = any(c.gap_pitches for c in summary)
+    bus = any(c.bus_troubled for c in summary)
     head = [*matrix.axis_names, "runs", "falls", "fall rate [95 % CI]", "max|theta| med/worst deg",
             "detect med s"]
     if gaps:
         head += ["gap max|theta| med/worst deg", "gap |error| med deg", "back med s"]
+    if bus:
+        head += ["torque lat. max ms", "overruns/run", "late/run", "bus-offs/run"]
     head += ["stopped", "errors"]
     body = []
     for c in summary:
@@ -226,8 +261,20 @@ def format_table(matrix: Matrix, summary: list[Cell]) -> str:
             back = c.median_gap_back
             row += [_pair(c.median_gap_pitch, c.worst_gap_pitch), _num(c.median_gap_error, 2),
                     _num(back, 3) if back is not None else ("never" if c.gap_backs else "-")]
+        if bus:
+            row += [_num(c.worst_torque_latency, 3), _num(_mean(c.tx_overruns), 1),
+                    _num(_mean(c.frames_late), 1), _num(_mean(c.bus_offs), 1)]
         body.append(row + [str(c.stopped), str(c.errors)])
     return _table(head, body)
+
+
+def format_quiet_bus(summary: list[Cell]) -> str | None:
+    """One line for a campaign whose table leaves the bus out because nothing went wrong on it."""
+    worst = max((c.worst_torque_latency for c in summary if c.torque_latencies), default=None)
+    if worst is None or any(c.bus_troubled for c in summary):
+        return None
+    return ("bus: no transmit overrun, no frame past its deadline, no bus-off in any cell; "
+            f"torque commands on the bus within {worst:.3f} ms")
 
 
 def _num(value: float | None, places: int) -> str:
@@ -295,9 +342,12 @@ def _longest_text(value: str | None) -> str:
 
 
 def onsets(matrix: Matrix, summary: list[Cell]) -> list[str]:
-    """Per combination of the other axes, the lowest value of the map's longest axis (else its
-    x axis) at which the scooter falls (``MASTER_TORQUE_CMD_L: falls from fault.p = 0.3 (2 of
-    5 runs)``), or that it never does up to the largest value tried. Empty without an x axis."""
+    """Per combination of the other axes, the first value of the map's longest axis (else its
+    x axis), in the axis's order, at which the scooter falls (``MASTER_TORQUE_CMD_L: falls from
+    fault.p = 0.3 (2 of 5 runs)``) or a run stops (the master never balanced: it does not
+    ride), or that it never does up to the last value tried. Where a frame of some cell came
+    late or not at all, also the first value with one: the bus's own limit. Empty without an x
+    axis."""
     if not matrix.map_axes and matrix.map_longest is None:
         return []
     x = matrix.map_longest or matrix.map_axes[0]
@@ -307,15 +357,36 @@ def onsets(matrix: Matrix, summary: list[Cell]) -> list[str]:
         values = dict(c.values)
         others = tuple((k, v) for k, v in c.values if k != x)
         groups.setdefault(others, {})[values[x]] = c
+    bus = any(c.bus_troubled for c in summary)
     lines = []
     for others, by_x in groups.items():
         label = ", ".join(f"{k} = {v}" for k, v in others) or "all cells"
-        falling = [v for v in xs if v in by_x and by_x[v].falls]
-        if falling:
-            c = by_x[falling[0]]
-            lines.append(f"{label}: falls from {x} = {falling[0]} ({c.falls} of {c.runs} runs)")
-        else:
-            tried = [v for v in xs if v in by_x and by_x[v].runs]
-            lines.append(f"{label}: never falls up to {x} = {tried[-1]}" if tried
-                         else f"{label}: no finished run")
+        cells_in_order = [(v, by_x[v]) for v in xs if v in by_x]
+        line = f"{label}: {_ride_onset(x, cells_in_order)}"
+        if bus:
+            line += f"; {_bus_onset(x, cells_in_order)}"
+        lines.append(line)
     return lines
+
+
+def _ride_onset(x: str, cells_in_order: list[tuple[str, Cell]]) -> str:
+    # A run that stopped (the master never balanced) did not ride either.
+    falling = [(v, c) for v, c in cells_in_order if c.falls or c.stopped]
+    if falling:
+        v, c = falling[0]
+        return (f"falls from {x} = {v} ({c.falls} of {c.runs} runs)" if not c.stopped else
+                f"does not ride from {x} = {v} ({c.falls} fell, {c.stopped} stopped of "
+                f"{c.runs + c.stopped} runs)")
+    tried = [v for v, c in cells_in_order if c.runs]
+    return f"never falls up to {x} = {tried[-1]}" if tried else "no finished run"
+
+
+def _bus_onset(x: str, cells_in_order: list[tuple[str, Cell]]) -> str:
+    late = [(v, c) for v, c in cells_in_order if c.bus_troubled or not c.tx_overruns]
+    if late:
+        v, c = late[0]
+        if not c.tx_overruns:
+            return f"frames on time: not known from {x} = {v} (no finished run)"
+        return (f"frames late from {x} = {v} ({_mean(c.frames_late):.1f} late, "
+                f"{_mean(c.tx_overruns):.1f} overruns, {_mean(c.bus_offs):.1f} bus-offs per run)")
+    return f"every frame on time up to {x} = {cells_in_order[-1][0]}"

@@ -81,7 +81,8 @@ def measure(quick: bool, say) -> dict:
                      "period_us": lock["period_us"], "library_floor_us": lock["library_floor_us"],
                      "period_over_floor": lock["period_us"] / lock["library_floor_us"],
                      "library_in_run_us": lock["library_in_run_us"], "model_us": model_us,
-                     "realtime_factor": lock["realtime_factor"]},
+                     "realtime_factor": lock["realtime_factor"],
+                     "ideal_bus_period_us": lock["ideal_period_us"]},
         "realtime": {"rate_hz": rt["rate_hz"], "verdict": rt["verdict"], "scheduling": rt["scheduling"],
                      "lateness_p99_ms": rt["lateness_p99_ms"], "lateness_max_ms": rt["lateness_max_ms"],
                      "misses_per_10k": rt["misses_per_10k"],
@@ -108,6 +109,9 @@ def table(f: dict) -> str:
         ("lockstep", "plant, sensors, controller on their own",
          f"{lock['model_us']:.0f} us (floor + these {lock['library_floor_us'] + lock['model_us']:.0f} us)"),
         ("lockstep", f"real-time factor ({lock['scenario']})", f"{lock['realtime_factor']:.2f}x"),
+        ("lockstep", "the CAN bus model against --bus-model ideal",
+         f"{lock['period_us'] / lock['ideal_bus_period_us']:.2f}x "
+         f"({lock['ideal_bus_period_us']:.0f} us per period on the ideal bus)"),
         ("realtime", f"release lateness p99 / max, {rt['rate_hz']:g} Hz",
          f"{rt['lateness_p99_ms']:.3f} / {rt['lateness_max_ms']:.3f} ms"
          + (f"; host {host['lateness_p99_ms']:.3f} / {host['lateness_max_ms']:.3f} ms (cyclictest)"

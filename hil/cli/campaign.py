@@ -89,6 +89,9 @@ def _report(matrix, out: Path, outcome) -> None:
 
     results.write_summary(out / results.SUMMARY_CSV, matrix, outcome.cells)
     print(results.format_table(matrix, outcome.cells))
+    quiet = results.format_quiet_bus(outcome.cells)
+    if quiet:
+        print(quiet)
     for line in results.onsets(matrix, outcome.cells):
         print(line)
     longest = results.format_longest(matrix, outcome.cells)
