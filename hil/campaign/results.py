@@ -270,7 +270,7 @@ def format_table(matrix: Matrix, summary: list[Cell]) -> str:
 
 def format_quiet_bus(summary: list[Cell]) -> str | None:
     """One line for a campaign whose table leaves the bus out because nothing went wrong on it."""
-    worst = max((c.worst_torque_latency for c in summary if c.torque_latencies), default=None)
+    worst = max((t for c in summary for t in c.torque_latencies), default=None)
     if worst is None or any(c.bus_troubled for c in summary):
         return None
     return ("bus: no transmit overrun, no frame past its deadline, no bus-off in any cell; "
