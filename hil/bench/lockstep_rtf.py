@@ -46,6 +46,8 @@ AREAS = (  # (label, substring of the code path), first match wins
     ("CAN port + E2E (CRC, counter)", "firmware/hal/can_port"),
     ("CAN port + E2E (CRC, counter)", "firmware/hal/e2e"),
     ("in-process bus", "hil/transport/"),
+    ("CAN bus model + controllers + driver", "hil/canbus/"),
+    ("CAN bus model + controllers + driver", "firmware/hal/can_driver"),
     ("physics: dynamics + RK4", "plant/dynamics"),
     ("physics: dynamics + RK4", "plant/integrator"),
     ("physics: hub motors + power stages", "plant/drivetrain"),

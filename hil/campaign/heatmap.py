@@ -27,13 +27,16 @@ def draw(path: Path, matrix: Matrix, summary: list[Cell]) -> Path:
     y = matrix.map_axes[1] if len(matrix.map_axes) > 1 else None
     xs = [cell_text(v) for v in axes[x]] if x else [""]
     ys = [cell_text(v) for v in axes[y]] if y else [""]
-    fig, ax = plt.subplots(figsize=(max(4.0, 1.2 + 1.1 * len(xs)), 1.6 + 0.6 * len(ys)),
+    labels_in = 0.07 * max(map(len, ys))  # the y labels' width, beside the cells
+    fig, ax = plt.subplots(figsize=(max(4.0, 1.2 + labels_in + 1.1 * len(xs)), 1.6 + 0.6 * len(ys)),
                            layout="constrained")
     if matrix.map_longest is not None:
         image, title, label = _longest(ax, matrix, summary, xs, ys)
     else:
         image, title, label = _fall_rate(ax, matrix, summary, (x, xs), (y, ys))
     ax.set_xticks(range(len(xs)), xs)
+    if len(xs) > 3 and max(map(len, xs)) > 5:  # long labels side by side would overlap
+        ax.tick_params(axis="x", labelrotation=30)
     ax.set_yticks(range(len(ys)), ys)
     ax.set_xlabel(x or "")
     ax.set_ylabel(y or "")
@@ -54,20 +57,28 @@ def _fall_rate(ax, matrix: Matrix, summary: list[Cell], x_axis, y_axis):
     (x, xs), (y, ys) = x_axis, y_axis
     falls = np.zeros((len(ys), len(xs)))
     runs = np.zeros((len(ys), len(xs)))
+    late = np.zeros((len(ys), len(xs)))  # frames past their deadline, summed over the runs
+    bus = any(c.bus_troubled for c in summary)
     for c in summary:
         values = dict(c.values)
         i = ys.index(values[y]) if y else 0
         j = xs.index(values[x]) if x else 0
         falls[i, j] += c.falls
         runs[i, j] += c.runs
+        late[i, j] += sum(c.frames_late)
     rate = np.divide(falls, runs, out=np.full_like(falls, np.nan), where=runs > 0)
     image = ax.imshow(rate, cmap="Reds", vmin=0.0, vmax=1.0, aspect="auto")
     for i in range(len(ys)):
         for j in range(len(xs)):
             text = f"{int(falls[i, j])}/{int(runs[i, j])}" if runs[i, j] else "-"
+            if bus and runs[i, j]:  # the bus's own limit, where some cell reached it
+                text += f"\n{late[i, j] / runs[i, j]:.0f} late"
             ax.text(j, i, text, ha="center", va="center",
                     color="white" if rate[i, j] > 0.6 else "black", fontsize=9)
-    return image, f"{matrix.name}: fall rate (falls/runs, {len(matrix.seeds)} seeds per cell)", "fall rate"
+    title = f"{matrix.name}: fall rate (falls/runs, {len(matrix.seeds)} seeds per cell)"
+    if bus:
+        title += "\nand frames past their deadline per run"
+    return image, title, "fall rate"
 
 
 def _longest(ax, matrix: Matrix, summary: list[Cell], xs: list[str], ys: list[str]):
