@@ -436,3 +436,18 @@ def test_a_bus_campaign_reports_overruns_late_frames_and_torque_latency_per_cell
     assert quiet.startswith("duration_s = 1.0, fault = none: never falls up to bus.bitrate = 125000; "
                             "frames late from bus.bitrate = 125000 (")
     assert noisy.startswith("duration_s = 1.0, fault = bit_error p=0.01: ")
+
+
+def test_a_results_file_of_other_columns_is_refused_not_silently_redone(tmp_path):
+    path = tmp_path / "m.toml"
+    path.write_text(TINY.format(seeds=1))
+    m = matrix_mod.load(path)
+    out = tmp_path / "out"
+    driver.open_folder(m, out)
+    # an earlier version's results.csv: one column fewer; its rows must not be dropped unasked
+    old = [c for c in results.columns(m) if c != "tx_overruns"]
+    (out / results.RESULTS_CSV).write_text(",".join(old) + "\n0,cell\n")
+    with pytest.raises(driver.CampaignError, match="has other columns") as info:
+        driver.open_folder(m, out)
+    assert "\n" not in str(info.value)
+    assert (out / results.RESULTS_CSV).read_text().startswith(",".join(old))

@@ -66,7 +66,12 @@ def open_folder(matrix: Matrix, out: Path) -> ResultsFile:
         (out / MATRIX_COPY).write_bytes(matrix.path.read_bytes())
     except OSError as exc:
         raise CampaignError(f"--out {out}: cannot write there ({exc.strerror or exc})") from None
-    return ResultsFile(out / RESULTS_CSV, matrix)
+    results = ResultsFile(out / RESULTS_CSV, matrix)
+    if not results.readable():  # its rows would be dropped and redone: refused instead
+        raise CampaignError(f"--out {out}: its {RESULTS_CSV} has other columns (written by another "
+                            "version of escooter-sil); give a new folder, or --overwrite to "
+                            "start it again")
+    return results
 
 
 def run(matrix: Matrix, out: Path, client, progress=None) -> Outcome:

@@ -54,13 +54,20 @@ class ResultsFile:
         self.path = Path(path)
         self.columns = columns(matrix)
 
+    def readable(self) -> bool:
+        """No file yet, or one with this matrix's columns."""
+        if not self.path.exists():
+            return True
+        with open(self.path, newline="", encoding="utf-8") as f:
+            return csv.DictReader(f).fieldnames in (None, self.columns)
+
     def read(self) -> list[dict[str, str]]:
         if not self.path.exists():
             return []
         with open(self.path, newline="", encoding="utf-8") as f:
             reader = csv.DictReader(f)
             if reader.fieldnames != self.columns:
-                return []  # not ours (the fingerprint check refuses that earlier)
+                return []  # not ours (open_folder refuses that earlier)
             return [row for row in reader if row.get("run", "").isdigit()]
 
     def rewrite(self, rows: Iterable[dict[str, str]]) -> None:
