@@ -54,16 +54,20 @@ def main(argv=None) -> None:
         bus = str(default_udp_spec(fresh=True))
         with tempfile.TemporaryDirectory() as tmp:
             out = Path(tmp) / "run"
-            subprocess.run([sys.executable, "-m", "hil.cli.main", "run", "--scenario", "rest_10s",
-                            "--duration", str(args.duration), "--rate", str(rate), "--bus", bus,
-                            "--out", str(out)], check=True, capture_output=True)
+            res = subprocess.run([sys.executable, "-m", "hil.cli.main", "run", "--scenario",
+                                  "rest_10s", "--duration", str(args.duration), "--rate", str(rate),
+                                  "--bus", bus, "--out", str(out)], capture_output=True, text=True)
+            if not (out / "summary.json").exists():  # the run never got to its summary
+                last = (res.stderr.strip().splitlines() or ["no output"])[-1]
+                print(f"{rate:>5g}  no figures: the run ended with exit {res.returncode} ({last})")
+                continue
             summary = json.loads((out / "summary.json").read_text())
             lat = loop_latencies(out / "bus.log", db) * 1e3
             misses = {n: json.loads((out / f"node-{n}.json").read_text())["misses_per_10k"]
                       for n in ("plant", "master", "motor-left", "motor-right")}
         print(f"{rate:>5g}  {np.percentile(lat, 50):>9.3f} ms {np.percentile(lat, 99):>5.3f} ms "
               f"{lat.max():>5.3f} ms   " + "  ".join(f"{k} {v}" for k, v in misses.items())
-              + f"   ({len(lat)} loops, period {1e3 / rate:g} ms, fell={summary['fell']})")
+              + f"   ({len(lat)} loops, period {1e3 / rate:g} ms, verdict {summary['verdict']})")
 
 
 if __name__ == "__main__":
