@@ -36,8 +36,12 @@ def test_bench_json_has_every_figure_and_they_agree(tmp_path):
     assert machine["reference_loop_us"] > 0 and machine["cores"] >= 1 and machine["quick"]
     assert 0 < f["campaign"]["efficiency"] <= 1.5
     text = table(f).splitlines()
-    assert text[0].startswith("escooter-sil bench --quick, ") and len(text) == 14
+    assert text[0].startswith("escooter-sil bench --quick, ") and len(text) == 15
     assert any(line.startswith("lockstep") and f"{lock['period_us']:.0f} us" in line for line in text)
+    # the CAN model's cost is the ratio of the two periods the table prints
+    (model,) = [line for line in text if "--bus-model ideal" in line]
+    assert f"{lock['period_us'] / lock['ideal_bus_period_us']:.2f}x" in model
+    assert f"{lock['ideal_bus_period_us']:.0f} us per period on the ideal bus" in model
 
 
 @pytest.mark.slow
@@ -90,4 +94,4 @@ def test_without_dask_bench_runs_the_other_parts_and_its_row_names_the_extra(mon
     text = table(f).splitlines()
     (row,) = [line for line in text if line.startswith("campaign")]
     assert "not measured" in row and "pip install 'escooter-sil[campaign]'" in row
-    assert len(text) == 14  # the same table, every other row there
+    assert len(text) == 15  # the same table, every other row there
