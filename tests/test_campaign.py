@@ -309,6 +309,19 @@ def test_a_crashing_run_is_a_row_with_its_error_and_is_tried_again_next_time(tin
     assert without_wall(again.rows) == without_wall(read_rows(reference / results.RESULTS_CSV))
 
 
+def scheduler_address(sched_file, scheduler, timeout):
+    """The address a `dask scheduler` wrote to its file. Dask writes the file in place, not
+    atomically: the file exists empty for a moment, so wait until it parses, not until it exists."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and scheduler.poll() is None:
+        try:
+            return json.loads(sched_file.read_text())["address"]
+        except (FileNotFoundError, json.JSONDecodeError, KeyError):
+            time.sleep(0.1)
+    pytest.fail(f"the Dask scheduler wrote no address to {sched_file} in {timeout} s "
+                f"(exit status {scheduler.poll()})")
+
+
 @pytest.mark.campaign
 def test_the_same_campaign_on_a_loopback_dask_cluster_gives_the_same_results(tiny, tmp_path):
     path, reference, _ = tiny
@@ -320,10 +333,7 @@ def test_the_same_campaign_on_a_loopback_dask_cluster_gives_the_same_results(tin
                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                                  start_new_session=True)
     with reap(scheduler):
-        deadline = time.monotonic() + 60
-        while not sched_file.exists() and time.monotonic() < deadline:
-            time.sleep(0.1)
-        address = json.loads(sched_file.read_text())["address"]
+        address = scheduler_address(sched_file, scheduler, timeout=60)
         assert address.startswith("tcp://127.0.0.1:")
         worker = subprocess.Popen([str(dask), "worker", address, "--host", "127.0.0.1",
                                    "--nworkers", "2", "--nthreads", "1", "--no-dashboard"],
