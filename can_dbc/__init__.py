@@ -124,3 +124,51 @@ def named(msg, values: dict) -> dict:
         if sig.choices and sig.name in out:
             out[sig.name] = choice_names(sig).get(int(out[sig.name]), out[sig.name])
     return out
+
+
+def is_diag_request(msg) -> bool:
+    """A UDS request to the ECUs (``DiagRequest`` Yes: physical or functional), ISO-TP framed."""
+    return message_attribute(msg, "DiagRequest") == "Yes"
+
+
+def is_diag_response(msg) -> bool:
+    """A UDS response of an ECU (``DiagResponse`` Yes), ISO-TP framed."""
+    return message_attribute(msg, "DiagResponse") == "Yes"
+
+
+def is_diag(msg) -> bool:
+    """A diagnostic frame: ISO-TP, of any length up to 8, decoded by no board's port."""
+    return is_diag_request(msg) or is_diag_response(msg)
+
+
+def diag_ids(db, node: str) -> tuple[int, int, int | None]:
+    """An ECU's diagnostic IDs from the DBC: (physical request, response, functional request);
+    a ValueError when the DBC gives ``node`` no diagnostic request and response."""
+    physical = [m for m in db.messages if is_diag_request(m) and set(m.receivers) == {node}]
+    response = [m for m in db.messages if is_diag_response(m) and node in m.senders]
+    functional = [m for m in db.messages if is_diag_request(m) and node in m.receivers
+                  and len(m.receivers) > 1]
+    if len(physical) != 1 or len(response) != 1 or len(functional) > 1:
+        raise ValueError(f"the DBC gives {node} no single diagnostic request and response "
+                         "(messages with DiagRequest / DiagResponse Yes)")
+    return (physical[0].frame_id, response[0].frame_id,
+            functional[0].frame_id if functional else None)
+
+
+def ecus(db) -> list[str]:
+    """The DBC nodes that answer diagnostics (send a DiagResponse message), in DBC order."""
+    return [m.senders[0] for m in db.messages if is_diag_response(m) and m.senders]
+
+
+def digest(db) -> bytes:
+    """The matrix a firmware was built against, as 8 bytes: SHA-256 of every message's ID, name,
+    length, senders and signal layout, in ID order (what a board reports under DID 0xF1A0, and
+    ``escooter-sil dbc`` prints, so a tester can tell which DBC a board runs)."""
+    import hashlib
+
+    parts = []
+    for m in sorted(db.messages, key=lambda m: m.frame_id):
+        signals = ";".join(f"{s.name}:{s.start}:{s.length}:{s.byte_order}:{int(s.is_signed)}:"
+                           f"{s.scale}:{s.offset}" for s in m.signals)
+        parts.append(f"{m.frame_id:X}|{m.name}|{m.length}|{','.join(m.senders)}|{signals}")
+    return hashlib.sha256("\n".join(parts).encode()).digest()[:8]

@@ -43,3 +43,7 @@ class ClusterError(EscooterError, ConnectionError):
 
 class CampaignError(EscooterError, ValueError):
     """A campaign output folder that belongs to another campaign, or is no folder at all."""
+
+
+class NvmError(EscooterError, ValueError):
+    """An ECU's NVM file (``--nvm DIR``) that is corrupted or not one of ours."""

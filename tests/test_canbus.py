@@ -332,6 +332,8 @@ def test_every_measured_response_stays_within_the_analysis(tmp_path, scenario):
     measured = r.summary["response_time_ms"]
     assert set(measured) >= {"MASTER_TORQUE_CMD_L", "MOTOR_L_STATUS", "MASTER_HEARTBEAT"}
     for name, times in measured.items():
+        if can_dbc.is_diag(DB.get_message_by_name(name)):
+            continue  # the tester's read at the end: sporadic, no period to analyse
         assert times["max"] <= bound[name] * 1e3 + 1e-9, (name, times, bound[name])
 
 

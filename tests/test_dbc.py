@@ -15,7 +15,7 @@ from hil.canbus.busload import bus_load, frame_bits
 from tests.cli import escooter
 
 DB = cantools.database.load_file(str(can_dbc.DBC_PATH), strict=True)
-NODES = {"MASTER", "MOTOR_L", "MOTOR_R", "HMI", "PLANT"}
+NODES = {"MASTER", "MOTOR_L", "MOTOR_R", "HMI", "PLANT", "TESTER"}  # the tester: a diagnostic tool
 
 
 def test_nodes_bitrate_and_classic_11_bit_ids():
@@ -33,11 +33,27 @@ WATCHED_ONLY = {"MASTER_YAW_TELEMETRY", "PLANT_TRUTH"}
 def test_every_message_has_one_sender_a_cycle_time_and_receivers():
     for m in DB.messages:
         assert len(m.senders) == 1 and m.senders[0] in NODES, m.name
-        assert m.cycle_time and m.cycle_time > 0, m.name
+        if can_dbc.is_diag(m):  # sent when a tester asks, never cyclic
+            assert not m.cycle_time, m.name
+        else:
+            assert m.cycle_time and m.cycle_time > 0, m.name
         if m.name in WATCHED_ONLY:
             assert not m.receivers, m.name
         else:
             assert m.receivers and m.receivers <= NODES, m.name
+
+
+def test_every_ecu_has_its_diagnostic_ids_below_every_control_frame_in_priority():
+    """ISO-TP pairs per ECU and one functional request, all losing arbitration to the control
+    frames: a tester flooding requests cannot delay a torque command."""
+    ecus = can_dbc.ecus(DB)
+    assert ecus == ["MASTER", "MOTOR_L", "MOTOR_R", "HMI"]  # the plant is not an ECU
+    ids = {n: can_dbc.diag_ids(DB, n) for n in ecus}
+    assert ids["MASTER"] == (0x7E0, 0x7E8, 0x7DF) and ids["HMI"] == (0x7E3, 0x7EB, 0x7DF)
+    diag = {i for pair in ids.values() for i in pair}
+    assert len(diag) == 9
+    others = [m.frame_id for m in DB.messages if not can_dbc.is_diag(m)]
+    assert min(diag) > max(others)
 
 
 def test_every_signal_has_scale_offset_unit_and_range():

@@ -95,7 +95,7 @@ def test_summary_fields_and_frame_counts(lockstep_run):
     assert s["peak_abs_torque_nm"] == pytest.approx((np.abs(r["C_L"]) + np.abs(r["C_R"])).max())
     assert s["settle_time_s"] == pytest.approx(settle_time(r["t"], r["theta"]))
     # Frame counts follow the DBC cycle times over the whole simulated time (hold included).
-    total = s["total_sim_time_s"]
+    total = s["total_sim_time_s"] + s["dtc_read_s"]  # bus.log goes on through the DTC read
     fbm = s["frames_by_message"]
     assert fbm["PLANT_SENSORS"] == pytest.approx(total * 500, abs=2)
     assert fbm["MOTOR_L_STATUS"] == pytest.approx(total * 500, abs=2)

@@ -53,6 +53,12 @@ class PitchKalman:
         self._dt: float | None = None
         self._set_dt(dt)
 
+    def retune(self, tuning: KalmanTuning) -> None:
+        """New noise values (a calibration write): Q and R change, the state and P stay."""
+        self.tuning = tuning
+        self._kf.Q = np.diag([tuning.q_angle, tuning.q_bias])
+        self._kf.R = np.array([[tuning.r]])
+
     def _set_dt(self, dt: float) -> None:
         if dt != self._dt:
             self._kf.F = np.array([[1.0, -dt], [0.0, 1.0]])

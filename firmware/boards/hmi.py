@@ -10,11 +10,15 @@ import cantools
 
 from firmware.boards.base import Board
 from firmware.boards.master import FaultCode, MasterState, MasterWarning
+from firmware.diag import identifiers as dids
+from firmware.diag.dtc import Snapshot
 from firmware.hal.display import Display, NullDisplay
 from firmware.hal.timer import Every, Timeout
 
 REFRESH_S = 0.1
 NODES = ("MASTER", "MOTOR_L", "MOTOR_R", "PLANT")
+#: a lost heartbeat of a peer ECU is a U-code (the plant is the bench, not a peer)
+LOST_DTCS = {n: f"LOST_COMMUNICATION_{n}" for n in ("MASTER", "MOTOR_L", "MOTOR_R")}
 
 
 class HmiBoard(Board):
@@ -53,6 +57,19 @@ class HmiBoard(Board):
     def alive(self, now: float) -> dict[str, bool]:
         return {n: w.started and not w.expired(now) for n, w in self._heartbeats.items()}
 
+    def snapshot(self, now: float) -> Snapshot:
+        """What the screen shows: the master's pitch and speed (the HMI applies no torque)."""
+        return Snapshot(now, self.pitch_deg, self.speed_m_s, None)
+
+    def read_did(self, did: dids.Did):
+        if did.name == "shown_speed":
+            return self.speed_m_s
+        if did.name == "shown_pitch":
+            return self.pitch_deg
+        if did.name == "boards_alive":
+            return sum(1 << i for i, ok in enumerate(self.alive(self.now).values()) if ok)
+        return super().read_did(did)
+
     def screen(self, now: float) -> list[str]:
         alive = " ".join(f"{n}{'+' if ok else '-'}" for n, ok in self.alive(now).items())
         return [
@@ -70,6 +87,11 @@ class HmiBoard(Board):
                     self.log(now, f"{n} alive" if ok else
                              f"{n} lost: {self._heartbeats[n].missing(now, f'{n}_HEARTBEAT')}")
                     self._was_alive[n] = ok
+                    if n in LOST_DTCS:
+                        if ok:
+                            self.dtc_passed(LOST_DTCS[n])
+                        else:
+                            self.dtc_failed(LOST_DTCS[n], now)
             key = (self.state, self.fault, self.warnings, self.emergency, tuple(alive.values()))
             self.display.show(now, self.screen(now), key != self._shown)
             self._shown = key

@@ -37,14 +37,13 @@ import cantools
 import can_dbc
 from firmware.app.master_control import MasterControl
 from firmware.app.sensor_loss import Action
-from firmware.boards.base import Board
+from firmware.boards.master_diag import CALIBRATION_MAX_RATE, CalibrationRoutine, MasterDiagnostics
 from firmware.config import WHEEL_RADIUS_M, MasterConfig
 from firmware.hal.calibration import G_STANDARD, ImuSample, imu_sample
 from firmware.hal.e2e import BAD_FRAME_WEIGHT
 from firmware.hal.timer import Timeout
 
 MOTOR_FAULT_MASK = 0x03  # over-speed, over-temperature: the motor can no longer hold torque
-CALIBRATION_MAX_RATE = 0.2  # rad/s: a gyro reading above this while "held still" is motion
 # A sample no part on the board can give: the accelerometer's magnitude far from 1 g (riding
 # moves it by well under 1 g), the gyro at its +/-400 deg/s rail.
 PLAUSIBLE_ACCEL_G = (0.25, 2.5)
@@ -86,7 +85,7 @@ class MasterReport:
     fault: str  # its latched fault (NONE)
 
 
-class MasterBoard(Board):
+class MasterBoard(MasterDiagnostics):
     node = "MASTER"
 
     def __init__(self, db: cantools.database.Database, config: MasterConfig = MasterConfig(),
@@ -118,6 +117,8 @@ class MasterBoard(Board):
         self._yaw_telemetry = self.cycle_timer("MASTER_YAW_TELEMETRY")
         self._hmi = self.cycle_timer("MASTER_HMI")
         self._emergency = self.cycle_timer("EMERGENCY")
+        self._torques = (0.0, 0.0)  # the last commands sent: a DTC's snapshot
+        self._routine = CalibrationRoutine()  # the gyro calibration a tester may start (0x31)
 
     # -- inputs -------------------------------------------------------------------------------
     def on_frame(self, name: str, signals: dict, now: float, stamp: float) -> None:
@@ -144,6 +145,8 @@ class MasterBoard(Board):
         self._supervise(now)
         fresh, self._fresh = self._fresh, False
         c_left = c_right = 0.0
+        if self._routine.running and self._sample is not None and fresh:
+            self._routine.add(now, self._sample.gyro_rate, self)
         if self._sample is not None and self.state == MasterState.CALIBRATE and fresh:
             self._calibrate(now, self._sample)
         elif self._sample is not None and self.state == MasterState.BALANCE:
@@ -160,6 +163,7 @@ class MasterBoard(Board):
                 c_left = c_right = 0.0
         enable = int(self.state == MasterState.BALANCE and self._loss_action is not Action.TORQUE_OFF)
         port = self.port
+        self._torques = (c_left, c_right)
         out = [
             port.encode("MASTER_TORQUE_CMD_L", {"TorqueCmd": c_left, "Enable": enable}, now),
             port.encode("MASTER_TORQUE_CMD_R", {"TorqueCmd": c_right, "Enable": enable}, now),
@@ -213,6 +217,14 @@ class MasterBoard(Board):
 
     def node_state(self) -> int:
         return int(self.state)
+
+    @property
+    def balancing(self) -> bool:
+        return self.state == MasterState.BALANCE
+
+    @property
+    def fault_code(self) -> int:
+        return int(self.fault)
 
     @property
     def speed_m_s(self) -> float:
@@ -321,3 +333,4 @@ class MasterBoard(Board):
     def _enter_fault(self, now: float, code: FaultCode, evidence: str) -> None:
         self.fault = code
         self._transition(now, MasterState.FAULT, f"{code.name}: {evidence}")
+        self.dtc_failed(code.name, now)

@@ -25,9 +25,15 @@ from firmware.app.motor_control import (
     MotorControlConfig,
 )
 from firmware.boards.base import Board
+from firmware.diag import identifiers as dids
+from firmware.diag.dtc import Snapshot
 from firmware.hal import calibration as cal
 from firmware.hal.timer import Timeout
 
+# The fault bits a DTC stands for (bad command frames are counted, not a DTC: the master's
+# BAD_FRAMES watches the same frames from its side)
+FAULT_DTCS = {FAULT_COMMAND_TIMEOUT: "COMMAND_TIMEOUT", FAULT_OVERTEMP: "OVER_TEMPERATURE",
+              FAULT_OVERSPEED: "OVER_SPEED"}
 FAULT_NAMES = {FAULT_OVERSPEED: "over-speed", FAULT_OVERTEMP: "over-temperature",
                FAULT_COMMAND_TIMEOUT: "command timeout", FAULT_BAD_FRAMES: "bad command frames"}
 
@@ -85,7 +91,10 @@ class MotorBoard(Board):
         timed_out = self._watchdog.expired(now)
         out = self.control.step(self.period_s, self.torque_cmd, self.enabled, self.emergency,
                                 timed_out, self.wheel_speed, self.temperature_c)
-        self.flags = out.faults | (FAULT_BAD_FRAMES if bad_frames else 0)
+        flags = out.faults | (FAULT_BAD_FRAMES if bad_frames else 0)
+        if flags != self.flags:
+            self._report_dtcs(now, self.flags, flags)
+        self.flags = flags
         self._track_state(now)
         port = self.port
         return [
@@ -101,6 +110,27 @@ class MotorBoard(Board):
 
     def node_state(self) -> int:
         return self._state
+
+    # -- diagnostics ------------------------------------------------------------------------------
+    def _report_dtcs(self, now: float, before: int, after: int) -> None:
+        for bit, name in FAULT_DTCS.items():
+            if after & bit and not before & bit:
+                self.dtc_failed(name, now)
+            elif before & bit and not after & bit:
+                self.dtc_passed(name)
+
+    def snapshot(self, now: float) -> Snapshot:
+        """The slave knows no pitch; its speed is the wheel's, at the rim."""
+        from firmware.config import WHEEL_RADIUS_M
+
+        return Snapshot(now, None, self.wheel_speed * WHEEL_RADIUS_M,
+                        self.control.torque_from_current(self.current_a))
+
+    def read_did(self, did: dids.Did):
+        live = {"wheel_speed": lambda: self.wheel_speed, "phase_current": lambda: self.current_a,
+                "winding_temperature": lambda: self.temperature_c,
+                "torque_command": lambda: self.torque_cmd, "motor_faults": lambda: self.flags}
+        return live[did.name]() if did.name in live else super().read_did(did)
 
     def _track_state(self, now: float) -> None:
         if self.flags & ~FAULT_BAD_FRAMES or self.emergency:

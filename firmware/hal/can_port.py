@@ -135,7 +135,11 @@ class CanPort:
         self.node = node
         self.db = db
         self._tx = {m.name: _Tx(m) for m in db.messages if node in m.senders}
-        self._rx = {m.frame_id: _Rx(m) for m in db.messages if node in m.receivers}
+        received = [m for m in db.messages if node in m.receivers]
+        # Diagnostic frames are ISO-TP, of any length: the board's diagnostic stack takes them,
+        # no DBC decoding or E2E check.
+        self._rx = {m.frame_id: _Rx(m) for m in received if not can_dbc.is_diag(m)}
+        self.diag_rx_ids = frozenset(m.frame_id for m in received if can_dbc.is_diag(m))
         self._rx_by_name = {rx.name: rx for rx in self._rx.values()}
         self.stats = RxStats()
         # What encode builds frames of (a can.Message subclass taking its parameters) and the
@@ -164,7 +168,7 @@ class CanPort:
     @property
     def rx_ids(self) -> frozenset[int]:
         """IDs for the controller's acceptance filters."""
-        return frozenset(self._rx)
+        return frozenset(self._rx) | self.diag_rx_ids
 
     @property
     def tx_ids(self) -> frozenset[int]:
@@ -190,6 +194,11 @@ class CanPort:
         # timestamp, arbitration_id, is_extended_id, is_remote_frame, is_error_frame, channel,
         # dlc (None: from the data), data.
         return self.frame_type(timestamp, tx.frame_id, False, False, False, self.frame_channel,
+                               None, data)
+
+    def raw(self, frame_id: int, data: bytes, timestamp: float = 0.0) -> can.Message:
+        """A frame of bytes the board built itself (ISO-TP), of its frame type and channel."""
+        return self.frame_type(timestamp, frame_id, False, False, False, self.frame_channel,
                                None, data)
 
     def _saturated(self, tx: _Tx, signals: dict) -> dict:

@@ -17,7 +17,6 @@ import can
 import numpy as np
 
 import can_dbc
-from firmware.boards.base import Board
 from hil.canbus.controller import CanController, ControllerFigures
 from hil.canbus.model import CanBusModel, ModelledBus, Node, frames_for
 from hil.canbus.timing import deadline_s
@@ -45,9 +44,10 @@ class Segment:
     def controller_for(self, name: str) -> CanController:
         return CanController(name, self.names)
 
-    def board_bus(self, name: str, board: Board, controller: CanController, wiring: can.BusABC,
-                  clock: Callable[[], float]) -> ModelledBus:
-        node = self.model.attach(name, controller, frozenset(board.rx_ids) - self.io_ids)
+    def node_bus(self, name: str, rx_ids: frozenset[int], controller: CanController,
+                 wiring: can.BusABC, clock: Callable[[], float]) -> ModelledBus:
+        """A node on the modelled bus: a board, or a tester (its controller, its IDs)."""
+        node = self.model.attach(name, controller, frozenset(rx_ids) - self.io_ids)
         self.nodes[name] = node
         return ModelledBus(wiring, node, self.io_ids, clock)
 

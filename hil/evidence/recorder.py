@@ -122,6 +122,7 @@ class RunRecorder:
         self.on_frame = self.bus.on_message_received
         self.figures = metrics.PitchFigures(push_start, gap)
         self._states = StatesWriter(self.out_dir / STATES_CSV)
+        self._states_ended = False
         self._closed = False
 
     @property
@@ -129,8 +130,14 @@ class RunRecorder:
         return self.bus.frame_counts
 
     def on_state(self, row: tuple) -> None:
+        if self._states_ended:
+            return
         self.figures.add(*figure_values(row))
         self._states.write(row)
+
+    def end_states(self) -> None:
+        """The ride is over: states.csv and the figures end here (bus.log goes on)."""
+        self._states_ended = True
 
     def close(self) -> None:
         if self._closed:

@@ -28,7 +28,7 @@ KEY_ORDER = (
     "injected_faults", "frames_by_message", "frames_sent_by_message", "frames_not_recorded",
     "frames_from_elsewhere", "frames_missed_by_tap", "bus_log_error", "journal_errors",
     "frame_window_s", "recording_started_unix", "mode", "bus", "bus_model", "tx_overruns",
-    "frames_late", "response_time_ms", "can_controllers", "seed", "scenario",
+    "frames_late", "response_time_ms", "can_controllers", "dtcs", "dtc_read_s", "diag", "seed", "scenario",
     "control_rate_hz", "paper", "external", "external_boards", "external_missing",
     "frames_from_external",
 )
@@ -102,6 +102,11 @@ class RunSummary:
     realtime: RealtimeEvidence | None = None
     external: ExternalEvidence | None = None
     bus: BusEvidence | None = None
+    # each ECU's fault memory as a tester read it through UDS at the end (a board that did not
+    # answer: why), and the answers to the scenario's [[diag]] requests
+    dtcs: dict[str, list | str] | None = None
+    dtc_read_s: float | None = None  # how long the read took, after the ride (bus.log has it)
+    diag: list[dict] | None = None
 
     def as_dict(self) -> dict[str, Any]:
         d: dict[str, Any] = {**_figures(self.figures)}
@@ -120,6 +125,9 @@ class RunSummary:
         for group in (self.realtime, self.external):
             if group is not None:
                 d.update(asdict(group))
+        for name in ("dtcs", "dtc_read_s", "diag"):
+            if getattr(self, name) is not None:
+                d[name] = getattr(self, name)
         if self.bus is not None:  # what a bus without a model cannot say, it does not
             d.update({k: v for k, v in asdict(self.bus).items() if v is not None})
         unknown = set(d) - set(KEY_ORDER)

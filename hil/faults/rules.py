@@ -213,7 +213,9 @@ def resolve(rules, db, boards: dict[str, str]) -> list[Target]:
         direction = "tx" if rule.kind in ("silence", "bit_error") else rule.direction
         crc_must_fail = rule.kind == "corrupt" and not rule.valid_crc
         if rule.message is None:
-            msgs = [m for m in db.messages if not can_dbc.is_io(m)]
+            # The control's frames; diagnostics only when a rule names them (a tester's read at
+            # the end of a run must not be what a rule meant to hit).
+            msgs = [m for m in db.messages if not can_dbc.is_io(m) and not can_dbc.is_diag(m)]
             if crc_must_fail:  # the messages a CRC protects: the others' flips go unseen
                 msgs = [m for m in msgs if is_protected(m)]
         else:
@@ -228,7 +230,7 @@ def resolve(rules, db, boards: dict[str, str]) -> list[Target]:
         for m in msgs:
             nodes = m.senders if direction == "tx" else m.receivers
             for n in nodes:
-                if node is None or n == node:
+                if (node is None or n == node) and n in by_node:  # the tester is no board
                     placed.setdefault(by_node[n], set()).add(m.frame_id)
         if not placed:
             what = rule.message or ("any vehicle message a CRC protects" if crc_must_fail

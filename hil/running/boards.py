@@ -16,6 +16,7 @@ from firmware.boards.base import Board
 from firmware.boards.hmi import HmiBoard
 from firmware.boards.master import MasterBoard
 from firmware.boards.motor import MotorBoard
+from firmware.diag.nvm import Nvm
 from firmware.hal.can_driver import CanController
 from firmware.hal.display import Display
 from hil.errors import DbcError
@@ -34,6 +35,7 @@ class Peripherals:
     make_display: Callable[[], Display] | None = None
     make_states: Callable[[], Callable[[tuple], None] | None] | None = None
     controller: CanController | None = None  # its CAN controller (None: an ideal one)
+    nvm: Nvm | None = None  # its NVM, kept by the bench across its power cycles (None: blank)
 
     def display(self) -> Display | None:
         return self.make_display() if self.make_display is not None else None
@@ -48,6 +50,8 @@ def build_board(name: str, scenario: Scenario, db, peripherals: Peripherals | No
     board = _board(name, scenario, db, io)
     if io.controller is not None:
         board.connect(io.controller)
+    if io.nvm is not None:
+        board.connect_nvm(io.nvm)
     return board
 
 

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import heapq
 import itertools
-import math
 import time
 from collections.abc import Callable
 from contextlib import ExitStack
@@ -29,20 +28,24 @@ from typing import Protocol, runtime_checkable
 
 import can
 
+import can_dbc
 from firmware.boards.base import Board
 from firmware.boards.master import MasterBoard
 from firmware.hal.display import Display, LogDisplay
 from hil.canbus.segment import Segment
+from hil.diag.client import ECU_NAMES
+from hil.diag.lockstep import TESTER, LockstepTester
+from hil.diag.nvm import open_nvm
 from hil.errors import Terminated
 from hil.evidence.recorder import RunRecorder
 from hil.evidence.run_folder import logs_dir
 from hil.evidence.states import first_push, sensor_gap
 from hil.evidence.summary import BusEvidence, RunSummary, receive_errors, write_summary
 from hil.evidence.verdict import decide
-from hil.faults import kills, stalls
 from hil.faults.bus import FaultBus
 from hil.faults.record import FAULTS_LOG, FaultRecord, summary_of
 from hil.running.boards import BOARD_NAMES, Peripherals, build_board
+from hil.running.outages import Kills, Stalls
 from hil.running.plan import RELEASE_TIMEOUT_S, RunPlan
 from hil.scenarios.scenario import Scenario
 from hil.transport.filters import acceptance_filters
@@ -82,6 +85,31 @@ class _Progress:
     stopped_because: str | None = None
     kills: list[dict] = field(default_factory=list)  # what the kill faults did, when
     wall_s: float | None = None
+    dtcs: dict[str, list | str] | None = None  # each ECU's fault memory, read at the end
+    resets: list[dict] = field(default_factory=list)  # the power cycles ECUReset asked for
+    ride: _RideEnd | None = None  # how the ride ended, before the tester's read
+
+
+@dataclass(frozen=True)
+class _RideEnd:
+    """The ride's end as the summary tells it: the boards go on for the tester's read."""
+
+    now: float
+    plant_t: float
+    completed: bool
+    fell: bool
+    master_state: str | None
+    master_fault: str | None
+
+    @classmethod
+    def of(cls, bench: _Bench, now: float) -> _RideEnd:
+        plant = bench.plant if "plant" in bench.boards else None
+        master = bench.master if "master" in bench.boards else None
+        return cls(now, plant.plant.t if plant is not None else 0.0,
+                   plant is not None and plant.finished,
+                   bool(plant is not None and plant.plant.fall.fell),
+                   master.state.name if master is not None else None,
+                   master.fault.name if master is not None else None)
 
 
 class _Bench:
@@ -100,19 +128,23 @@ class _Bench:
         self.segment = (Segment(self.db, plan.bitrate, plan.scenario.control_rate_hz, plan.faults,
                                 fault_record, LOCKSTEP_IFACE, lambda: self.plant.release_time)
                         if plan.bus_model == "can" else None)
+        # Each ECU's NVM: the bench's, so it outlives the board's power cycles.
+        self.nvms = {name: open_nvm(plan.nvm, name) for name in ECU_NAMES}
+        self.tester_bus: DrainingBus | None = None
 
     def attach(self, name: str) -> None:
         log, segment = self.logs[name], self.segment
         controller = segment.controller_for(name) if segment is not None else None
         board = build_board(name, self.plan.scenario, self.db, Peripherals(
             log=log, make_display=lambda: self.display or LogDisplay(log),
-            make_states=lambda: self.recorder.on_state, controller=controller))
+            make_states=lambda: self.recorder.on_state, controller=controller,
+            nvm=self.nvms.get(name)))
         # Frames nobody can change: the bus hands each to every receiver, no copy per receiver.
         board.port.frame_type, board.port.frame_channel = FrozenMessage, LOCKSTEP_IFACE
         bus: can.BusABC = InProcessBus(channel=self.channel, iface=LOCKSTEP_IFACE,
                                        can_filters=acceptance_filters(board.rx_ids))
         if segment is not None and controller is not None:
-            bus = segment.board_bus(name, board, controller, bus, clock=lambda: self.state.now)
+            bus = segment.node_bus(name, board.rx_ids, controller, bus, clock=lambda: self.state.now)
         if self.edge is not None:
             bus = self.edge(name, bus)
         bus = self.plan.faults.layer(bus, name, self.db, clock=lambda: self.state.now,
@@ -140,9 +172,24 @@ class _Bench:
         if self.segment is not None:
             self.segment.detach(name)
 
+    def tester(self) -> DrainingBus:
+        """The tester's bus: on the channel, and through its own controller on a modelled bus."""
+        if self.tester_bus is None:
+            ids = frozenset(can_dbc.diag_ids(self.db, node)[1] for node in ECU_NAMES.values())
+            bus: can.BusABC = InProcessBus(channel=self.channel, iface=LOCKSTEP_IFACE,
+                                           can_filters=acceptance_filters(ids))
+            if self.segment is not None:
+                bus = self.segment.node_bus(TESTER, ids, self.segment.controller_for(TESTER), bus,
+                                            clock=lambda: self.state.now)
+            assert isinstance(bus, DrainingBus)
+            self.tester_bus = bus
+        return self.tester_bus
+
     def shutdown(self) -> None:
         for bus in self.buses.values():
             bus.shutdown()
+        if self.tester_bus is not None:
+            self.tester_bus.shutdown()
 
 
 def run_lockstep(plan: RunPlan, out_dir: Path, record: Path | None = None,
@@ -177,7 +224,9 @@ def run_lockstep(plan: RunPlan, out_dir: Path, record: Path | None = None,
         try:
             for name in BOARD_NAMES:
                 bench.attach(name)
-            _Simulation(plan, bench, progress, state).run()
+            simulation = _Simulation(plan, bench, progress, state)
+            simulation.run()
+            state.dtcs = simulation.read_fault_memories()
         except KeyboardInterrupt as exc:
             state.stopped_because = ("terminated (SIGTERM)" if isinstance(exc, Terminated)
                                      else "interrupted (Ctrl-C)")
@@ -189,79 +238,15 @@ def run_lockstep(plan: RunPlan, out_dir: Path, record: Path | None = None,
     return _finish(scenario, out_dir, bench, fault_record, state)
 
 
-class _Kills:
-    """The kill schedule as the simulation meets it: a board's power cut at its time, and with
-    ``restart_at_s`` a fresh board at its first tick from then."""
-
-    def __init__(self, plan: RunPlan, bench: _Bench, state: _Progress):
-        self.bench, self.state = bench, state
-        self.pending = list(plan.faults.outages)  # in time order
-        self.down: dict[str, tuple[kills.Outage, dict]] = {}  # board -> its outage, until back
-
-    def power_up_if_back(self, name: str, now: float) -> bool:
-        """The first tick from restart_at_s: a fresh board, as after a power cycle."""
-        if name not in self.down:
-            return False
-        outage, record = self.down.pop(name)
-        self.bench.attach(name)
-        self.bench.boards[name].log(now, f"powered up again by the scenario (fault "
-                                         f"{outage.rule.index}: {outage.rule.text})")
-        record["restarted_at_s"] = now
-        return True
-
-    def cut_if_due(self, name: str, now: float, rank: int, queue: list) -> bool:
-        """Cuts the board's power if its outage is due (and queues its restart's first tick)."""
-        release = self.bench.plant.release_time
-        outage = _due(self.pending, name, release, now)
-        if outage is None or release is None:
-            return False
-        self.pending.remove(outage)
-        board = self.bench.boards[name]
-        cut = release + outage.down_s  # its power goes at that instant
-        board.log(cut, f"killed by the scenario (fault {outage.rule.index}: "
-                       f"{outage.rule.text}): no more ticks, no more frames")
-        record = kills.record(outage, cut)
-        self.state.kills.append(record)
-        self.bench.detach(name)
-        if name == "plant":
-            self.state.stopped_because = "plant killed (injected fault)"
-        elif outage.up_s is not None:
-            self.down[name] = (outage, record)
-            first = math.ceil((release + outage.up_s) / board.period_s - board.phase - 1e-9)
-            heapq.heappush(queue, ((first + board.phase) * board.period_s, rank, first, name))
-        return True
-
-
-class _Stalls:
-    """The stall schedule as the simulation meets it: a board's ticks due inside a stall's
-    window are not run; the first of them puts the stall on record."""
-
-    def __init__(self, plan: RunPlan, bench: _Bench):
-        self.stalls, self.bench = plan.faults.stalls, bench
-        self.recorded: set[int] = set()  # rule indices on record
-
-    def holds(self, name: str, now: float) -> bool:
-        stall = stalls.holding(self.stalls, name, self.bench.plant.release_time, now)
-        if stall is None:
-            return False
-        if stall.rule.index not in self.recorded:
-            self.recorded.add(stall.rule.index)
-            record = self.bench.fault_record
-            record.match(stall.rule.index)
-            record.inject(now, stall.rule, name, "task", stall.action(), None)
-            self.bench.boards[name].log(now, f"task held up by the scenario (fault "
-                                             f"{stall.rule.index}: {stall.rule.text})")
-        return True
-
-
 class _Simulation:
     """The time-triggered schedule: every board's ticks in time order, (k + phase) * period,
     computed, never accumulated; ties in board order."""
 
     def __init__(self, plan: RunPlan, bench: _Bench, progress: Progress | None, state: _Progress):
         self.bench, self.progress, self.state = bench, progress, state
-        self.kills, self.stalls = _Kills(plan, bench, state), _Stalls(plan, bench)
+        self.kills, self.stalls = Kills(plan, bench, state), Stalls(plan, bench)
         self.tap = InProcessBus(channel=bench.channel, iface=LOCKSTEP_IFACE)
+        self.ride_over = False
         bench.buses["recorder"] = self.tap
         self.release_deadline = plan.scenario.master_config().calibration_s + RELEASE_TIMEOUT_S
         order = {name: i for i, name in enumerate(BOARD_NAMES)}
@@ -275,16 +260,35 @@ class _Simulation:
         # scipy.stats alone is ~0.7 s, once per process) is start-up, not simulation speed.
         wall0 = time.perf_counter()
         try:
-            while self.queue:
-                now, rank, k, name = heapq.heappop(self.queue)
-                state.now = now
-                if not self._period(now, rank, k, name):
-                    break
+            while self.step():
+                pass
         finally:
             self._record()
             state.wall_s = time.perf_counter() - wall0
         if self.progress is not None:
             self.progress.update(plant.plant.t if plant.release_time is not None else 0.0, final=True)
+
+    def step(self) -> bool:
+        """The next board's tick; False when the run is over (after the ride: never)."""
+        if not self.queue:
+            return False
+        now, rank, k, name = heapq.heappop(self.queue)
+        self.state.now = now
+        return self._period(now, rank, k, name)
+
+    def read_fault_memories(self) -> dict[str, list | str]:
+        """After the ride, fallen or not, the ECUs still powered: a tester reads each one's
+        fault memory through UDS while every board (the plant too) goes on ticking; states.csv
+        has ended with the ride, bus.log has the tester's frames."""
+        self.ride_over = True
+        self.state.ride = _RideEnd.of(self.bench, self.state.now)
+        self.bench.recorder.end_states()
+        tester = LockstepTester(self.bench.db, self.bench.tester(), self.step, lambda: self.state.now)
+        try:
+            return tester.read_fault_memories([b for b in ECU_NAMES if b in self.bench.boards],
+                                              self.bench.plant.release_time)
+        finally:
+            self._record()
 
     def _period(self, now: float, rank: int, k: int, name: str) -> bool:
         """One board's tick (or its power cut, or its stall); False when the run is over."""
@@ -300,14 +304,30 @@ class _Simulation:
             bus = bench.buses[name]
             for msg in board.tick(now, bus.drain()):
                 bus.send(msg)
+            if board.power_cycle_requested:
+                self._power_cycle(name, now)
+        heapq.heappush(self.queue, ((k + 1 + board.phase) * board.period_s, rank, k + 1, name))
+        if self.ride_over:  # the tester's read after the ride: nothing ends it but the tester
+            if name == "plant":
+                self._record()
+            return True
         if name == "plant" and not self._plant_ticked(k):
             return False
         plant = bench.plant
         if plant.release_time is None and now > self.release_deadline:
             self.state.stopped_because = _never_balanced(bench.master, self.release_deadline)
             return False
-        heapq.heappush(self.queue, ((k + 1 + board.phase) * board.period_s, rank, k + 1, name))
         return True
+
+    def _power_cycle(self, name: str, now: float) -> None:
+        """A hard reset a tester asked for (UDS ECUReset), answered: the board off and on again,
+        its NVM kept, as after a kill with restart_at_s; its next tick is the fresh board's."""
+        bench = self.bench
+        bench.boards[name].log(now, "ECUReset (hard reset) by a tester: power cycle")
+        bench.detach(name)
+        bench.attach(name)
+        bench.boards[name].log(now, "powered up again after the ECUReset")
+        self.state.resets.append({"board": name, "at_s": round(now, 9)})
 
     def _plant_ticked(self, k: int) -> bool:
         """The tap keeps send order, drained once a period; only the plant's tick can end the
@@ -329,36 +349,27 @@ def _never_balanced(master: MasterBoard, deadline: float) -> str:
             f"(state {master.state.name}, fault {master.fault.name}; see logs/master.log)")
 
 
-def _due(pending, board: str, release: float | None, now: float) -> kills.Outage | None:
-    """The outage of ``board`` whose power cut is due by ``now``, if any (none before release)."""
-    if release is None:
-        return None
-    return next((o for o in pending if o.board == board and now >= release + o.down_s - 1e-9), None)
-
-
 def _finish(scenario: Scenario, out_dir: Path, bench: _Bench, fault_record: FaultRecord,
             state: _Progress) -> dict:
     boards, recorder = bench.boards, bench.recorder
     plant = bench.plant if "plant" in boards else None
-    master = bench.master if "master" in boards else None
-    now, wall = state.now, state.wall_s
-    completed = plant is not None and plant.finished
-    fell = bool(plant is not None and plant.plant.fall.fell)
+    ride = state.ride or _RideEnd.of(bench, state.now)
+    now, wall, fell = ride.now, state.wall_s, ride.fell
+    release = plant.release_time if plant is not None else None
     summary = RunSummary(
         recorder.figures,
-        verdict=decide(completed, fell, []),
+        verdict=decide(ride.completed, fell, []),
         fell=fell,
-        completed=completed,
+        completed=ride.completed,
         stopped_because=state.stopped_because or ("fell" if fell else "scenario complete"),
-        fall_time_s=plant.plant.fall.time_s if plant is not None else None,
-        sim_time_s=round(plant.plant.t, 9) if plant is not None and plant.release_time is not None else 0.0,
+        fall_time_s=plant.plant.fall.time_s if plant is not None and fell else None,
+        sim_time_s=round(ride.plant_t, 9) if release is not None else 0.0,
         total_sim_time_s=round(now, 9),
-        release_time_s=(round(plant.release_time, 9)
-                        if plant is not None and plant.release_time is not None else None),
+        release_time_s=round(release, 9) if release is not None else None,
         wall_time_s=round(wall, 3) if wall else None,
         realtime_factor=round(now / wall, 2) if wall else None,
-        master_state=master.state.name if master is not None else None,
-        master_fault=master.fault.name if master is not None else None,
+        master_state=ride.master_state,
+        master_fault=ride.master_fault,
         rejected_frames={n: b.port.stats.rejected for n, b in boards.items()},
         lost_frames={n: b.port.stats.lost for n, b in boards.items()},
         receive_errors={n: receive_errors(b.port.stats) for n, b in boards.items()},
@@ -369,6 +380,8 @@ def _finish(scenario: Scenario, out_dir: Path, bench: _Bench, fault_record: Faul
         scenario=scenario,
         bus=(bench.segment.evidence() if bench.segment is not None
              else BusEvidence(IDEAL_BUS)),
+        dtcs=state.dtcs,
+        dtc_read_s=round(state.now - ride.now, 6) if state.ride is not None else None,
     ).as_dict()
     write_summary(out_dir, summary)
     return summary

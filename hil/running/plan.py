@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 import can_dbc
+from hil.diag.nvm import check_folder
 from hil.faults.plan import FaultPlan
 from hil.running.boards import BOARD_NAMES, load_dbc
 from hil.scenarios.scenario import Scenario
@@ -41,18 +42,23 @@ class RunPlan:
     bus_model: str = "can"  # lockstep's bus: "can" (hil.canbus) or "ideal" (every frame at once)
     bitrate: int = 1_000_000  # the bus's, from the scenario or the DBC's Baudrate
     db: Any = field(default=None, compare=False, repr=False)  # the loaded DBC (cantools)
+    nvm: Path | None = None  # the ECUs' NVM files' folder (--nvm): None, a fresh memory per run
 
     @classmethod
     def build(cls, scenario: Scenario, db, dbc: Path | None = None, bus: BusSpec | None = None,
-              external: Iterable[str] = (), scheduling: str = SCHEDULING) -> RunPlan:
+              external: Iterable[str] = (), scheduling: str = SCHEDULING,
+              nvm: Path | None = None) -> RunPlan:
         """The plan of one variant on ``db`` (loaded from ``dbc``, None: the shipped one)."""
         if scenario.sweep:
             raise ValueError(f"{scenario.name}: a plan is one variant; build one per variants()")
         external = tuple(dict.fromkeys(external))
         faults = FaultPlan.build(scenario.faults, scenario.seed, db, BOARD_NAMES, external)
         bitrate = scenario.get("bus", "bitrate") or can_dbc.bitrate(db)
+        if nvm is not None:
+            check_folder(nvm)  # a corrupted file refused now, not in the middle of the run
         return cls(scenario, faults, Path(dbc).resolve() if dbc is not None else None, bus,
-                   external, scheduling, scenario.get("bus", "model"), bitrate, db)
+                   external, scheduling, scenario.get("bus", "model"), bitrate, db,
+                   Path(nvm).resolve() if nvm is not None else None)
 
     @property
     def emulated(self) -> tuple[str, ...]:
@@ -66,8 +72,9 @@ class RunPlan:
     def __reduce__(self):
         # Pickled without the loaded DBC (cantools objects): the receiver loads it from its path.
         return (_restored, (self.scenario, self.faults, self.dbc, self.bus, self.external,
-                            self.scheduling, self.bus_model, self.bitrate))
+                            self.scheduling, self.bus_model, self.bitrate, self.nvm))
 
 
-def _restored(scenario, faults, dbc, bus, external, scheduling, bus_model, bitrate) -> RunPlan:
-    return RunPlan(scenario, faults, dbc, bus, external, scheduling, bus_model, bitrate, load_dbc(dbc))
+def _restored(scenario, faults, dbc, bus, external, scheduling, bus_model, bitrate, nvm) -> RunPlan:
+    return RunPlan(scenario, faults, dbc, bus, external, scheduling, bus_model, bitrate,
+                   load_dbc(dbc), nvm)

@@ -1,0 +1,129 @@
+"""A tester in lockstep: one more node on the bench's bus, driving udsoncan's client on the
+simulated clock.
+
+The tester has its own bus (and its own controller where the bus is modelled, so its frames
+arbitrate and count as any board's), its ISO-TP stack is can-isotp's, and its client is
+udsoncan's. ``LockstepConnection`` is a udsoncan connection whose ``wait_frame`` runs the
+simulation on, board tick by board tick, until the answer is there or its timeout has passed in
+simulated time: a request takes the simulated time it would take on the bench, and one seed
+still gives the same logs.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Callable
+
+import can
+import isotp
+from udsoncan.client import Client
+from udsoncan.connections import BaseConnection
+from udsoncan.exceptions import TimeoutException
+
+import can_dbc
+from firmware.diag.isotp_link import PADDING
+from hil.diag.client import ECU_NAMES, DiagError, client_config, fault_memory
+
+TESTER = "tester"
+TIMEOUT_S = 2.0  # simulated seconds a request may take (an HMI answers at its 100 ms ticks)
+
+
+class LockstepTester:
+    """The tester's node: ``bus`` drained and sent on at the simulation's pace."""
+
+    def __init__(self, db, bus, advance: Callable[[], bool], clock: Callable[[], float]):
+        self.db, self.bus, self.advance, self.clock = db, bus, advance, clock
+        self.connections: dict[str, LockstepConnection] = {}
+
+    def client(self, board: str) -> Client:
+        if board not in self.connections:
+            request, response, _ = can_dbc.diag_ids(self.db, ECU_NAMES[board])
+            self.connections[board] = LockstepConnection(self, request, response)
+        return Client(self.connections[board], config=client_config(TIMEOUT_S))
+
+    def pump(self) -> None:
+        """Frames in to the connections' stacks, theirs out onto the bus."""
+        frames = self.bus.drain()
+        for conn in self.connections.values():
+            conn.take([f for f in frames if f.arbitration_id == conn.response_id])
+            for msg in conn.outgoing():
+                self.bus.send(can.Message(timestamp=self.clock(), arbitration_id=msg.arbitration_id,
+                                          data=bytes(msg.data), is_extended_id=False))
+
+    def read_fault_memories(self, boards, release_s: float | None) -> dict[str, list | str]:
+        """Each ECU's DTCs, as its server reports them; a board that does not answer, why."""
+        out: dict[str, list | str] = {}
+        for board in boards:
+            try:
+                with self.client(board) as client:
+                    out[board] = fault_memory(client, release_s)
+            except DiagError as exc:
+                out[board] = f"no answer: {exc}"
+        return out
+
+
+class LockstepConnection(BaseConnection):
+    def __init__(self, tester: LockstepTester, request_id: int, response_id: int):
+        super().__init__(f"lockstep 0x{request_id:03X}")
+        self.tester, self.request_id, self.response_id = tester, request_id, response_id
+        self._inbox: deque[isotp.CanMessage] = deque()
+        self._out: deque[isotp.CanMessage] = deque()
+        self._opened = False
+
+        def next_frame(timeout: float) -> isotp.CanMessage | None:
+            return self._inbox.popleft() if self._inbox else None
+
+        self.stack = isotp.TransportLayerLogic(
+            rxfn=next_frame, txfn=self._out.append,
+            address=isotp.Address(isotp.AddressingMode.Normal_11bits, txid=request_id, rxid=response_id),
+            params={"tx_padding": PADDING, "tx_data_min_length": 8, "blocking_send": False})
+
+    def take(self, frames: list[can.Message]) -> None:
+        for f in frames:
+            self._inbox.append(isotp.CanMessage(arbitration_id=f.arbitration_id, dlc=len(f.data),
+                                                data=bytes(f.data)))
+
+    def outgoing(self) -> list[isotp.CanMessage]:
+        self.stack.process()
+        out = list(self._out)
+        self._out.clear()
+        return out
+
+    # -- udsoncan's connection --------------------------------------------------------------------
+    def open(self) -> LockstepConnection:
+        self._opened = True
+        return self
+
+    def close(self) -> None:
+        self._opened = False
+
+    def is_open(self) -> bool:
+        return self._opened
+
+    def __enter__(self) -> LockstepConnection:
+        return self.open()
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def empty_rxqueue(self) -> None:
+        self._inbox.clear()
+        while self.stack.recv() is not None:
+            pass
+
+    def specific_send(self, payload: bytes, timeout: float | None = None) -> None:
+        self.stack.send(payload)
+        self.tester.pump()
+
+    def specific_wait_frame(self, timeout: float | None = None) -> bytes | None:
+        tester = self.tester
+        deadline = tester.clock() + (timeout if timeout is not None else TIMEOUT_S)
+        while True:
+            tester.pump()
+            payload = self.stack.recv()
+            if payload is not None:
+                return bytes(payload)
+            if tester.clock() >= deadline:
+                raise TimeoutException(f"no response within {timeout:g} s of simulated time")
+            if not tester.advance():
+                raise TimeoutException("the simulation ended before the response")
