@@ -97,6 +97,19 @@ class Result:
         path = self.out / FAULTS_LOG
         return path.read_text(encoding="utf-8").splitlines() if path.exists() else []
 
+    def dtcs(self, board: str) -> list[dict]:
+        """The DTCs ``board`` held at the end of the run, as a tester read them through UDS
+        after the ride (``code``, ``name``, ``status_bits``, ``confirmed``, ``occurrences``,
+        ``aging``, ``snapshot``); a DiagError when the board did not answer."""
+        from hil.diag.client import ECU_NAMES, DiagError
+
+        if board not in ECU_NAMES:
+            raise ValueError(f"{board!r} is no ECU; ECUs: {', '.join(ECU_NAMES)}")
+        read = (self.summary.get("dtcs") or {}).get(board)
+        if not isinstance(read, list):
+            raise DiagError(f"{board}: {read or 'not read'}")
+        return read
+
     def log(self, board: str) -> str:
         """A board's debug log (its state transitions with cause and evidence)."""
         return (self.out / LOGS_DIR / f"{board}.log").read_text(encoding="utf-8")
@@ -106,10 +119,11 @@ def run(scenario: str | Path = "default", faults=(), *, seed: int | None = None,
         duration_s: float | None = None, rate_hz: float | None = None,
         bus_model: str | None = None, bitrate: int | None = None,
         out: str | Path | None = None, dbc: str | Path | None = None,
-        overwrite: bool = False) -> Result:
+        overwrite: bool = False, nvm: str | Path | None = None) -> Result:
     """Run a scenario (a shipped name or a TOML file) in lockstep with fault rules, into ``out``
     (new or empty; with ``overwrite``, a folder an earlier run wrote) or a new temporary folder.
-    ``bus_model`` ("can", "ideal") and ``bitrate`` override the scenario's ``[bus]``."""
+    ``bus_model`` ("can", "ideal") and ``bitrate`` override the scenario's ``[bus]``; ``nvm``
+    is a folder keeping the ECUs' fault memory across runs (``--nvm``)."""
     from hil.running.boards import load_dbc
 
     sc = scenario_mod.load(scenario)
@@ -125,7 +139,8 @@ def run(scenario: str | Path = "default", faults=(), *, seed: int | None = None,
         out = tempfile.mkdtemp(prefix=f"escooter-{sc.name}-")
     out = run_folder.claim(out, run_folder.RUN, overwrite, option="out",
                            command=f"hil.api.run({str(scenario)!r}, faults={list(faults)!r})")
-    return Result(out, run_lockstep(RunPlan.build(sc, db, Path(dbc) if dbc else None), out), db)
+    plan = RunPlan.build(sc, db, Path(dbc) if dbc else None, nvm=Path(nvm) if nvm is not None else None)
+    return Result(out, run_lockstep(plan, out), db)
 
 
 class Session:

@@ -15,7 +15,7 @@ import sys
 from hil import __version__
 from hil.errors import EscooterError, Terminated
 
-SUBCOMMANDS = ("run", "campaign", "dbc", "node", "dump", "replay", "plot", "bench", "watch")
+SUBCOMMANDS = ("run", "campaign", "dbc", "node", "dump", "replay", "diag", "plot", "bench", "watch")
 
 
 def build_parser() -> argparse.ArgumentParser:

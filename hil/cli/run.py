@@ -106,6 +106,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--external-timeout", type=float, default=EXTERNAL_TIMEOUT_S, metavar="S",
                    help="how long to wait for the external boards' first valid frame, s "
                         f"(default: {EXTERNAL_TIMEOUT_S:g})")
+    p.add_argument("--nvm", metavar="DIR", type=Path, default=None,
+                   help="keep the ECUs' non-volatile memory (their DTCs) in DIR, one <board>.nvm "
+                        "each, across runs: the next run starts with what this one left, one "
+                        "operation cycle older; made if missing; a corrupted file is refused "
+                        "(default: a fresh memory per run)")
     add_dbc_argument(p)
     from hil.running.realtime.host import add_scheduling_argument
     from hil.transport.spec import add_bus_arguments
@@ -160,7 +165,8 @@ def main(args: argparse.Namespace) -> int:
     sc = load_scenario(args)
     db = load_dbc(args.dbc)
     _refuse_impossible(args)
-    plans = [RunPlan.build(v, db, args.dbc, external=args.external, scheduling=args.scheduling)
+    plans = [RunPlan.build(v, db, args.dbc, external=args.external, scheduling=args.scheduling,
+                           nvm=args.nvm)
              for v in sc.variants()]  # every rule placed, every variant's: refused now
     spec = _bus_spec(args)
     if spec is not None:

@@ -10,6 +10,7 @@ the security algorithm.
 
 from __future__ import annotations
 
+import logging
 from typing import Any, cast
 
 import udsoncan
@@ -19,6 +20,11 @@ from udsoncan.typing import ClientConfig
 
 from firmware.diag import dtc as dtcs
 from firmware.diag import identifiers as ids
+
+# udsoncan and can-isotp log every timeout and NRC as a warning: a tool's output says what came
+# back itself; with logging configured, the records still propagate.
+for _name in ("UdsClient", "isotp"):
+    logging.getLogger(_name).addHandler(logging.NullHandler())
 
 ALL_DTCS = 0xFF  # status mask: every DTC with any status bit
 ECU_NAMES = {"master": "MASTER", "motor-left": "MOTOR_L", "motor-right": "MOTOR_R", "hmi": "HMI"}
@@ -67,18 +73,33 @@ class _HexCodec(_TableCodec):
 
 def fault_memory(client: Client, release_s: float | None = None) -> list[dict]:
     """Every DTC the ECU holds, with its status bits, snapshot and counters (0x19 0x02, then
-    0x04 and 0x06 for each). With the run's release time, each snapshot also says when it was
-    taken in the ride's time (t = 0 at release, as the summary's other times)."""
+    0x04 and 0x06 for each). With the run's release time, the snapshot of a DTC that failed in
+    the board's present operation cycle also says when in the ride (``ride_time_s``: t = 0 at
+    release, as the summary's other times); an older one's time is another run's clock."""
     listed = call(client.get_dtc_by_status_mask, ALL_DTCS)
     out = []
     for dtc in listed.service_data.dtcs:
         snap = call(client.get_dtc_snapshot_by_dtc_number, dtc.id, ids.SNAPSHOT_RECORD).service_data.dtcs
         ext = call(client.get_dtc_extended_data_by_dtc_number, dtc.id, 0xFF, 1).service_data.dtcs
         snapshot = _snapshot(snap[0].snapshots if snap else [])
-        if snapshot is not None and release_s is not None and snapshot["time_s"] is not None:
+        this_cycle = dtc.status.get_byte_as_int() & dtcs.TEST_FAILED_THIS_CYCLE
+        if snapshot is not None and release_s is not None and this_cycle and snapshot["time_s"] is not None:
             snapshot["ride_time_s"] = round(snapshot["time_s"] - release_s, 3)
         out.append(dtc_entry(dtc.id, dtc.status.get_byte_as_int(), snapshot,
                              _extended(ext[0].extended_data if ext else [])))
+    return out
+
+
+def read_fault_memories(client_for, boards, release_s: float | None = None) -> dict[str, list | str]:
+    """Each ECU's DTCs as its server reports them, through ``client_for(board)`` (a tester's
+    client, as a context manager); a board that does not answer, why."""
+    out: dict[str, list | str] = {}
+    for board in boards:
+        try:
+            with client_for(board) as client:
+                out[board] = fault_memory(client, release_s)
+        except DiagError as exc:
+            out[board] = f"no answer: {exc}"
     return out
 
 

@@ -22,7 +22,7 @@ from udsoncan.exceptions import TimeoutException
 
 import can_dbc
 from firmware.diag.isotp_link import PADDING
-from hil.diag.client import ECU_NAMES, DiagError, client_config, fault_memory
+from hil.diag.client import ECU_NAMES, client_config
 
 TESTER = "tester"
 TIMEOUT_S = 2.0  # simulated seconds a request may take (an HMI answers at its 100 ms ticks)
@@ -49,18 +49,6 @@ class LockstepTester:
             for msg in conn.outgoing():
                 self.bus.send(can.Message(timestamp=self.clock(), arbitration_id=msg.arbitration_id,
                                           data=bytes(msg.data), is_extended_id=False))
-
-    def read_fault_memories(self, boards, release_s: float | None) -> dict[str, list | str]:
-        """Each ECU's DTCs, as its server reports them; a board that does not answer, why."""
-        out: dict[str, list | str] = {}
-        for board in boards:
-            try:
-                with self.client(board) as client:
-                    out[board] = fault_memory(client, release_s)
-            except DiagError as exc:
-                out[board] = f"no answer: {exc}"
-        return out
-
 
 class LockstepConnection(BaseConnection):
     def __init__(self, tester: LockstepTester, request_id: int, response_id: int):

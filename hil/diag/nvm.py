@@ -16,6 +16,7 @@ from hil.diag.client import ECU_NAMES
 from hil.errors import NvmError
 
 SUFFIX = ".nvm"
+NVM_DIR = "nvm"  # a real-time run's NVM files without --nvm: in its folder
 
 
 def path_for(folder: Path, board: str) -> Path:

@@ -23,7 +23,12 @@ from dataclasses import dataclass
 
 from udsoncan import Response
 from udsoncan.client import Client
-from udsoncan.exceptions import NegativeResponseException
+from udsoncan.exceptions import (
+    InvalidResponseException,
+    NegativeResponseException,
+    TimeoutException,
+    UnexpectedResponseException,
+)
 
 from firmware.diag import identifiers as ids
 from hil.diag.client import DiagError, fault_memory
@@ -82,6 +87,15 @@ class DiagRequest:
         return cls(text, op, ())
 
 
+@dataclass(frozen=True)
+class DiagStep:
+    """A scenario's ``[[diag]]``: a request to one ECU at a time after release."""
+
+    t_s: float
+    board: str
+    request: DiagRequest
+
+
 def _did(word: str, text: str) -> ids.Did:
     did = ids.BY_NAME.get(word)
     if did is None:
@@ -102,6 +116,17 @@ def _number(word: str, text: str) -> float:
         raise DiagRequestError(f"diag request {text!r}: {word!r} is not a number") from None
 
 
+def answer(client_for, step: DiagStep, release_s: float | None) -> dict:
+    """A [[diag]] step's record: its time, board, request and what came back (no answer: why)."""
+    result: dict = {"t_s": step.t_s, "board": step.board}
+    try:
+        with client_for(step.board) as client:
+            result.update(perform(client, step.request, release_s))
+    except DiagError as exc:
+        result.update(request=step.request.text, ok=False, response=f"no answer: {exc}")
+    return result
+
+
 def perform(client: Client, request: DiagRequest, release_s: float | None = None) -> dict:
     """One request through the client: ``{"request", "ok", "response"...}``; an NRC is an
     answer (``ok`` false, ``nrc`` named); no answer at all raises DiagError."""
@@ -113,6 +138,10 @@ def perform(client: Client, request: DiagRequest, release_s: float | None = None
         code = exc.response.code or 0
         out.update(ok=False, nrc=f"0x{code:02X}", response=f"negative response 0x{code:02X} "
                                                              f"({Response.Code.get_name(code)})")
+    except TimeoutException as exc:
+        raise DiagError(f"no response ({exc})") from None
+    except (UnexpectedResponseException, InvalidResponseException) as exc:
+        raise DiagError(f"an unusable response ({exc})") from None
     return out
 
 

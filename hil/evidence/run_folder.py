@@ -54,6 +54,7 @@ RUN_LAYOUT: Layout = {
     "bus.log": FILE, "states.csv": FILE, "summary.json": FILE, "faults.log": FILE,
     "states.png": FILE, "node-*.json": FILE,
     "logs": {"*.log": FILE},  # the boards' debug ports, the tx journals, the fault logs
+    "nvm": {"*.nvm": FILE, "*.nvm.tmp": FILE},  # a real-time run's ECU memories (hil.diag.nvm)
 }
 LAYOUTS: dict[str, Layout] = {
     RUN: RUN_LAYOUT,

@@ -183,7 +183,12 @@ def format_table(summary: dict) -> str:
 
     rows = []
     for key, value in summary.items():
-        if isinstance(value, dict):
+        if key == "dtcs" and isinstance(value, dict):
+            rows.append((key, ", ".join(f"{board}={_dtcs_shown(held)}" for board, held in value.items())))
+        elif key == "diag" and isinstance(value, list):
+            rows.append((key, "; ".join(f"{d['t_s']:g} s {d['board']} {d['request']}: {d.get('response')}"
+                                        for d in value)))
+        elif isinstance(value, dict):
             if key == "frames_by_message":
                 total = sum(value.values())
                 rows.append((key, f"{total} frames in {len(value)} messages"))
@@ -199,3 +204,12 @@ def format_table(summary: dict) -> str:
             rows.append((key, show(value)))
     width = max(len(k) for k, _ in rows)
     return "\n".join(f"  {k:<{width}}  {v}" for k, v in rows)
+
+
+def _dtcs_shown(held: list | str) -> str:
+    """An ECU's DTCs for the terminal: code, name and confirmed; a board that did not answer, why."""
+    if isinstance(held, str):
+        return f"({held})"
+    if not held:
+        return "none"
+    return " ".join(f"{d['dtc']}:{d['name']}{'(confirmed)' if d['confirmed'] else ''}" for d in held)

@@ -33,9 +33,10 @@ from firmware.boards.base import Board
 from firmware.boards.master import MasterBoard
 from firmware.hal.display import Display, LogDisplay
 from hil.canbus.segment import Segment
-from hil.diag.client import ECU_NAMES
+from hil.diag.client import ECU_NAMES, read_fault_memories
 from hil.diag.lockstep import TESTER, LockstepTester
 from hil.diag.nvm import open_nvm
+from hil.diag.requests import answer
 from hil.errors import Terminated
 from hil.evidence.recorder import RunRecorder
 from hil.evidence.run_folder import logs_dir
@@ -88,6 +89,7 @@ class _Progress:
     dtcs: dict[str, list | str] | None = None  # each ECU's fault memory, read at the end
     resets: list[dict] = field(default_factory=list)  # the power cycles ECUReset asked for
     ride: _RideEnd | None = None  # how the ride ended, before the tester's read
+    diag: list[dict] = field(default_factory=list)  # the answers to the [[diag]] requests
 
 
 @dataclass(frozen=True)
@@ -246,7 +248,9 @@ class _Simulation:
         self.bench, self.progress, self.state = bench, progress, state
         self.kills, self.stalls = Kills(plan, bench, state), Stalls(plan, bench)
         self.tap = InProcessBus(channel=bench.channel, iface=LOCKSTEP_IFACE)
-        self.ride_over = False
+        self.ride_over = self.ended = self.asking = False
+        self.tester: LockstepTester | None = None
+        self.steps = list(plan.scenario.diag)
         bench.buses["recorder"] = self.tap
         self.release_deadline = plan.scenario.master_config().calibration_s + RELEASE_TIMEOUT_S
         order = {name: i for i, name in enumerate(BOARD_NAMES)}
@@ -269,12 +273,34 @@ class _Simulation:
             self.progress.update(plant.plant.t if plant.release_time is not None else 0.0, final=True)
 
     def step(self) -> bool:
-        """The next board's tick; False when the run is over (after the ride: never)."""
-        if not self.queue:
+        """The next board's tick; False when the run is over (after the ride: never). A
+        [[diag]] request runs the simulation on from inside a tick: the run can end there."""
+        if (self.ended and not self.ride_over) or not self.queue:
+            self.ended = True
             return False
         now, rank, k, name = heapq.heappop(self.queue)
         self.state.now = now
-        return self._period(now, rank, k, name)
+        if not self._period(now, rank, k, name):
+            self.ended = True
+        return not self.ended or self.ride_over
+
+    def _tester(self) -> LockstepTester:
+        if self.tester is None:
+            self.tester = LockstepTester(self.bench.db, self.bench.tester(), self.step,
+                                         lambda: self.state.now)
+        return self.tester
+
+    def _diag_due(self, now: float) -> None:
+        """The scenario's [[diag]] requests due by now, each answered before the next."""
+        release = self.bench.plant.release_time
+        self.asking = True  # the simulation runs on inside: no other request starts meanwhile
+        try:
+            while self.steps and release is not None and now >= release + self.steps[0].t_s - 1e-9:
+                result = answer(self._tester().client, self.steps.pop(0), release)
+                result["answered_at_s"] = round(self.state.now - release, 6)
+                self.state.diag.append(result)
+        finally:
+            self.asking = False
 
     def read_fault_memories(self) -> dict[str, list | str]:
         """After the ride, fallen or not, the ECUs still powered: a tester reads each one's
@@ -283,10 +309,9 @@ class _Simulation:
         self.ride_over = True
         self.state.ride = _RideEnd.of(self.bench, self.state.now)
         self.bench.recorder.end_states()
-        tester = LockstepTester(self.bench.db, self.bench.tester(), self.step, lambda: self.state.now)
         try:
-            return tester.read_fault_memories([b for b in ECU_NAMES if b in self.bench.boards],
-                                              self.bench.plant.release_time)
+            ecus = [b for b in ECU_NAMES if b in self.bench.boards]
+            return read_fault_memories(self._tester().client, ecus, self.bench.plant.release_time)
         finally:
             self._record()
 
@@ -317,7 +342,9 @@ class _Simulation:
         if plant.release_time is None and now > self.release_deadline:
             self.state.stopped_because = _never_balanced(bench.master, self.release_deadline)
             return False
-        return True
+        if name == "plant" and self.steps and not self.asking:
+            self._diag_due(now)
+        return not self.ended
 
     def _power_cycle(self, name: str, now: float) -> None:
         """A hard reset a tester asked for (UDS ECUReset), answered: the board off and on again,
@@ -381,6 +408,7 @@ def _finish(scenario: Scenario, out_dir: Path, bench: _Bench, fault_record: Faul
         bus=(bench.segment.evidence() if bench.segment is not None
              else BusEvidence(IDEAL_BUS)),
         dtcs=state.dtcs,
+        diag=state.diag or None,
         dtc_read_s=round(state.now - ride.now, 6) if state.ride is not None else None,
     ).as_dict()
     write_summary(out_dir, summary)

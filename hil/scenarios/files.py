@@ -14,6 +14,7 @@ from importlib.resources.abc import Traversable
 from pathlib import Path
 from typing import Any
 
+from hil.diag.requests import DiagRequest, DiagRequestError, DiagStep
 from hil.errors import ScenarioError
 from hil.faults import rules as fault_rules
 from hil.faults.rules import FaultRule, fault_text
@@ -21,6 +22,7 @@ from hil.scenarios.scenario import Scenario, check_fields, check_schedules
 from hil.scenarios.schema import SCHEMA, SECTIONS_AS_ARRAY, check_table, check_value
 from plant.params import Push
 
+REQUIRED_KEYS = {"push": ("t_s", "force_n"), "kill": ("board", "t_s"), "diag": ("t_s", "board", "request")}
 SHIPPED = resources.files("hil.scenarios")  # installed with the package, wherever that is
 
 
@@ -28,13 +30,14 @@ def parse(data: dict, where: str = "<scenario>", path: Path | Traversable | None
     values: dict[tuple[str, str], Any] = {}
     pushes: list[Push] = []
     faults: list[FaultRule] = []  # [[fault]] and [[kill]] in the file's order: their indices
+    steps: list[DiagStep] = []  # [[diag]]
     sweep: list[tuple[tuple[str, str], tuple[Any, ...]]] = []
     top = {}
     for key, value in data.items():
         if key == "sweep":
             sweep = _sweep(value, where)
         elif key in SECTIONS_AS_ARRAY:
-            _add_array(key, value, where, pushes, faults)
+            _add_array(key, value, where, pushes, faults, steps)
         elif key in SCHEMA and key != "":
             values.update(check_table(value, key, where))
         else:
@@ -46,7 +49,8 @@ def parse(data: dict, where: str = "<scenario>", path: Path | Traversable | None
         check_schedules(faults)
     except ScenarioError as exc:
         raise ScenarioError(f"{where}: {exc}") from None
-    scenario = Scenario(path, values, tuple(pushes), tuple(faults), tuple(sweep))
+    scenario = Scenario(path, values, tuple(pushes), tuple(faults), tuple(sweep),
+                        diag=tuple(sorted(steps, key=lambda s: s.t_s)))
     for variant in scenario.variants():
         check_fields(variant, where)
     return scenario
@@ -70,9 +74,10 @@ def _sweep(table: Any, where: str) -> list[tuple[tuple[str, str], tuple[Any, ...
     return sweep
 
 
-def _add_array(key: str, tables: Any, where: str, pushes: list[Push], faults: list[FaultRule]) -> None:
-    """[[push]], [[fault]] or [[kill]] tables, appended to ``pushes`` or ``faults`` (a kill is
-    a kill fault)."""
+def _add_array(key: str, tables: Any, where: str, pushes: list[Push], faults: list[FaultRule],
+               steps: list[DiagStep]) -> None:
+    """[[push]], [[fault]], [[kill]] or [[diag]] tables, appended to ``pushes``, ``faults`` (a
+    kill is a kill fault) or ``steps``."""
     if not isinstance(tables, list):
         raise ScenarioError(f"{where}: '{key}' must be an array of tables ([[{key}]])")
     for i, item in enumerate(tables):
@@ -82,11 +87,16 @@ def _add_array(key: str, tables: Any, where: str, pushes: list[Push], faults: li
             faults.append(fault_rules.from_values(g, len(faults) + 1, fault_text(g),
                                                   f"{where} ([[fault]] #{i + 1})"))
             continue
-        required = ("t_s", "force_n") if key == "push" else ("board", "t_s")
+        required = REQUIRED_KEYS[key]
         missing = [k for k in required if k not in g]
         if missing:
             raise ScenarioError(f"{where}: [[{key}]] #{i + 1} lacks {', '.join(missing)}")
-        if key == "push":
+        if key == "diag":
+            try:
+                steps.append(DiagStep(g["t_s"], g["board"], DiagRequest.parse(g["request"])))
+            except DiagRequestError as exc:
+                raise ScenarioError(f"{where}: [[diag]] #{i + 1}: {exc}") from None
+        elif key == "push":
             pushes.append(Push(g["t_s"], g.get("duration_s", SCHEMA["push"]["duration_s"].default),
                                g["force_n"], g.get("height_m")))
         else:

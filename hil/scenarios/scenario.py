@@ -21,6 +21,7 @@ from firmware.app.motor_control import MotorControlConfig
 from firmware.app.sensor_loss import SensorLossConfig
 from firmware.app.yaw_pd import YawTuning
 from firmware.config import MasterConfig
+from hil.diag.requests import DiagStep
 from hil.errors import ScenarioError
 from hil.faults import kills, stalls
 from hil.faults import rules as fault_rules
@@ -40,6 +41,7 @@ class Scenario:
     faults: tuple[FaultRule, ...] = ()
     sweep: tuple[tuple[tuple[str, str], tuple[Any, ...]], ...] = ()
     label: str = ""
+    diag: tuple[DiagStep, ...] = ()  # [[diag]]: a tester's requests, in time order
 
     # -- access -------------------------------------------------------------------------------
     def get(self, section: str, key: str) -> Any:

@@ -32,6 +32,7 @@ from plant.sensors import ACCEL_MODELS, SensorConfig
 BOARD_NAMES = {"plant": "PLANT", "master": "MASTER", "motor-left": "MOTOR_L",
                "motor-right": "MOTOR_R", "hmi": "HMI"}
 BOARD_CHOICES = tuple(BOARD_NAMES)
+ECU_CHOICES = tuple(b for b in BOARD_NAMES if b != "plant")  # the boards that answer diagnostics
 KALMAN_PRESETS = {"firmware": FIRMWARE_TUNING, "paper": PAPER_TUNING}
 # The schema's defaults are the dataclasses' (ScooterParams.body_mass, ...): one place each.
 DEFAULT_KALMAN = next(name for name, tuning in KALMAN_PRESETS.items() if tuning == MasterConfig.kalman)
@@ -129,6 +130,12 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "load": F("float", None, 0.001, 1.0, "", "babble: its share of the bus (instead of rate_hz)"),
         "dlc": F("int", None, 0, 8, "bytes", "babble: its frames' length (default 8)"),
     },
+    "diag": {  # array of tables [[diag]]: a tester's request at its time (hil.diag.requests)
+        "t_s": F("float", None, 0, 600, "s", "when, after release"),
+        "board": F("choice", None, choices=ECU_CHOICES, help="the ECU asked"),
+        "request": F("str", None, help="read-dtc, clear-dtc, read DID, write DID VALUE, session NAME, "
+                                       "unlock, reset, tester-present, routine NAME start|results, raw HEX"),
+    },
     "bus": {  # lockstep's CAN bus (a real-time run's is the transport's: hil.transport.spec)
         "model": F("choice", "can", choices=("can", "ideal"),
                    help="can: arbitration, frame lengths and error confinement at the bitrate; "
@@ -213,7 +220,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "note": F("str", None, help="what the paper shows"),
     },
 }
-SECTIONS_AS_ARRAY = {"push", "kill", "fault"}
+SECTIONS_AS_ARRAY = {"push", "kill", "fault", "diag"}
 RENAMED = {("fault", "restart_s"): "restart_at_s: when the fresh board starts, a time after "
                                    "release like start_s (not a down-time)"}
 

@@ -34,6 +34,8 @@ import can
 import can_dbc
 from firmware.hal.display import Display, LogDisplay, TerminalDisplay
 from hil.canbus.controller import CanController
+from hil.diag.client import ECU_NAMES
+from hil.diag.nvm import NVM_DIR, open_nvm
 from hil.evidence.run_folder import STATES_CSV, logs_dir
 from hil.evidence.states import StatesWriter
 from hil.evidence.summary import receive_errors
@@ -107,9 +109,7 @@ class _Node:
         # Over a transport with no controllers of its own, the board's is emulated.
         self.controller = (None if has_bus_timing(self._bus_spec)
                            else CanController(name, can_dbc.frame_names(plan.db)))
-        self.board = build_board(name, plan.scenario, plan.db, Peripherals(
-            log=sys.stderr, make_display=self._display, make_states=self._states,
-            controller=self.controller))
+        self.board = build_board(name, plan.scenario, plan.db, self._peripherals())
         self.limit: TimeoutLimit | None = tightest_timeouts(
             plan.db, plan.scenario.control_rate_hz).get(self.board.node)
         self.stop_requested = StopSignals()
@@ -119,6 +119,27 @@ class _Node:
         self.journal: TxJournal | None = self._journal()
         self.collector = Collector(GC_BUDGET_PERIODS * self.board.period_s)
         self.runner: NodeRunner | None = None
+
+    def _peripherals(self) -> Peripherals:
+        return Peripherals(log=sys.stderr, make_display=self._display, make_states=self._states,
+                           controller=self.controller, nvm=self._nvm())
+
+    def _nvm(self):
+        """An ECU's NVM: a file (``--nvm DIR``, else the run folder's nvm/), so that the
+        process of its next power-up reads what this one wrote; RAM only without a folder."""
+        setup = self.setup
+        if setup.board not in ECU_NAMES:
+            return None
+        folder = self.plan.nvm or (setup.out / NVM_DIR if setup.out is not None else None)
+        if folder is not None:
+            folder.mkdir(parents=True, exist_ok=True)
+        return open_nvm(folder, setup.board)
+
+    def _power_cycle(self):
+        """A hard reset a tester asked for (UDS ECUReset): the board built afresh in this
+        process, its NVM and controller kept (the process is the bench's, not the board's)."""
+        self.board = build_board(self.setup.board, self.plan.scenario, self.plan.db, self._peripherals())
+        return self.board
 
     # -- peripherals, made on demand by the board that has them --------------------------------
     def _display(self) -> Display:
@@ -221,7 +242,7 @@ class _Node:
             name=self.setup.board, board=self.board, bus=bus,
             epoch=epoch if epoch is not None else time.monotonic(), release=self._release(),
             faults=self.plan.faults, record=self.fault_record, limit=self.limit,
-            journal=self.journal, collector=self.collector, power=power,
+            journal=self.journal, collector=self.collector, power=power, power_cycle=self._power_cycle,
             controller=ControllerBusSpec(self.controller, self._io_ids(), self.plan.bitrate,
                                          self._bus_spec.interface == "udp_multicast")
             if self.controller is not None else None))

@@ -36,6 +36,7 @@ from hil.running.plan import RELEASE_TIMEOUT_S, RunPlan
 from hil.running.realtime import protocol
 from hil.running.realtime.babbler import BabblingNode
 from hil.running.realtime.children import BoardProcesses
+from hil.running.realtime.diag import RunTester
 from hil.running.realtime.events import NodeEvents
 from hil.running.realtime.journal import MergeCounts
 from hil.running.realtime.report import RunRecord, summarise_realtime
@@ -92,6 +93,8 @@ class Orchestrator:
         logs_dir(self.out)
         tap: Tap | None = None
         babbler: BabblingNode | None = None
+        tester: RunTester | None = None
+        read: tuple[dict[str, list | str] | None, list[dict]] = (None, [])
         stopped_because = "not started"
         try:
             self._spawn()
@@ -104,7 +107,12 @@ class Orchestrator:
                 babbler = BabblingNode(self.plan, self.out, self.events.epoch,
                                        lambda: self.events.release_time)
                 babbler.start()
+            assert self.events.epoch is not None  # set by _start
+            tester = RunTester(self.plan, self.out, self.events.epoch, lambda: self.events.release_time)
             stopped_because = self._supervise(tap.monitor)
+            if stopped_because in ("fell", "scenario complete"):  # the ECUs are still up
+                self._say("reading the ECUs' fault memory (UDS) ...")
+                read = tester.finish(read=True)
         except KeyboardInterrupt as exc:
             stopped_because = ("terminated (SIGTERM)" if isinstance(exc, Terminated)
                                else "interrupted (Ctrl-C)")
@@ -112,6 +120,8 @@ class Orchestrator:
         except RunError as exc:
             stopped_because = str(exc)
         finally:
+            if tester is not None and read[0] is None:
+                read = tester.finish(read=False)
             stop_time = time.monotonic()
             self.boards.stop(STOP_GRACE_S)
             self.events.drain()  # the last protocol lines (exit reports) the readers queued
@@ -122,7 +132,7 @@ class Orchestrator:
             self._say("writing bus.log from the boards' journals ...")
             evidence = write_bus_log(self.out, self.record)
             summary = summarise_realtime(self._record(evidence, tap, stop_time, stopped_because,
-                                                      babbled))
+                                                      babbled, read))
             if tap is not None:
                 tap.shutdown()
             write_summary(self.out, summary)
@@ -172,7 +182,8 @@ class Orchestrator:
         self.events.check_alive()
 
     def _record(self, evidence: MergeCounts | str, tap: Tap | None, stop_time: float,
-                stopped_because: str, babbled: tuple[Counts, dict] | None) -> RunRecord:
+                stopped_because: str, babbled: tuple[Counts, dict] | None,
+                read: tuple[dict[str, list | str] | None, list[dict]]) -> RunRecord:
         up, events, epoch = self.boards.up, self.events, self.events.epoch
         return RunRecord(
             out=self.out, scenario=self.sc, db=self.db, bus=str(self.spec), bus_timing=timing_of(self.spec),
@@ -190,7 +201,7 @@ class Orchestrator:
             external=self.external,
             external_report=self.seats.report(self.wall_start) if self.external else {},
             external_missing=self.seats.missing,
-            babbler=babbled)
+            babbler=babbled, dtcs=read[0], diag=read[1])
 
     def _say_scheduling(self) -> None:
         """One line when a board could not have SCHED_FIFO (the control boards' reason)."""

@@ -48,6 +48,8 @@ class RunRecord:
     external_report: dict[str, Any] = field(default_factory=dict)
     external_missing: list[str] = field(default_factory=list)
     babbler: tuple[Counts, dict] | None = None  # a babble rule's own node: its counts, its controller
+    dtcs: dict[str, list | str] | None = None  # the ECUs' fault memories, read after the ride
+    diag: list[dict] = field(default_factory=list)  # the answers to the [[diag]] requests
 
 
 class _ReportsOverruns(Protocol):
@@ -144,6 +146,8 @@ def summarise_realtime(run: RunRecord) -> dict[str, Any]:
         external=ExternalEvidence(list(run.external), run.external_report, run.external_missing,
                                   from_external) if run.external else None,
         bus=BusEvidence(run.bus_timing, can_controllers=_controllers(reports, run.babbler)),
+        dtcs=run.dtcs,
+        diag=run.diag or None,
     ).as_dict()
 
 

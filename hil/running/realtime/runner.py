@@ -140,6 +140,7 @@ class RunnerSetup:
     collector: Collector | None = None
     controller: ControllerBusSpec | None = None  # its CAN controller over a transport without one
     power: Power = Power()
+    power_cycle: Callable[[], Board] | None = None  # a fresh board after an ECUReset
     clock: Callable[[], float] = time.monotonic
     wall: Callable[[], float] = time.time
 
@@ -349,6 +350,10 @@ class NodeRunner:
             self._first_error_logged = True
         stats.frames_received += len(inbox)
         self._send(board.tick(now, inbox))
+        if board.power_cycle_requested and self.setup.power_cycle is not None:
+            board.log(now, "ECUReset (hard reset) by a tester: power cycle")
+            self.board = self.setup.power_cycle()
+            self.board.log(now, "powered up again after the ECUReset")
         left = release + board.period_s - self.clock()
         if left < 0:
             stats.misses += 1
