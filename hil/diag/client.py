@@ -90,16 +90,21 @@ def fault_memory(client: Client, release_s: float | None = None) -> list[dict]:
     return out
 
 
-def read_fault_memories(client_for, boards, release_s: float | None = None) -> dict[str, list | str]:
+def read_fault_memories(client_for, boards, release_s: float | None = None,
+                        attempts: int = 2) -> dict[str, list | str]:
     """Each ECU's DTCs as its server reports them, through ``client_for(board)`` (a tester's
-    client, as a context manager); a board that does not answer, why."""
+    client, as a context manager); a board that does not answer, why. A board that did not
+    answer is asked again, as a tester does: its request may have come while it was off the
+    bus (bus-off, its slow recovery is 1 s) or powering up."""
     out: dict[str, list | str] = {}
     for board in boards:
-        try:
-            with client_for(board) as client:
-                out[board] = fault_memory(client, release_s)
-        except DiagError as exc:
-            out[board] = f"no answer: {exc}"
+        for attempt in range(attempts):
+            try:
+                with client_for(board) as client:
+                    out[board] = fault_memory(client, release_s)
+                break
+            except DiagError as exc:
+                out[board] = f"no answer: {exc}" + (f" ({attempts} attempts)" if attempts > 1 else "")
     return out
 
 

@@ -12,7 +12,7 @@ still gives the same logs.
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import can
 import isotp
@@ -23,6 +23,7 @@ from udsoncan.exceptions import TimeoutException
 import can_dbc
 from firmware.diag.isotp_link import PADDING
 from hil.diag.client import ECU_NAMES, client_config
+from hil.diag.requests import DiagStep, answer
 
 TESTER = "tester"
 TIMEOUT_S = 2.0  # simulated seconds a request may take (an HMI answers at its 100 ms ticks)
@@ -49,6 +50,40 @@ class LockstepTester:
             for msg in conn.outgoing():
                 self.bus.send(can.Message(timestamp=self.clock(), arbitration_id=msg.arbitration_id,
                                           data=bytes(msg.data), is_extended_id=False))
+
+class ScenarioTester:
+    """The scenario's ``[[diag]]`` requests as the simulation meets them, and the read after
+    the ride. A request runs the simulation on from inside a tick; no other starts meanwhile."""
+
+    def __init__(self, db, bus: Callable[[], object], advance: Callable[[], bool],
+                 clock: Callable[[], float], steps: Sequence[DiagStep], answers: list[dict]):
+        self.db, self.bus, self.advance, self.clock = db, bus, advance, clock
+        self.steps = list(steps)
+        self.answers = answers  # each request's record, appended as it is answered
+        self._tester: LockstepTester | None = None
+        self._asking = False
+
+    @property
+    def tester(self) -> LockstepTester:
+        if self._tester is None:  # its node joins the bus at its first request
+            self._tester = LockstepTester(self.db, self.bus(), self.advance, self.clock)
+        return self._tester
+
+    @property
+    def waiting(self) -> bool:
+        return bool(self.steps) and not self._asking
+
+    def due(self, now: float, release: float | None) -> None:
+        """The requests due by ``now`` (their times count from the release)."""
+        self._asking = True
+        try:
+            while self.steps and release is not None and now >= release + self.steps[0].t_s - 1e-9:
+                result = answer(self.tester.client, self.steps.pop(0), release)
+                result["answered_at_s"] = round(self.clock() - release, 6)
+                self.answers.append(result)
+        finally:
+            self._asking = False
+
 
 class LockstepConnection(BaseConnection):
     def __init__(self, tester: LockstepTester, request_id: int, response_id: int):

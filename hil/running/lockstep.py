@@ -34,9 +34,8 @@ from firmware.boards.master import MasterBoard
 from firmware.hal.display import Display, LogDisplay
 from hil.canbus.segment import Segment
 from hil.diag.client import ECU_NAMES, read_fault_memories
-from hil.diag.lockstep import TESTER, LockstepTester
+from hil.diag.lockstep import TESTER, ScenarioTester
 from hil.diag.nvm import open_nvm
-from hil.diag.requests import answer
 from hil.errors import Terminated
 from hil.evidence.recorder import RunRecorder
 from hil.evidence.run_folder import logs_dir
@@ -248,9 +247,10 @@ class _Simulation:
         self.bench, self.progress, self.state = bench, progress, state
         self.kills, self.stalls = Kills(plan, bench, state), Stalls(plan, bench)
         self.tap = InProcessBus(channel=bench.channel, iface=LOCKSTEP_IFACE)
-        self.ride_over = self.ended = self.asking = False
-        self.tester: LockstepTester | None = None
-        self.steps = list(plan.scenario.diag)
+        self.ride_over = self.ended = False
+        # the scenario's [[diag]] requests, and the read after the ride: a tester on the bench
+        self.diag = ScenarioTester(bench.db, bench.tester, self.step, lambda: state.now,
+                                   plan.scenario.diag, state.diag)
         bench.buses["recorder"] = self.tap
         self.release_deadline = plan.scenario.master_config().calibration_s + RELEASE_TIMEOUT_S
         order = {name: i for i, name in enumerate(BOARD_NAMES)}
@@ -284,24 +284,6 @@ class _Simulation:
             self.ended = True
         return not self.ended or self.ride_over
 
-    def _tester(self) -> LockstepTester:
-        if self.tester is None:
-            self.tester = LockstepTester(self.bench.db, self.bench.tester(), self.step,
-                                         lambda: self.state.now)
-        return self.tester
-
-    def _diag_due(self, now: float) -> None:
-        """The scenario's [[diag]] requests due by now, each answered before the next."""
-        release = self.bench.plant.release_time
-        self.asking = True  # the simulation runs on inside: no other request starts meanwhile
-        try:
-            while self.steps and release is not None and now >= release + self.steps[0].t_s - 1e-9:
-                result = answer(self._tester().client, self.steps.pop(0), release)
-                result["answered_at_s"] = round(self.state.now - release, 6)
-                self.state.diag.append(result)
-        finally:
-            self.asking = False
-
     def read_fault_memories(self) -> dict[str, list | str]:
         """After the ride, fallen or not, the ECUs still powered: a tester reads each one's
         fault memory through UDS while every board (the plant too) goes on ticking; states.csv
@@ -311,7 +293,7 @@ class _Simulation:
         self.bench.recorder.end_states()
         try:
             ecus = [b for b in ECU_NAMES if b in self.bench.boards]
-            return read_fault_memories(self._tester().client, ecus, self.bench.plant.release_time)
+            return read_fault_memories(self.diag.tester.client, ecus, self.bench.plant.release_time)
         finally:
             self._record()
 
@@ -342,8 +324,8 @@ class _Simulation:
         if plant.release_time is None and now > self.release_deadline:
             self.state.stopped_because = _never_balanced(bench.master, self.release_deadline)
             return False
-        if name == "plant" and self.steps and not self.asking:
-            self._diag_due(now)
+        if name == "plant" and self.diag.waiting:
+            self.diag.due(now, plant.release_time)
         return not self.ended
 
     def _power_cycle(self, name: str, now: float) -> None:

@@ -1,0 +1,146 @@
+"""Diagnostics in whole runs: the fault memory read through UDS after the ride, in lockstep and
+in real time, kept across runs in --nvm; [[diag]] requests; a calibration write the balance uses;
+a tester driving udsoncan's client while a real-time run goes on."""
+
+from __future__ import annotations
+
+import subprocess
+import time
+
+import numpy as np
+import pytest
+
+import can_dbc
+from hil import api as sil
+from hil.diag.bus import BusTester
+from hil.diag.client import DiagError
+from hil.diag.requests import DiagRequest, perform
+from hil.transport.spec import parse_spec
+from tests.cli import escooter, read_summary, run_cmd, udp_bus
+from tests.processes import reap
+
+DB = can_dbc.load()
+KILL = "kill board=motor-left start_s=3 restart_at_s=4"
+# MOTOR_L_STATUS's timeout: SilTimeoutCycles x the control period (the master's watchdog)
+STATUS_TIMEOUT_S = can_dbc.timeout_s(DB.get_message_by_name("MOTOR_L_STATUS"), 500.0)
+
+
+def diag_steps(*steps: tuple[float, str, str]) -> str:
+    return "".join(f'[[diag]]\nt_s = {t}\nboard = "{b}"\nrequest = "{r}"\n' for t, b, r in steps)
+
+
+def test_a_killed_motor_leaves_the_masters_confirmed_dtc_read_after_the_fall_and_the_next_run_has_it(tmp_path):
+    nvm = tmp_path / "nvm"
+    first = sil.run("default", [KILL], nvm=nvm, out=tmp_path / "a")
+    assert first.fell and first.master_fault == "MOTOR_TIMEOUT"
+    dtc, = first.dtcs("master")
+    assert (dtc["dtc"], dtc["name"], dtc["confirmed"], dtc["occurrences"], dtc["aging"]) == (
+        "C1002-00", "MOTOR_TIMEOUT", True, 1, 0)
+    snap = dtc["snapshot"]
+    # its watchdog runs out one timeout after the last status before the kill (one period of
+    # the master's schedule either side)
+    assert snap["ride_time_s"] == pytest.approx(3.0 + STATUS_TIMEOUT_S, abs=0.004)
+    assert snap["pitch_deg"] is not None and snap["speed_m_s"] is not None and snap["torque_nm"] is not None
+    assert (nvm / "master.nvm").is_file() and (nvm / "hmi.nvm").is_file()
+    # the next run, on the same NVM: the DTC is there from its power-up, one cycle older
+    scenario = tmp_path / "again.toml"
+    scenario.write_text('name = "again"\nduration_s = 0.5\n' + diag_steps((0.0, "master", "read-dtc")))
+    second = sil.run(scenario, nvm=nvm, out=tmp_path / "b")
+    at_start, = second.summary["diag"][0]["dtcs"]
+    assert at_start["name"] == "MOTOR_TIMEOUT" and at_start["aging"] == 1 and at_start["confirmed"]
+    assert "testFailed" not in at_start["status_bits"]  # not failed in this operation cycle
+    assert "ride_time_s" not in at_start["snapshot"]  # its time is the first run's clock
+    assert second.dtcs("master")[0]["occurrences"] == 1
+
+
+def test_a_corrupted_nvm_is_refused_in_one_line_before_the_run(tmp_path):
+    nvm = tmp_path / "nvm"
+    sil.run("rest_10s", duration_s=0.2, nvm=nvm, out=tmp_path / "a")
+    page = nvm / "master.nvm"
+    page.write_text(page.read_text().replace("{", "[", 1))
+    before = page.read_bytes()
+    res = escooter("run", "--lockstep", "--scenario", "rest_10s", "--duration", "0.2",
+                   "--nvm", nvm, "--out", tmp_path / "b")
+    assert res.returncode == 2 and res.stderr.strip().splitlines()[-1] == (
+        f"escooter-sil run: error: NVM of master: {page}: its CRC-32 fails: the file is corrupted "
+        "(delete it to start with a blank memory)"), res.stderr
+    assert page.read_bytes() == before and not (tmp_path / "b").exists()
+
+
+def test_a_gain_needs_security_access_and_once_written_the_balance_uses_it(tmp_path):
+    def ride(k1: float):
+        path = tmp_path / f"k1_{k1:g}.toml"
+        path.write_text('name = "gain"\nduration_s = 3.0\n' + diag_steps(
+            (1.0, "master", "session extended"), (1.0, "master", "write gain_k1 10"),
+            (1.0, "master", "unlock"), (1.0, "master", f"write gain_k1 {k1:g}"),
+            (1.1, "master", "read gain_k1")))
+        return sil.run(path, out=tmp_path / f"k1_{k1:g}")
+
+    same, changed = ride(15), ride(10)  # 15: the default, written back as it was
+    answers = [(a["request"], a["ok"], a.get("nrc")) for a in changed.summary["diag"]]
+    assert answers == [("session extended", True, None), ("write gain_k1 10", False, "0x33"),
+                       ("unlock", True, None), ("write gain_k1 10", True, None),
+                       ("read gain_k1", True, None)]
+    assert changed.summary["diag"][-1]["value"] == 10.0
+    written_at = changed.summary["diag"][3]["answered_at_s"]
+    a, b = same.states, changed.states
+    before, after = a["t"] < written_at - 0.01, a["t"] > written_at + 0.1
+    assert np.array_equal(a["C_L"][before], b["C_L"][before])  # the same ride until the write
+    # then the law is another: e1's weight in C_theta goes from 1 + c1 - 15^2 to 1 + c1 - 10^2
+    assert np.abs(a["C_L"][after] - b["C_L"][after]).max() > 0.05
+    assert "calibration gain_k1 = 10 written by a tester" in changed.log("master")
+
+
+@pytest.mark.realtime
+def test_in_real_time_the_killed_motors_dtc_is_read_after_the_fall_and_kept_in_nvm(tmp_path, reaper):
+    nvm, out = tmp_path / "nvm", tmp_path / "rt"
+    res = subprocess.run(run_cmd(out, udp_bus(), "--fault", KILL, "--nvm", nvm),
+                         capture_output=True, text=True, timeout=240)
+    summary = read_summary(out)
+    assert summary["master_fault"] == "MOTOR_TIMEOUT", res.stderr[-2000:]
+    dtc, = summary["dtcs"]["master"]
+    assert dtc["name"] == "MOTOR_TIMEOUT" and dtc["confirmed"] and dtc["snapshot"]["pitch_deg"] is not None
+    # the host's timing: the watchdog's timeout after the kill, give or take a few periods
+    assert dtc["snapshot"]["ride_time_s"] == pytest.approx(3.0 + STATUS_TIMEOUT_S, abs=0.03)
+    again = sil.run("rest_10s", duration_s=0.2, nvm=nvm, out=tmp_path / "next")
+    assert again.dtcs("master")[0]["aging"] == 1  # what real time wrote, lockstep reads
+
+
+@pytest.mark.realtime
+def test_a_tester_reads_and_clears_the_hmis_lost_motor_dtc_while_the_run_goes_on(tmp_path, reaper):
+    bus = udp_bus()
+    out = tmp_path / "rt"
+    proc = subprocess.Popen(run_cmd(out, bus, "--scenario", "rest_10s", "--duration", "8", "--fault",
+                                    "drop message=MOTOR_L_HEARTBEAT board=hmi start_s=2 duration_s=1"),
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    tester = BusTester(parse_spec(bus), DB)
+    with reap(proc):
+        try:
+            read = DiagRequest.parse("read-dtc")
+            deadline, held = time.monotonic() + 60, []
+
+            def over(dtcs) -> bool:  # set, and its heartbeat back
+                return bool(dtcs) and "testFailed" not in dtcs[0]["status_bits"]
+
+            while not over(held) and time.monotonic() < deadline and proc.poll() is None:
+                time.sleep(0.3)
+                try:
+                    with tester.client("hmi") as client:
+                        held = perform(client, read)["dtcs"]
+                except DiagError:
+                    pass  # not up yet
+            dtc, = held
+            assert dtc["name"] == "LOST_COMMUNICATION_MOTOR_L" and dtc["confirmed"] and over(held)
+            snap = dtc["snapshot"]
+            assert snap["pitch_deg"] is not None and snap["speed_m_s"] is not None
+            assert snap["torque_nm"] is None  # the HMI applies none
+            with tester.client("hmi") as client:
+                cleared = perform(client, DiagRequest.parse("clear-dtc"))
+                after = perform(client, read)
+            assert cleared["ok"] and after["dtcs"] == []
+        finally:
+            tester.close()
+        proc.wait(60)
+    summary = read_summary(out)
+    assert summary["verdict"] == "stayed up" and summary["dtcs"]["hmi"] == []

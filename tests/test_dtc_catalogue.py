@@ -1,0 +1,89 @@
+"""Every DTC of the catalogue is set by what it stands for, and read back through UDS after the
+ride (``result.dtcs``, the tester's read): a fault rule where one can cause it, else the
+condition itself (a gyro with a bias, a fall)."""
+
+from __future__ import annotations
+
+import pytest
+
+from firmware.boards.master import FaultCode, MasterBoard, MasterState
+from firmware.config import MasterConfig
+from firmware.diag import dtc as dtcs
+from hil import api as sil
+from hil import scenarios as scenario_mod
+from tests.cli import first_fast
+
+# DTC -> (board that holds it, scenario or a TOML text, fault rules, seed)
+CASES = {
+    "SENSOR_TIMEOUT": ("master", "default", ["drop message=PLANT_SENSORS board=master start_s=1 duration_s=1"]),
+    "MOTOR_TIMEOUT": ("master", "default", ["kill board=motor-left start_s=1"]),
+    "BAD_FRAMES": ("master", "default", ["corrupt message=PLANT_SENSORS board=master start_s=1"]),
+    "COMMAND_TIMEOUT": ("motor-left", "default",
+                        ["drop message=MASTER_TORQUE_CMD_L board=motor-left start_s=1 duration_s=0.1"]),
+    # a wiring fault on the slave's analog inputs: its temperature and hall readings jump
+    "OVER_TEMPERATURE": ("motor-left", "default",
+                         ["corrupt message=PLANT_MOTOR_L_SENSE valid_crc=true start_s=1 duration_s=0.5"]),
+    "OVER_SPEED": ("motor-left", "default",
+                   ["corrupt message=PLANT_MOTOR_L_SENSE valid_crc=true start_s=1 duration_s=0.5"]),
+    "MOTOR_FAULT": ("master", "default",
+                    ["corrupt message=PLANT_MOTOR_L_SENSE valid_crc=true start_s=1 duration_s=0.5"]),
+    "LOST_COMMUNICATION_MASTER": ("hmi", "default",
+                                  ["drop message=MASTER_HEARTBEAT board=hmi start_s=1 duration_s=1"]),
+    "LOST_COMMUNICATION_MOTOR_L": ("hmi", "default",
+                                   ["drop message=MOTOR_L_HEARTBEAT board=hmi start_s=1 duration_s=1"]),
+    "LOST_COMMUNICATION_MOTOR_R": ("hmi", "default",
+                                   ["drop message=MOTOR_R_HEARTBEAT board=hmi start_s=1 duration_s=1"]),
+    "CAN_BUS_OFF": ("motor-left", "default", ["bit_error board=motor-left start_s=1 duration_s=0.1"]),
+    # a gyro whose zero-rate offset is past what "held still" allows
+    "CALIBRATION_MOVED": ("master", "[sensors]\ngyro_bias_rad_s = 0.5\n", []),
+    # tests/test_sensor_loss.py's case: a 120 kg rider, 450 ms without sensors in the push
+    "TILT_LIMIT": ("master", "heavy", ["drop message=PLANT_SENSORS start_s=1.6 duration_s=0.45"]),
+}
+NOT_BY_A_RULE = {"NON_FINITE"}  # only a defective law gives NaN: the board test below
+
+
+def test_every_dtc_of_the_catalogue_has_its_case():
+    assert set(CASES) | NOT_BY_A_RULE == {d.name for d in dtcs.CATALOGUE}
+    for name, (board, _, _) in CASES.items():
+        assert dtcs.BY_NAME[name].boards[0] in ("MASTER", "MOTOR_L", "MOTOR_R", "HMI")
+        assert {"master": "MASTER", "motor-left": "MOTOR_L", "hmi": "HMI"}[board] in dtcs.BY_NAME[name].boards
+
+
+@pytest.mark.parametrize("name", first_fast(3, list(CASES)))
+def test_a_dtc_is_set_by_its_fault_and_read_through_uds(tmp_path, name):
+    board, scenario, faults = CASES[name]
+    seed = None
+    if scenario == "heavy":
+        scenario, seed = tmp_path / "heavy.toml", 2
+        scenario.write_text(scenario_mod.SHIPPED.joinpath("default.toml").read_text(encoding="utf-8")
+                            .replace("mass_kg = 75.0", "mass_kg = 120.0"))
+    elif "\n" in scenario:
+        path = tmp_path / "cond.toml"
+        path.write_text('name = "condition"\nduration_s = 3.0\n' + scenario)
+        scenario = path
+    r = sil.run(scenario, faults, seed=seed, duration_s=None if seed else 3.0, out=tmp_path / "run")
+    held = {d["name"]: d for d in r.dtcs(board)}
+    assert name in held, (r.verdict, r.summary["dtcs"])
+    d = held[name]
+    assert d["dtc"] == dtcs.BY_NAME[name].code and d["confirmed"] and d["occurrences"] >= 1
+    assert d["snapshot"] is not None and d["snapshot"]["time_s"] is not None
+
+
+def test_a_non_finite_law_sets_its_dtc(monkeypatch):
+    from tests.test_boards import DB, T, Peer, _master_inputs
+
+    plant, ml, mr = Peer("PLANT"), Peer("MOTOR_L"), Peer("MOTOR_R")
+    master = MasterBoard(DB, MasterConfig(calibration_s=0.05))
+    k = 0
+    while master.state != MasterState.BALANCE:
+        master.tick(k * T, _master_inputs(plant, ml, mr))
+        k += 1
+    from firmware.app.balance import TorqueCommand
+
+    nan = TorqueCommand(float("nan"), 1.0, float("nan"), 0.0, False)
+    monkeypatch.setattr(master.control, "step", lambda *a: nan)
+    master.tick(k * T, _master_inputs(plant, ml, mr))
+    assert master.fault == FaultCode.NON_FINITE
+    rec = master.diag.memory.records[dtcs.BY_NAME["NON_FINITE"].number]
+    assert rec.status & dtcs.CONFIRMED
+    assert rec.snapshot is not None and rec.snapshot.torque_nm == 0.0  # the last sent: the NaN never was
