@@ -29,7 +29,7 @@ def diag_steps(*steps: tuple[float, str, str]) -> str:
     return "".join(f'[[diag]]\nt_s = {t}\nboard = "{b}"\nrequest = "{r}"\n' for t, b, r in steps)
 
 
-def test_a_killed_motor_leaves_the_masters_confirmed_dtc_read_after_the_fall_and_the_next_run_has_it(tmp_path):
+def test_a_killed_motors_dtc_is_read_after_the_fall_and_the_next_run_starts_with_it(tmp_path):
     nvm = tmp_path / "nvm"
     first = sil.run("default", [KILL], nvm=nvm, out=tmp_path / "a")
     assert first.fell and first.master_fault == "MOTOR_TIMEOUT"

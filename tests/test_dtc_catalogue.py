@@ -13,9 +13,10 @@ from hil import api as sil
 from hil import scenarios as scenario_mod
 from tests.cli import first_fast
 
-# DTC -> (board that holds it, scenario or a TOML text, fault rules, seed)
+# DTC -> (board that holds it, a scenario or TOML text of a condition, fault rules)
 CASES = {
-    "SENSOR_TIMEOUT": ("master", "default", ["drop message=PLANT_SENSORS board=master start_s=1 duration_s=1"]),
+    "SENSOR_TIMEOUT": ("master", "default",
+                       ["drop message=PLANT_SENSORS board=master start_s=1 duration_s=1"]),
     "MOTOR_TIMEOUT": ("master", "default", ["kill board=motor-left start_s=1"]),
     "BAD_FRAMES": ("master", "default", ["corrupt message=PLANT_SENSORS board=master start_s=1"]),
     "COMMAND_TIMEOUT": ("motor-left", "default",
@@ -70,7 +71,7 @@ def test_a_dtc_is_set_by_its_fault_and_read_through_uds(tmp_path, name):
 
 
 def test_a_non_finite_law_sets_its_dtc(monkeypatch):
-    from tests.test_boards import DB, T, Peer, _master_inputs
+    from tests.test_boards import DB, Peer, T, _master_inputs
 
     plant, ml, mr = Peer("PLANT"), Peer("MOTOR_L"), Peer("MOTOR_R")
     master = MasterBoard(DB, MasterConfig(calibration_s=0.05))
