@@ -12,6 +12,7 @@ import pytest
 
 import can_dbc
 from hil import api as sil
+from hil import scenarios as scenario_mod
 from hil.diag.bus import BusTester
 from hil.diag.client import DiagError
 from hil.diag.requests import DiagRequest, perform
@@ -144,3 +145,23 @@ def test_a_tester_reads_and_clears_the_hmis_lost_motor_dtc_while_the_run_goes_on
         proc.wait(60)
     summary = read_summary(out)
     assert summary["verdict"] == "stayed up" and summary["dtcs"]["hmi"] == []
+
+
+def test_a_tester_flooding_the_master_leaves_the_balance_as_it_was(tmp_path):
+    """Requests back to back for 2 s of the ride: served in the master's slack, at IDs below
+    every control frame, they change no torque and make no frame late."""
+    flood = [(round(1.0 + 0.004 * i, 3), "master", req) for i in range(500)
+             for req in ("read pitch_estimate",)]
+    path = tmp_path / "flood.toml"  # the default ride, with the requests
+    path.write_text(scenario_mod.SHIPPED.joinpath("default.toml").read_text(encoding="utf-8")
+                    + "\n" + diag_steps(*flood))
+    quiet = sil.run("default", duration_s=4.0, out=tmp_path / "quiet")
+    busy = sil.run(path, duration_s=4.0, out=tmp_path / "busy")
+    answered = [a for a in busy.summary["diag"] if a["ok"]]
+    assert len(answered) == 500 and busy.summary["frames_by_message"]["DIAG_MASTER_REQ"] >= 500
+    assert (tmp_path / "quiet" / "states.csv").read_bytes() == (tmp_path / "busy" / "states.csv").read_bytes()
+    assert busy.summary["frames_late"] == {} and busy.summary["tx_overruns"] == {}
+    for name in ("MASTER_TORQUE_CMD_L", "MOTOR_L_STATUS"):
+        # a diagnostic frame can block a control frame for its own length at most (non-preemptive)
+        extra = busy.summary["response_time_ms"][name]["max"] - quiet.summary["response_time_ms"][name]["max"]
+        assert extra <= 0.135, name  # an 8-byte frame with worst-case stuffing, 1 Mbit/s

@@ -24,6 +24,8 @@ from hil.cli.common import add_dbc_argument
 from hil.diag.bus import TIMEOUT_S, BusTester
 from hil.diag.client import ECU_NAMES, DiagError
 from hil.diag.requests import OPERATIONS, DiagRequest, perform
+from hil.diag.tables import tables
+from hil.errors import EscooterError
 from hil.running.boards import load_dbc
 from hil.signals import StopSignals
 from hil.transport.spec import add_bus_arguments, spec_from_args
@@ -33,13 +35,15 @@ HELP = "a UDS tester: read and clear an ECU's DTCs, read and write its DIDs, res
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("board", choices=list(ECU_NAMES), metavar="BOARD",
+    p.add_argument("board", nargs="?", choices=list(ECU_NAMES), metavar="BOARD",
                    help=f"the ECU asked: {', '.join(ECU_NAMES)} (the plant is not an ECU)")
-    p.add_argument("requests", nargs="+", metavar="REQUEST",
+    p.add_argument("requests", nargs="*", metavar="REQUEST",
                    help=f"one request per argument, quoted when it has words: {', '.join(OPERATIONS)}; "
                         f"DIDs: {', '.join(d.name for d in ids.DIDS)}")
     p.add_argument("--timeout", type=float, default=TIMEOUT_S, metavar="S",
                    help=f"how long each answer may take, s (default: {TIMEOUT_S:g})")
+    p.add_argument("--tables", action="store_true",
+                   help="print the DTC and DID tables (Markdown, as docs/diagnostics.md) and exit")
     p.add_argument("--json", action="store_true",
                    help="print each answer as one JSON line (default: text)")
     add_dbc_argument(p)
@@ -47,6 +51,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    if args.tables:
+        print(tables(), end="")
+        return 0
+    if args.board is None or not args.requests:
+        raise EscooterError("give a BOARD and at least one REQUEST (e.g. escooter-sil diag hmi read-dtc)")
     requests = [DiagRequest.parse(text) for text in args.requests]  # refused before the bus opens
     db = load_dbc(args.dbc, for_boards=False)
     spec = spec_from_args(args)
@@ -79,6 +88,6 @@ def shown(board: str, answer: dict) -> str:
 
         lines.append(f"  {d['dtc']} {d['name']}  status {d['status']} ({' '.join(d['status_bits'])})")
         lines.append(f"    occurrences {d['occurrences']}, aging {d['aging']} cycles; first failed at "
-                     f"{value('time_s', 's', '.3f')}: pitch {value('pitch_deg', 'deg')}, speed "
+                     f"board time {value('time_s', 's', '.3f')}: pitch {value('pitch_deg', 'deg')}, speed "
                      f"{value('speed_m_s', 'm/s')}, torque {value('torque_nm', 'N m')}")
     return "\n".join(lines)

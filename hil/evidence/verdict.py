@@ -148,7 +148,12 @@ def problem_counts(summary: dict) -> list[str]:
         if n:
             out.append(f"{n} {_plural('frame{s}', n)} {board} could not send")
     out.extend(_bus_counts(summary))
-    foreign = sum((summary.get("frames_from_elsewhere") or {}).values())
+    elsewhere = summary.get("frames_from_elsewhere") or {}
+    # a tester of the user's on the bus (escooter-sil diag): its requests, named as what they are
+    tester = sum(n for m, n in elsewhere.items() if m.startswith("DIAG_") and m.endswith("_REQ"))
+    foreign = sum(elsewhere.values()) - tester
+    if tester:
+        out.append(f"{tester} diagnostic {_plural('request{s}', tester)} from a tester outside the run")
     if foreign:
         out.append(f"{foreign} {_plural('frame{s}', foreign)} on the bus that no board of this run "
                    f"sent (another sender on {summary.get('bus', 'the bus')}?)")
