@@ -66,9 +66,17 @@ class Plant:
         self.held = False
         self.fall = FallReport()
 
+    def _lie_still(self) -> None:
+        """After a fall the scooter lies where it fell, at rest (no more dynamics): its rates
+        zero from the sample after the fall on, so its gyro reads a scooter on the ground."""
+        theta, _, x, _, delta, _ = self.x
+        self.x = (theta, 0.0, x, 0.0, delta, 0.0)
+
     def advance(self, u, dt: float) -> tuple[float, ...]:
         """Integrate over dt with torques u = (C_L, C_R) held; stops for good at a fall."""
         if self.fall.fell or self.held:
+            if self.fall.fell:
+                self._lie_still()
             self.t += dt
             return self.x
         n = substeps_for(dt, self.max_substep_s)
@@ -90,6 +98,8 @@ class Plant:
         t = self.t
         self.t = t + h
         if self.fall.fell or self.held:
+            if self.fall.fell:
+                self._lie_still()
             return self.x
         x = rk4_step(f, t, self.x, u, self.params, h, u_mid, u_end)
         self.x = x

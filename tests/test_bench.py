@@ -56,8 +56,11 @@ def test_library_calls_timed_inside_a_run_are_every_call_and_put_back(tmp_path):
     sc = scenario.load("rest_10s").with_overrides(duration_s=0.5)
     got = lockstep_rtf.library_in_run(sc, can_dbc.default_database(), tmp_path)
     assert [cls.__dict__[name] for _, cls, name in lockstep_rtf.library_calls()] == before
-    frames = sum(read_summary(tmp_path)["frames_by_message"].values())
-    assert got["cantools Message.encode"][0] == frames
+    counts = read_summary(tmp_path)["frames_by_message"]
+    frames = sum(counts.values())
+    # the tester's read at the end: ISO-TP frames, built as bytes, not encoded by cantools
+    diag = sum(n for name, n in counts.items() if name.startswith("DIAG_"))
+    assert diag > 0 and got["cantools Message.encode"][0] == frames - diag
     assert got["python-can candump Logger"][0] == frames
     assert got["PitchKalman.step (filterpy)"][0] > 0
     assert all(seconds > 0 for _, seconds in got.values())

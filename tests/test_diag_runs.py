@@ -165,3 +165,36 @@ def test_a_tester_flooding_the_master_leaves_the_balance_as_it_was(tmp_path):
         # a diagnostic frame can block a control frame for its own length at most (non-preemptive)
         extra = busy.summary["response_time_ms"][name]["max"] - quiet.summary["response_time_ms"][name]["max"]
         assert extra <= 0.135, name  # an 8-byte frame with worst-case stuffing, 1 Mbit/s
+
+
+def test_an_ecu_reset_power_cycles_the_board_and_its_memory_survives_one_cycle_older(tmp_path):
+    path = tmp_path / "reset.toml"
+    path.write_text('name = "reset"\nduration_s = 3.0\n' + diag_steps(
+        (1.5, "hmi", "read-dtc"), (1.6, "hmi", "reset"), (2.0, "hmi", "read-dtc"),
+        (2.1, "master", "reset")))
+    r = sil.run(path, ["drop message=MOTOR_R_HEARTBEAT board=hmi start_s=0.5 duration_s=0.5"],
+                out=tmp_path / "run")
+    before, reset, after, refused = r.summary["diag"]
+    assert [d["name"] for d in before["dtcs"]] == ["LOST_COMMUNICATION_MOTOR_R"]
+    assert before["dtcs"][0]["aging"] == 0 and reset["ok"]
+    assert after["dtcs"][0]["aging"] == 1 and after["dtcs"][0]["occurrences"] == 1  # a power cycle older
+    assert "testFailedThisOperationCycle" not in after["dtcs"][0]["status_bits"]
+    assert refused["nrc"] == "0x22"  # the master keeps its rider: no reset while balancing
+    log = r.log("hmi")
+    assert "ECUReset (hard reset) by a tester: power cycle" in log and "powered up again" in log
+    assert not r.fell
+
+
+def test_the_gyro_calibration_routine_runs_once_the_torque_is_off(tmp_path):
+    path = tmp_path / "routine.toml"
+    path.write_text('name = "routine"\nduration_s = 4.0\n' + diag_steps(
+        (0.5, "master", "session extended"), (0.5, "master", "routine gyro_calibration start"),
+        (2.5, "master", "tester-present"), (2.5, "master", "routine gyro_calibration start"),
+        (3.5, "master", "routine gyro_calibration results"), (3.5, "master", "read gyro_offset")))
+    r = sil.run(path, ["kill board=motor-left start_s=1"], out=tmp_path / "run")  # FAULT at ~1.05 s
+    balancing, start, results, offset = (r.summary["diag"][i] for i in (1, 3, 4, 5))
+    assert balancing["nrc"] == "0x22"  # not while it balances
+    assert start["ok"] and results["status"] == 2  # done: the scooter lay still
+    # the fallen scooter's gyro reads its bias and noise only: the offset it found is small
+    assert abs(results["value"]) < 0.05 and offset["value"] == pytest.approx(results["value"])
+    assert "gyro calibration done" in r.log("master")

@@ -46,10 +46,14 @@ def test_small_tilt_with_zero_torque_falls_its_own_way(theta0):
     # Linear growth theta0*cosh(5.11 t) reaches 0.5 rad after acosh(50)/5.11 = 0.90 s; the
     # nonlinear sin(theta) is slower than linear by a few %, so the fall comes at 0.9-1.0 s.
     assert 0.88 < plant.fall.time_s < 1.0
-    # The plant stops integrating at the fall.
-    frozen = plant.x
+    # The plant stops integrating at the fall: the scooter lies where it fell, at rest (a
+    # gyro on it reads 0, not the rate it fell at), whatever torque comes.
+    fell_at, rate = plant.x, plant.x[1]
+    assert abs(rate) > 1.0  # it was falling fast
+    plant.advance((30.0, 30.0), 0.002)
+    assert plant.x == (fell_at[0], 0.0, fell_at[2], 0.0, fell_at[4], 0.0)
     plant.advance((0.0, 0.0), 0.002)
-    assert plant.x == frozen
+    assert plant.x == (fell_at[0], 0.0, fell_at[2], 0.0, fell_at[4], 0.0)
 
 
 def test_pitch_eigenvalues_match_hand_calculation():

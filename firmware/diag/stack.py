@@ -29,6 +29,7 @@ class DiagnosticStack:
         self.memory = FaultMemory(node)
         self.server = UdsServer(node, self.memory, ecu, period_s)
         self.nvm = Nvm()
+        self._reset_answered = self._reset_due = False
         self.power_up(nvm or Nvm())
 
     def power_up(self, nvm: Nvm) -> None:
@@ -65,8 +66,12 @@ class DiagnosticStack:
             frames = link.transmit(now)
         if self.memory.changed:
             self._store()
+        # a hard reset: one tick after its response left the link, so that the controller has
+        # put it on the wire before the power goes
+        self._reset_due = self._reset_answered
+        self._reset_answered = server.reset_pending and not link.busy
         return frames
 
     @property
     def reset_due(self) -> bool:
-        return self.server.reset_pending and not self.link.busy
+        return self._reset_due

@@ -73,6 +73,11 @@ class ScenarioTester:
     def waiting(self) -> bool:
         return bool(self.steps) and not self._asking
 
+    @property
+    def asking(self) -> bool:
+        """A request is under way: the simulation runs on inside it."""
+        return self._asking
+
     def due(self, now: float, release: float | None) -> None:
         """The requests due by ``now`` (their times count from the release)."""
         self._asking = True
@@ -83,6 +88,19 @@ class ScenarioTester:
                 self.answers.append(result)
         finally:
             self._asking = False
+
+    def rest(self, release: float | None) -> None:
+        """After the ride, the ECUs still up: the requests left, each at its time."""
+        if release is None:  # their times count from a release that never came
+            for step in self.steps:
+                self.answers.append({"t_s": step.t_s, "board": step.board, "request": step.request.text,
+                                     "ok": False, "response": "not sent: the scooter was never released"})
+            self.steps.clear()
+            return
+        while self.steps:
+            while self.clock() < release + self.steps[0].t_s - 1e-9 and self.advance():
+                pass
+            self.due(self.clock(), release)
 
 
 class LockstepConnection(BaseConnection):

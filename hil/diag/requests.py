@@ -38,6 +38,7 @@ OPERATIONS = ("read-dtc", "clear-dtc", "read", "write", "session", "unlock", "re
               "tester-present", "routine", "raw")
 SESSIONS = {"default": 0x01, "programming": 0x02, "extended": 0x03}
 ROUTINES = {r.name: r for r in ids.ROUTINES}
+RESET_SETTLE_S = 0.5  # after an ECUReset's answer: the board's next tick (HMI: 100 ms) and its power-up
 
 
 class DiagRequestError(EscooterError, ValueError):
@@ -169,7 +170,10 @@ def _run(client: Client, request: DiagRequest, release_s: float | None) -> dict:
         return {"response": "unlocked (level 1)"}
     if op == "reset":
         client.ecu_reset(0x01)
-        return {"response": "hard reset: the board power cycles"}
+        # as a tester does: wait for the board to be back before the next request (one sent
+        # while it powers up is lost with its receive buffers)
+        client.conn.wait_frame(timeout=RESET_SETTLE_S, exception=False)
+        return {"response": f"hard reset: the board power cycles (waited {RESET_SETTLE_S:g} s)"}
     if op == "tester-present":
         client.tester_present()
         return {"response": "tester present"}

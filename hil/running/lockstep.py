@@ -264,7 +264,7 @@ class _Simulation:
         # scipy.stats alone is ~0.7 s, once per process) is start-up, not simulation speed.
         wall0 = time.perf_counter()
         try:
-            while self.step():
+            while not self.ended and self.step():
                 pass
         finally:
             self._record()
@@ -282,16 +282,24 @@ class _Simulation:
         self.state.now = now
         if not self._period(now, rank, k, name):
             self.ended = True
+            if self.diag.asking:  # the ride ended under a request: the ECUs answer it still
+                self._end_ride()
         return not self.ended or self.ride_over
+
+    def _end_ride(self) -> None:
+        """From here the boards go on for the tester only: the ride's figures are final."""
+        if not self.ride_over:
+            self.ride_over = True
+            self.state.ride = _RideEnd.of(self.bench, self.state.now)
+            self.bench.recorder.end_states()
 
     def read_fault_memories(self) -> dict[str, list | str]:
         """After the ride, fallen or not, the ECUs still powered: a tester reads each one's
         fault memory through UDS while every board (the plant too) goes on ticking; states.csv
         has ended with the ride, bus.log has the tester's frames."""
-        self.ride_over = True
-        self.state.ride = _RideEnd.of(self.bench, self.state.now)
-        self.bench.recorder.end_states()
+        self._end_ride()
         try:
+            self.diag.rest(self.bench.plant.release_time)  # [[diag]] requests after the ride's end
             ecus = [b for b in ECU_NAMES if b in self.bench.boards]
             return read_fault_memories(self.diag.tester.client, ecus, self.bench.plant.release_time)
         finally:
