@@ -95,10 +95,20 @@ def test_a_gain_needs_security_access_and_once_written_the_balance_uses_it(tmp_p
 @pytest.mark.realtime
 def test_in_real_time_the_killed_motors_dtc_is_read_after_the_fall_and_kept_in_nvm(tmp_path, reaper):
     nvm, out = tmp_path / "nvm", tmp_path / "rt"
-    res = subprocess.run(run_cmd(out, udp_bus(), "--fault", KILL, "--nvm", nvm),
+    scenario = tmp_path / "rt.toml"  # the default ride, with a tester's requests on the way
+    scenario.write_text(scenario_mod.SHIPPED.joinpath("default.toml").read_text(encoding="utf-8")
+                        + "\n" + diag_steps((0.5, "hmi", "reset"), (1.5, "hmi", "read software_version"),
+                                             (5.0, "master", "read master_state")))
+    res = subprocess.run(run_cmd(out, udp_bus(), "--scenario", scenario, "--fault", KILL, "--nvm", nvm),
                          capture_output=True, text=True, timeout=240)
     summary = read_summary(out)
     assert summary["master_fault"] == "MOTOR_TIMEOUT", res.stderr[-2000:]
+    reset, version, late = summary["diag"]
+    assert reset["ok"] and version["ok"] and version["value"]
+    # asked after the fall (3.7 s), answered by the fallen scooter's master: FAULT, MOTOR_TIMEOUT
+    assert late["ok"] and late["value"] == [3, 2]
+    hmi_log = (out / "logs" / "hmi.log").read_text()
+    assert "ECUReset (hard reset) by a tester: power cycle" in hmi_log
     dtc, = summary["dtcs"]["master"]
     assert dtc["name"] == "MOTOR_TIMEOUT" and dtc["confirmed"] and dtc["snapshot"]["pitch_deg"] is not None
     # the host's timing: the watchdog's timeout after the kill, give or take a few periods

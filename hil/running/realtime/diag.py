@@ -51,11 +51,17 @@ class RunTester:
                 self.answers.append(result)
 
     def finish(self, read: bool) -> tuple[dict[str, list | str] | None, list[dict]]:
-        """The fault memories (when ``read``: the ride ended, the boards are up) and the
-        answers to the requests; the tester's bus closed."""
-        self._stop.set()
+        """The fault memories (when ``read``: the ride ended, the boards are up: the requests
+        left are answered first, each at its time) and the answers to the requests; the
+        tester's bus closed. A request the run stopped before is on record as not sent."""
+        if not read:
+            self._stop.set()
         if self._thread.is_alive():
             self._thread.join()
+        for step in self._steps:
+            self.answers.append({"t_s": step.t_s, "board": step.board, "request": step.request.text,
+                                 "ok": False, "response": "not sent: the run stopped before its time"})
+        self._steps.clear()
         try:
             if not read:
                 return None, self.answers
