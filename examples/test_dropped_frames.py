@@ -20,6 +20,10 @@ def test_losing_the_sensors_for_good_stops_the_motors_with_an_emergency(sil):
     emergencies = result.frames("EMERGENCY")
     assert emergencies and emergencies[0]["FaultCode"] == "SENSOR_TIMEOUT"
     assert "FAULT: SENSOR_TIMEOUT" in result.log("master")
+    # the master's fault memory, as a tester read it through UDS after the ride
+    dtc, = result.dtcs("master")
+    assert dtc["name"] == "SENSOR_TIMEOUT" and dtc["confirmed"]
+    assert dtc["snapshot"]["ride_time_s"] > 1.0  # after the sensors went
 
 
 def test_a_silent_left_motor_board_makes_the_master_stop_both_wheels(sil):

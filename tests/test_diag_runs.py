@@ -54,6 +54,14 @@ def test_a_killed_motors_dtc_is_read_after_the_fall_and_the_next_run_starts_with
     assert second.dtcs("master")[0]["occurrences"] == 1
 
 
+def test_a_killed_boards_memory_survives_its_restart_one_cycle_older(tmp_path):
+    r = sil.run("default", ["drop message=MOTOR_R_HEARTBEAT board=hmi start_s=0.5 duration_s=0.5",
+                            "kill board=hmi start_s=1.5 restart_at_s=2"], duration_s=3, out=tmp_path / "r")
+    dtc, = r.dtcs("hmi")
+    assert dtc["name"] == "LOST_COMMUNICATION_MOTOR_R" and dtc["aging"] == 1 and dtc["confirmed"]
+    assert "powered up again" in r.log("hmi")
+
+
 def test_a_corrupted_nvm_is_refused_in_one_line_before_the_run(tmp_path):
     nvm = tmp_path / "nvm"
     sil.run("rest_10s", duration_s=0.2, nvm=nvm, out=tmp_path / "a")
@@ -99,8 +107,10 @@ def test_in_real_time_the_killed_motors_dtc_is_read_after_the_fall_and_kept_in_n
     scenario.write_text(scenario_mod.SHIPPED.joinpath("default.toml").read_text(encoding="utf-8")
                         + "\n" + diag_steps((0.5, "hmi", "reset"), (1.5, "hmi", "read software_version"),
                                              (5.0, "master", "read master_state")))
-    res = subprocess.run(run_cmd(out, udp_bus(), "--scenario", scenario, "--fault", KILL, "--nvm", nvm),
-                         capture_output=True, text=True, timeout=240)
+    hmi_kill = ["--fault", "drop message=MOTOR_R_HEARTBEAT board=hmi start_s=0.8 duration_s=0.5",
+                "--fault", "kill board=hmi start_s=2 restart_at_s=2.5"]  # its memory: a file of the run
+    res = subprocess.run(run_cmd(out, udp_bus(), "--scenario", scenario, "--fault", KILL, *hmi_kill,
+                                 "--nvm", nvm), capture_output=True, text=True, timeout=240)
     summary = read_summary(out)
     assert summary["master_fault"] == "MOTOR_TIMEOUT", res.stderr[-2000:]
     reset, version, late = summary["diag"]
@@ -109,6 +119,9 @@ def test_in_real_time_the_killed_motors_dtc_is_read_after_the_fall_and_kept_in_n
     assert late["ok"] and late["value"] == [3, 2]
     hmi_log = (out / "logs" / "hmi.log").read_text()
     assert "ECUReset (hard reset) by a tester: power cycle" in hmi_log
+    # set after the reset, then the HMI's process killed and started again: read from its NVM
+    lost_r = next(d for d in summary["dtcs"]["hmi"] if d["name"] == "LOST_COMMUNICATION_MOTOR_R")
+    assert lost_r["aging"] == 1 and lost_r["confirmed"]
     dtc, = summary["dtcs"]["master"]
     assert dtc["name"] == "MOTOR_TIMEOUT" and dtc["confirmed"] and dtc["snapshot"]["pitch_deg"] is not None
     # the host's timing: the watchdog's timeout after the kill, give or take a few periods

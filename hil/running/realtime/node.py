@@ -109,7 +109,8 @@ class _Node:
         # Over a transport with no controllers of its own, the board's is emulated.
         self.controller = (None if has_bus_timing(self._bus_spec)
                            else CanController(name, can_dbc.frame_names(plan.db)))
-        self.board = build_board(name, plan.scenario, plan.db, self._peripherals())
+        # a replacement's NVM is read when its power comes (run), not while it waits for it
+        self.board = build_board(name, plan.scenario, plan.db, self._peripherals(self.joins_s is None))
         self.limit: TimeoutLimit | None = tightest_timeouts(
             plan.db, plan.scenario.control_rate_hz).get(self.board.node)
         self.stop_requested = StopSignals()
@@ -120,9 +121,9 @@ class _Node:
         self.collector = Collector(GC_BUDGET_PERIODS * self.board.period_s)
         self.runner: NodeRunner | None = None
 
-    def _peripherals(self) -> Peripherals:
+    def _peripherals(self, with_nvm: bool = True) -> Peripherals:
         return Peripherals(log=sys.stderr, make_display=self._display, make_states=self._states,
-                           controller=self.controller, nvm=self._nvm())
+                           controller=self.controller, nvm=self._nvm() if with_nvm else None)
 
     def _nvm(self):
         """An ECU's NVM: a file (``--nvm DIR``, else the run folder's nvm/), so that the
@@ -191,6 +192,9 @@ class _Node:
         if self.joins_s is not None:  # a replacement: powered off, and off the bus, until restart_at_s
             power_on_at, epoch = self._wait_for_power(epoch)
             bus = open_bus(self._bus_spec)
+            nvm = self._nvm()  # its NVM read at its power-up: what the killed board left in it
+            if nvm is not None:
+                self.board.connect_nvm(nvm)
         assert bus is not None
         runner = self.runner = self._runner(bus, epoch, power_on_at)
         if self.joins_s is None:
