@@ -40,6 +40,11 @@ class BusTester:
         self._bus: EdgeBus | None = None
 
     @property
+    def opened(self) -> EdgeBus | None:
+        """Its bus handle, if a request ever opened it."""
+        return self._bus
+
+    @property
     def bus(self) -> EdgeBus:
         if self._bus is None:
             if self.logs is not None:

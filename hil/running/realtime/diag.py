@@ -13,6 +13,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+import can_dbc
 from hil.diag.bus import BusTester
 from hil.diag.client import ECU_NAMES, read_fault_memories
 from hil.diag.requests import answer
@@ -49,6 +50,14 @@ class RunTester:
                     result = answer(self.tester.client, self._steps.pop(0), release)
                 result["answered_at_s"] = round(time.monotonic() - self.epoch - release, 4)
                 self.answers.append(result)
+
+    def sent_by_message(self) -> dict[str, int]:
+        """The frames it put on the wire, per message: bus.log must have them all."""
+        bus = self.tester.opened
+        if bus is None:
+            return {}
+        names = can_dbc.frame_names(self.plan.db)
+        return {can_dbc.frame_label(names, i): n for i, n in sorted(bus.sent.items())}
 
     def finish(self, read: bool) -> tuple[dict[str, list | str] | None, list[dict]]:
         """The fault memories (when ``read``: the ride ended, the boards are up: the requests

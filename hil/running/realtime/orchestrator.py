@@ -73,6 +73,7 @@ class Orchestrator:
         self.seats = ExternalSeats(self.external, external_timeout_s, self.db)
         self.wall_start: float | None = None
         self.listeners = tuple(listeners)  # more of the tap's listeners (run --watch's page)
+        self.tester: RunTester | None = None  # the run's tester, once the boards have started
 
     @property
     def injected(self) -> list[dict]:
@@ -108,7 +109,8 @@ class Orchestrator:
                                        lambda: self.events.release_time)
                 babbler.start()
             assert self.events.epoch is not None  # set by _start
-            tester = RunTester(self.plan, self.out, self.events.epoch, lambda: self.events.release_time)
+            tester = self.tester = RunTester(self.plan, self.out, self.events.epoch,
+                                             lambda: self.events.release_time)
             stopped_because = self._supervise(tap.monitor)
             if stopped_because in ("fell", "scenario complete"):  # the ECUs are still up
                 self._say("reading the ECUs' fault memory (UDS) ...")
@@ -201,7 +203,8 @@ class Orchestrator:
             external=self.external,
             external_report=self.seats.report(self.wall_start) if self.external else {},
             external_missing=self.seats.missing,
-            babbler=babbled, dtcs=read[0], diag=read[1])
+            babbler=babbled, dtcs=read[0], diag=read[1],
+            tester_sent=self.tester.sent_by_message() if self.tester is not None else {})
 
     def _say_scheduling(self) -> None:
         """One line when a board could not have SCHED_FIFO (the control boards' reason)."""

@@ -10,6 +10,7 @@ from typing import Any, Protocol, TypeVar
 
 import can_dbc
 from firmware.boards.master import MasterReport
+from hil.diag.bus import TESTER
 from hil.evidence.recorder import frame_counts
 from hil.evidence.run_folder import STATES_CSV, logs_dir
 from hil.evidence.states import figures_of_states, first_push, sensor_gap
@@ -50,6 +51,7 @@ class RunRecord:
     babbler: tuple[Counts, dict] | None = None  # a babble rule's own node: its counts, its controller
     dtcs: dict[str, list | str] | None = None  # the ECUs' fault memories, read after the ride
     diag: list[dict] = field(default_factory=list)  # the answers to the [[diag]] requests
+    tester_sent: dict[str, int] = field(default_factory=dict)  # the run's tester's frames, per message
 
 
 class _ReportsOverruns(Protocol):
@@ -110,9 +112,11 @@ def summarise_realtime(run: RunRecord) -> dict[str, Any]:
     names = can_dbc.frame_names(run.db)
     merged = run.evidence if isinstance(run.evidence, MergeCounts) else MergeCounts()
     # What a board says it put on the wire and bus.log lacks: never silently.
-    not_recorded, foreign = merged.account({n: r.sent for n, r in reports.items() if r is not None},
-                                           names)
-    theirs = {m.name for b in run.external.values() for m in b.sends}
+    sent_by = {n: r.sent for n, r in reports.items() if r is not None}
+    if run.tester_sent:
+        sent_by[TESTER] = run.tester_sent
+    not_recorded, foreign = merged.account(sent_by, names)
+    theirs = {m.name for b in run.external.values() for m in (*b.sends, *b.answers)}
     from_external = {m: n for m, n in foreign.items() if m in theirs}
     foreign = {m: n for m, n in foreign.items() if m not in theirs}
     window = run.window_s
@@ -164,8 +168,8 @@ def _evidence(run: RunRecord, overruns: list[dict], merged: MergeCounts, not_rec
               foreign: dict[str, int], names: dict[int, str]) -> RealtimeEvidence:
     reports, window = run.reports, run.window_s
     sent: dict[str, int] = {}
-    for r in reports.values():
-        for name, n in (r.sent if r is not None else {}).items():
+    for counts in [r.sent for r in reports.values() if r is not None] + [run.tester_sent]:
+        for name, n in counts.items():
             sent[name] = sent.get(name, 0) + n
     return RealtimeEvidence(
         host_overruns=overruns,

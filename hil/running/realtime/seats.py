@@ -45,16 +45,20 @@ class ExternalBoard:
 
     name: str  # command-line name
     node: str  # DBC node
-    sends: tuple  # cantools messages
+    sends: tuple  # cantools messages: its control frames (what it must send to be in the run)
     receives: tuple
     silence_s: float  # no frame for this long: every receiver has timed all of it out
     quiet_s: float  # no frame for this long: it may be going silent
+    answers: tuple = ()  # its diagnostic responses, if it answers a tester (optional)
 
     @classmethod
     def of(cls, name: str, db, rate_hz: float) -> ExternalBoard:
         node = BOARD_NAMES[name]
-        sends = tuple(sorted((m for m in db.messages if node in m.senders), key=lambda m: m.frame_id))
-        receives = tuple(sorted((m for m in db.messages if node in m.receivers),
+        # Diagnostics are the board's own business: a board of the user's need not answer them.
+        mine = sorted((m for m in db.messages if node in m.senders), key=lambda m: m.frame_id)
+        sends = tuple(m for m in mine if not can_dbc.is_diag(m))
+        answers = tuple(m for m in mine if can_dbc.is_diag(m))
+        receives = tuple(sorted((m for m in db.messages if node in m.receivers and not can_dbc.is_diag(m)),
                                 key=lambda m: m.frame_id))
         limits = [can_dbc.timeout_s(m, rate_hz) or 0.0 for m in sends]
         cycles = [can_dbc.cycle_s(m, rate_hz) or 0.0 for m in sends]
@@ -62,7 +66,7 @@ class ExternalBoard:
         silence = max(max(limits, default=0.0), 3 * max(cycles, default=0.0))
         # Two of its fastest cycles, plus the tap's batching and a busy host's latency.
         quiet = min(silence, 2 * min((c for c in cycles if c), default=0.0) + 0.05)
-        return cls(name, node, sends, receives, silence, quiet)
+        return cls(name, node, sends, receives, silence, quiet, answers)
 
 
 def boards_of(names, db, rate_hz: float) -> dict[str, ExternalBoard]:
