@@ -204,6 +204,8 @@ def _the_bus(db, rate_hz: float) -> list[str]:
         "PLANT_MOTOR_x_SENSE), a motor slave's power-stage output (MOTOR_x_DRIVE) and the "
         "plant's heartbeat. A board that replaces ours reads and writes them as if they were "
         "its pins.",
+        "- The DIAG_ frames are UDS over ISO-TP (docs/diagnostics.md), sent only when a tester "
+        "asks: our ECUs answer them; a board of yours need not (a run asks only its own boards).",
         "",
     ]
 
