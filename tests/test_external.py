@@ -55,8 +55,10 @@ def frame(name: str, t: float, counter: int = 0, good_crc: bool = True, **signal
 
 def test_an_external_board_is_what_its_dbc_node_sends_and_receives():
     master = ExternalBoard.of("master", DB, RATE)
-    assert {m.name for m in master.sends} == {m.name for m in DB.messages if "MASTER" in m.senders}
-    assert {m.name for m in master.receives} == {m.name for m in DB.messages if "MASTER" in m.receivers}
+    control = [m for m in DB.messages if not can_dbc.is_diag(m)]  # its diagnostics are optional
+    assert {m.name for m in master.sends} == {m.name for m in control if "MASTER" in m.senders}
+    assert {m.name for m in master.receives} == {m.name for m in control if "MASTER" in m.receivers}
+    assert [m.name for m in master.answers] == ["DIAG_MASTER_RESP"]
     # Silent = its longest receive timeout passed (MASTER_HEARTBEAT: 3 x 100 ms): every
     # receiver has then declared all of it missing. Quiet = two 2 ms periods + 50 ms.
     assert master.silence_s == pytest.approx(0.3) and master.quiet_s == pytest.approx(0.054)

@@ -40,14 +40,12 @@ from hil.errors import Terminated
 from hil.evidence.recorder import RunRecorder
 from hil.evidence.run_folder import logs_dir
 from hil.evidence.states import first_push, sensor_gap
-from hil.evidence.summary import BusEvidence, RunSummary, receive_errors, write_summary
-from hil.evidence.verdict import decide
 from hil.faults.bus import FaultBus
-from hil.faults.record import FAULTS_LOG, FaultRecord, summary_of
+from hil.faults.record import FAULTS_LOG, FaultRecord
 from hil.running.boards import BOARD_NAMES, Peripherals, build_board
+from hil.running.lockstep_summary import RideEnd, finish
 from hil.running.outages import Kills, Stalls
 from hil.running.plan import RELEASE_TIMEOUT_S, RunPlan
-from hil.scenarios.scenario import Scenario
 from hil.transport.filters import acceptance_filters
 from hil.transport.inproc import FrozenMessage, InProcessBus
 from plant.board import PlantBoard
@@ -72,7 +70,6 @@ class Progress(Protocol):
 
 
 LOCKSTEP_IFACE = "sil0"  # interface name the frames carry in bus.log
-IDEAL_BUS = "ideal: every frame at its receivers at once (--bus-model ideal)"
 PROGRESS_EVERY = 50  # plant ticks between two progress reports
 _channel_ids = itertools.count()
 
@@ -87,30 +84,8 @@ class _Progress:
     wall_s: float | None = None
     dtcs: dict[str, list | str] | None = None  # each ECU's fault memory, read at the end
     resets: list[dict] = field(default_factory=list)  # the power cycles ECUReset asked for
-    ride: _RideEnd | None = None  # how the ride ended, before the tester's read
+    ride: RideEnd | None = None  # how the ride ended, before the tester's read
     diag: list[dict] = field(default_factory=list)  # the answers to the [[diag]] requests
-
-
-@dataclass(frozen=True)
-class _RideEnd:
-    """The ride's end as the summary tells it: the boards go on for the tester's read."""
-
-    now: float
-    plant_t: float
-    completed: bool
-    fell: bool
-    master_state: str | None
-    master_fault: str | None
-
-    @classmethod
-    def of(cls, bench: _Bench, now: float) -> _RideEnd:
-        plant = bench.plant if "plant" in bench.boards else None
-        master = bench.master if "master" in bench.boards else None
-        return cls(now, plant.plant.t if plant is not None else 0.0,
-                   plant is not None and plant.finished,
-                   bool(plant is not None and plant.plant.fall.fell),
-                   master.state.name if master is not None else None,
-                   master.fault.name if master is not None else None)
 
 
 class _Bench:
@@ -231,12 +206,12 @@ def run_lockstep(plan: RunPlan, out_dir: Path, record: Path | None = None,
         except KeyboardInterrupt as exc:
             state.stopped_because = ("terminated (SIGTERM)" if isinstance(exc, Terminated)
                                      else "interrupted (Ctrl-C)")
-            _finish(scenario, out_dir, bench, fault_record, state)
+            finish(scenario, out_dir, bench, fault_record, state)
             raise
         finally:
             recorder.close()
             bench.shutdown()
-    return _finish(scenario, out_dir, bench, fault_record, state)
+    return finish(scenario, out_dir, bench, fault_record, state)
 
 
 class _Simulation:
@@ -290,7 +265,7 @@ class _Simulation:
         """From here the boards go on for the tester only: the ride's figures are final."""
         if not self.ride_over:
             self.ride_over = True
-            self.state.ride = _RideEnd.of(self.bench, self.state.now)
+            self.state.ride = RideEnd.of(self.bench, self.state.now)
             self.bench.recorder.end_states()
 
     def read_fault_memories(self) -> dict[str, list | str]:
@@ -364,42 +339,3 @@ class _Simulation:
 def _never_balanced(master: MasterBoard, deadline: float) -> str:
     return (f"the master never started balancing within {deadline:g} s "
             f"(state {master.state.name}, fault {master.fault.name}; see logs/master.log)")
-
-
-def _finish(scenario: Scenario, out_dir: Path, bench: _Bench, fault_record: FaultRecord,
-            state: _Progress) -> dict:
-    boards, recorder = bench.boards, bench.recorder
-    plant = bench.plant if "plant" in boards else None
-    ride = state.ride or _RideEnd.of(bench, state.now)
-    now, wall, fell = ride.now, state.wall_s, ride.fell
-    release = plant.release_time if plant is not None else None
-    summary = RunSummary(
-        recorder.figures,
-        verdict=decide(ride.completed, fell, []),
-        fell=fell,
-        completed=ride.completed,
-        stopped_because=state.stopped_because or ("fell" if fell else "scenario complete"),
-        fall_time_s=plant.plant.fall.time_s if plant is not None and fell else None,
-        sim_time_s=round(ride.plant_t, 9) if release is not None else 0.0,
-        total_sim_time_s=round(now, 9),
-        release_time_s=round(release, 9) if release is not None else None,
-        wall_time_s=round(wall, 3) if wall else None,
-        realtime_factor=round(now / wall, 2) if wall else None,
-        master_state=ride.master_state,
-        master_fault=ride.master_fault,
-        rejected_frames={n: b.port.stats.rejected for n, b in boards.items()},
-        lost_frames={n: b.port.stats.lost for n, b in boards.items()},
-        receive_errors={n: receive_errors(b.port.stats) for n, b in boards.items()},
-        faults=summary_of(scenario.faults, fault_record.counts(), state.kills),
-        injected_faults=state.kills,
-        frames_by_message=recorder.frame_counts,
-        mode="lockstep",
-        scenario=scenario,
-        bus=(bench.segment.evidence() if bench.segment is not None
-             else BusEvidence(IDEAL_BUS)),
-        dtcs=state.dtcs,
-        diag=state.diag or None,
-        dtc_read_s=round(state.now - ride.now, 6) if state.ride is not None else None,
-    ).as_dict()
-    write_summary(out_dir, summary)
-    return summary

@@ -111,14 +111,7 @@ def summarise_realtime(run: RunRecord) -> dict[str, Any]:
         merge_logs(sorted(logs_dir(run.out).glob("faults-*.log")), run.out / FAULTS_LOG)
     names = can_dbc.frame_names(run.db)
     merged = run.evidence if isinstance(run.evidence, MergeCounts) else MergeCounts()
-    # What a board says it put on the wire and bus.log lacks: never silently.
-    sent_by = {n: r.sent for n, r in reports.items() if r is not None}
-    if run.tester_sent:
-        sent_by[TESTER] = run.tester_sent
-    not_recorded, foreign = merged.account(sent_by, names)
-    theirs = {m.name for b in run.external.values() for m in (*b.sends, *b.answers)}
-    from_external = {m: n for m, n in foreign.items() if m in theirs}
-    foreign = {m: n for m, n in foreign.items() if m not in theirs}
+    not_recorded, foreign, from_external = _accounted(run, merged, names)
     window = run.window_s
     figures = figures_of_states(run.out / STATES_CSV, first_push(sc.pushes), sensor_gap(sc.faults))
     plant_report = reports.get("plant")
@@ -153,6 +146,19 @@ def summarise_realtime(run: RunRecord) -> dict[str, Any]:
         dtcs=run.dtcs,
         diag=run.diag or None,
     ).as_dict()
+
+
+def _accounted(run: RunRecord, merged: MergeCounts, names: dict[int, str]
+               ) -> tuple[dict[str, int], dict[str, int], dict[str, int]]:
+    """What a board (or the run's tester) says it put on the wire and bus.log lacks, never
+    silently; what bus.log has from elsewhere; and of that, what the external boards sent."""
+    sent_by = {n: r.sent for n, r in run.reports.items() if r is not None}
+    if run.tester_sent:
+        sent_by[TESTER] = run.tester_sent
+    not_recorded, foreign = merged.account(sent_by, names)
+    theirs = {m.name for b in run.external.values() for m in (*b.sends, *b.answers)}
+    from_external = {m: n for m, n in foreign.items() if m in theirs}
+    return not_recorded, {m: n for m, n in foreign.items() if m not in theirs}, from_external
 
 
 R = TypeVar("R", MasterReport, PlantReport)
