@@ -22,8 +22,16 @@ import isotp
 
 FRAMES_PER_TICK = 1
 PADDING = 0xCC  # ISO 15765-2's recommended fill byte
+
+
+
+def never_waits(seconds: float) -> None:
+    """The logic's wait function: a board's task never sleeps (can-isotp calls its wait
+    function once, to check it, when the logic is built: time.sleep's 1 ms per board)."""
+
+
 PARAMS = {"tx_padding": PADDING, "tx_data_min_length": 8, "stmin": 0, "blocksize": 0,
-          "blocking_send": False, "max_frame_size": 4095}
+          "blocking_send": False, "max_frame_size": 4095, "wait_func": never_waits}
 
 
 class IsoTpLink:
@@ -34,6 +42,7 @@ class IsoTpLink:
         self._rx: dict[int, deque[isotp.CanMessage]] = {request_id: deque()}
         self._out: deque[isotp.CanMessage] = deque()
         self.errors = 0  # transport errors can-isotp reported (timeouts, unexpected frames)
+        self._work = False  # something to do: a frame in, a response to send, a transfer on
         self._physical = self._endpoint(request_id)
         self._functional = self._endpoint(functional_id) if functional_id is not None else None
         if functional_id is not None:
@@ -60,16 +69,16 @@ class IsoTpLink:
 
     def receive(self, frame: can.Message) -> None:
         """A diagnostic frame the board's controller received."""
+        self._work = True
         self._rx[frame.arbitration_id].append(isotp.CanMessage(
             arbitration_id=frame.arbitration_id, dlc=len(frame.data), data=bytes(frame.data)))
 
     @property
     def active(self) -> bool:
         """Anything to do this tick: frames in or out, a transfer under way. An idle link costs
-        the board nothing (can-isotp's process() is ~6 us)."""
-        p, f = self._physical, self._functional
-        return (any(self._rx.values()) or bool(self._out) or p.transmitting() or p.is_rx_active()
-                or (f is not None and f.is_rx_active()))
+        the board one attribute read (can-isotp's process() is ~6 us, its state queries take
+        a lock)."""
+        return self._work
 
     def requests(self) -> list[tuple[bytes, bool]]:
         """Every request complete by now, with whether it came functionally addressed."""
@@ -83,6 +92,7 @@ class IsoTpLink:
         return out
 
     def respond(self, payload: bytes) -> None:
+        self._work = True
         self._physical.send(payload)
 
     def transmit(self, now: float) -> list[can.Message]:
@@ -94,6 +104,9 @@ class IsoTpLink:
         while self._out and len(frames) < FRAMES_PER_TICK:
             msg = self._out.popleft()
             frames.append(self._make_frame(msg.arbitration_id, bytes(msg.data), now))
+        p, f = self._physical, self._functional
+        self._work = (bool(self._out) or p.transmitting() or p.is_rx_active()
+                      or (f is not None and f.is_rx_active()) or any(self._rx.values()))
         return frames
 
     @property

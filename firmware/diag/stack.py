@@ -9,6 +9,8 @@ cycles the board, as ``restart_at_s`` does.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import can
 import cantools
 
@@ -16,7 +18,9 @@ import can_dbc
 from firmware.diag.dtc import FaultMemory
 from firmware.diag.isotp_link import IsoTpLink
 from firmware.diag.nvm import Nvm, NvmCorrupt
-from firmware.diag.server import Ecu, UdsServer
+from firmware.diag.server import DEFAULT, Ecu, UdsServer
+
+NOTHING: tuple[can.Message, ...] = ()  # what an idle tick adds to the board's frames
 from firmware.hal.can_port import CanPort
 
 
@@ -54,10 +58,13 @@ class DiagnosticStack:
     def receive(self, frame: can.Message) -> None:
         self.link.receive(frame)
 
-    def step(self, now: float) -> list[can.Message]:
+    def step(self, now: float) -> Sequence[can.Message]:
         server, link = self.server, self.link
-        server.poll(now)
-        frames = []
+        if server.session != DEFAULT:
+            server.poll(now)
+        if not (link.active or self.memory.changed or self._reset_answered or self._reset_due):
+            return NOTHING  # the common tick: nothing asked, nothing to store (~0.3 us)
+        frames: Sequence[can.Message] = NOTHING
         if link.active:
             for request, functional in link.requests():
                 response = server.handle(request, now, functional)

@@ -21,7 +21,7 @@ from udsoncan.connections import BaseConnection
 from udsoncan.exceptions import TimeoutException
 
 import can_dbc
-from firmware.diag.isotp_link import PADDING
+from firmware.diag.isotp_link import PADDING, never_waits
 from hil.diag.client import ECU_NAMES, client_config
 from hil.diag.requests import DiagStep, answer
 
@@ -117,7 +117,8 @@ class LockstepConnection(BaseConnection):
         self.stack = isotp.TransportLayerLogic(
             rxfn=next_frame, txfn=self._out.append,
             address=isotp.Address(isotp.AddressingMode.Normal_11bits, txid=request_id, rxid=response_id),
-            params={"tx_padding": PADDING, "tx_data_min_length": 8, "blocking_send": False})
+            params={"tx_padding": PADDING, "tx_data_min_length": 8, "blocking_send": False,
+                    "wait_func": never_waits})
 
     def take(self, frames: list[can.Message]) -> None:
         for f in frames:
