@@ -19,9 +19,9 @@ from firmware.diag.dtc import FaultMemory
 from firmware.diag.isotp_link import IsoTpLink
 from firmware.diag.nvm import Nvm, NvmCorrupt
 from firmware.diag.server import DEFAULT, Ecu, UdsServer
+from firmware.hal.can_port import CanPort
 
 NOTHING: tuple[can.Message, ...] = ()  # what an idle tick adds to the board's frames
-from firmware.hal.can_port import CanPort
 
 
 class DiagnosticStack:
