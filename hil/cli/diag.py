@@ -10,7 +10,8 @@ Each REQUEST is one of ``hil.diag.requests``' grammar (read-dtc, clear-dtc, read
 VALUE, session NAME, unlock, reset, tester-present, routine NAME start|results, raw HEX), sent in
 order in one session. A negative response is printed with its NRC and the next request goes on;
 the exit status is 1 when any request was refused or went unanswered, 2 for a request or bus
-that cannot be used, 0 otherwise.
+that cannot be used, 0 otherwise. Once set up it raises itself to SCHED_FIFO just below a run's
+boards where permitted (``--scheduling normal``: never), as a tool beside a run should.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from hil.diag.requests import OPERATIONS, DiagRequest, perform
 from hil.diag.tables import tables
 from hil.errors import EscooterError
 from hil.running.boards import load_dbc
+from hil.running.realtime.host import GUEST_PRIORITY, SCHEDULING_CHOICES, use_scheduling
 from hil.signals import StopSignals
 from hil.transport.spec import add_bus_arguments, spec_from_args
 
@@ -46,6 +48,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="print the DTC and DID tables (Markdown, as docs/diagnostics.md) and exit")
     p.add_argument("--json", action="store_true",
                    help="print each answer as one JSON line (default: text)")
+    p.add_argument("--scheduling", choices=SCHEDULING_CHOICES, default="fifo",
+                   help=f"fifo = once set up, SCHED_FIFO {GUEST_PRIORITY}, just below a run's "
+                        "boards, where permitted: at normal priority a tester beside a run on a "
+                        "busy host is starved and misses its answers; normal = never ask "
+                        "(default: fifo)")
     add_dbc_argument(p)
     add_bus_arguments(p)
 
@@ -60,6 +67,7 @@ def main(args: argparse.Namespace) -> int:
     db = load_dbc(args.dbc, for_boards=False)
     spec = spec_from_args(args)
     tester = BusTester(spec, db)
+    use_scheduling(args.scheduling, GUEST_PRIORITY)  # set-up done: imports and the DBC are loaded
     refused = False
     try:
         with StopSignals():

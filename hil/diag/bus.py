@@ -9,6 +9,7 @@ every board's.
 
 from __future__ import annotations
 
+from collections import Counter
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -31,29 +32,17 @@ PARAMS = {"tx_padding": PADDING, "tx_data_min_length": 8, "blocking_send": False
 
 
 class BusTester:
-    """Opens its bus handle at its first request, and empties it before each: between requests
-    nobody reads it, and a socket's buffer full of the boards' frames would drop the answer."""
+    """Each session (a ``client`` block) opens a fresh bus handle, filtered to its answers:
+    between sessions nobody would read one, and a socket's buffer full of the boards' frames
+    would delay the answer or drop it (a second of udp_multicast backlog takes half a second
+    to read)."""
 
     def __init__(self, spec: BusSpec, db, logs: Path | None = None):
         self.spec, self.db, self.logs = spec, db, logs
         self.journal: TxJournal | None = None
-        self._bus: EdgeBus | None = None
-
-    @property
-    def opened(self) -> EdgeBus | None:
-        """Its bus handle, if a request ever opened it."""
-        return self._bus
-
-    @property
-    def bus(self) -> EdgeBus:
-        if self._bus is None:
-            if self.logs is not None:
-                self.journal = TxJournal(journal_path(self.logs, TESTER), iface_label(self.spec))
-            requests = {can_dbc.diag_ids(self.db, node)[i] for node in ECU_NAMES.values() for i in (0, 2)}
-            # its own frames, which udp_multicast hands back, are not answers
-            self._bus = EdgeBus(open_bus(self.spec), drop_ids={i for i in requests if i is not None},
-                                journal=self.journal)
-        return self._bus
+        self.sent: Counter[int] = Counter()  # its frames on the wire, by ID, over its sessions
+        requests = {can_dbc.diag_ids(db, node)[i] for node in ECU_NAMES.values() for i in (0, 2)}
+        self._own = {i for i in requests if i is not None}
 
     @contextmanager
     def client(self, board: str, timeout_s: float = TIMEOUT_S) -> Iterator[Client]:
@@ -61,17 +50,24 @@ class BusTester:
         if board not in ECU_NAMES:
             raise DiagError(f"{board} is no ECU; ECUs: {', '.join(ECU_NAMES)}")
         request, response, _ = can_dbc.diag_ids(self.db, ECU_NAMES[board])
-        while self.bus.recv(0) is not None:
-            pass  # what the boards sent while nobody listened
-        stack = isotp.CanStack(self.bus, address=isotp.Address(
-            isotp.AddressingMode.Normal_11bits, txid=request, rxid=response), params=PARAMS)
-        with Client(PythonIsoTpConnection(stack), config=client_config(timeout_s)) as client:
-            yield client
-        if self.journal is not None:
-            self.journal.flush()
+        if self.journal is None and self.logs is not None:
+            self.journal = TxJournal(journal_path(self.logs, TESTER), iface_label(self.spec))
+        # Only its answers pass (on SocketCAN the kernel's filter; on udp_multicast python-can's,
+        # before can-isotp spends anything on the other frames); its own frames, which
+        # udp_multicast hands back, are not answers.
+        only = [{"can_id": response, "can_mask": 0x7FF, "extended": False}]
+        bus = EdgeBus(open_bus(self.spec, can_filters=only), drop_ids=self._own, journal=self.journal)
+        address = isotp.Address(isotp.AddressingMode.Normal_11bits, txid=request, rxid=response)
+        try:
+            stack = isotp.CanStack(bus, address=address, params=PARAMS)
+            with Client(PythonIsoTpConnection(stack), config=client_config(timeout_s)) as client:
+                yield client
+        finally:
+            self.sent.update(bus.sent)
+            bus.shutdown()
+            if self.journal is not None:
+                self.journal.flush()
 
     def close(self) -> None:
-        if self._bus is not None:
-            self._bus.shutdown()
         if self.journal is not None:
             self.journal.close()

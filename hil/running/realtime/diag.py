@@ -1,9 +1,12 @@
-"""The tester of a real-time run: the scenario's ``[[diag]]`` requests at their times, from a
-thread of the supervisor, and every emulated ECU's fault memory read after the ride, before the
-boards stop (a fallen scooter's ECUs are still powered, as on the road).
+"""The tester of a real-time run: the scenario's ``[[diag]]`` requests at their times, and every
+emulated ECU's fault memory read after the ride, before the boards stop (a fallen scooter's
+ECUs are still powered, as on the road).
 
-Its frames go on the bus through a handle of its own (``hil.diag.bus.BusTester``) and into its
-journal, so bus.log has them beside the boards'.
+It is a thread of the supervisor with a bus handle of its own per session (``hil.diag.bus``),
+its frames journalled so bus.log has them beside the boards'. It runs under SCHED_FIFO just
+below every board (``GUEST_PRIORITY``), as the README advises for a tool beside a run: at normal
+priority, on 2 cores beside five boards and a busy host, it was starved for seconds and missed
+the answers (so was the tap, which is why it reads its own socket, filtered to its answers).
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ from hil.diag.client import ECU_NAMES, read_fault_memories
 from hil.diag.requests import answer
 from hil.evidence.run_folder import logs_dir
 from hil.running.plan import RunPlan
+from hil.running.realtime.host import GUEST_PRIORITY, use_scheduling
 
 POLL_S = 0.01
 
@@ -32,50 +36,45 @@ class RunTester:
         self.plan, self.epoch, self.release = plan, epoch, release
         self.tester = BusTester(plan.bus, plan.db, logs_dir(out))
         self.answers: list[dict] = []
+        self.dtcs: dict[str, list | str] | None = None
         self._steps = list(plan.scenario.diag)
-        self._stop = threading.Event()
-        self._lock = threading.Lock()  # one request on the bus at a time
+        self._stop = threading.Event()  # the run stopped: no more requests
+        self._read = threading.Event()  # the ride ended: the requests left, then the read
         self._thread = threading.Thread(target=self._run, name="tester", daemon=True)
-        if self._steps:
-            self._thread.start()
+        self._thread.start()
 
     def _run(self) -> None:
-        while self._steps and not self._stop.wait(POLL_S):
+        use_scheduling(self.plan.scheduling, GUEST_PRIORITY)  # this thread's, and its stacks'
+        while not self._stop.is_set():
             release = self.release()
-            if release is None:
-                continue
-            now = time.monotonic() - self.epoch
-            while self._steps and now >= release + self._steps[0].t_s:
-                with self._lock:
-                    result = answer(self.tester.client, self._steps.pop(0), release)
-                result["answered_at_s"] = round(time.monotonic() - self.epoch - release, 4)
-                self.answers.append(result)
+            if release is not None:
+                self._due(release, time.monotonic() - self.epoch)
+            if self._read.is_set() and not self._steps:
+                ecus = [b for b in ECU_NAMES if b in self.plan.emulated]
+                self.dtcs = read_fault_memories(self.tester.client, ecus, release)
+                return
+            self._stop.wait(POLL_S)
+
+    def _due(self, release: float, now: float) -> None:
+        while self._steps and now >= release + self._steps[0].t_s and not self._stop.is_set():
+            result = answer(self.tester.client, self._steps.pop(0), release)
+            result["answered_at_s"] = round(time.monotonic() - self.epoch - release, 4)
+            self.answers.append(result)
 
     def sent_by_message(self) -> dict[str, int]:
         """The frames it put on the wire, per message: bus.log must have them all."""
-        bus = self.tester.opened
-        if bus is None:
-            return {}
         names = can_dbc.frame_names(self.plan.db)
-        return {can_dbc.frame_label(names, i): n for i, n in sorted(bus.sent.items())}
+        return {can_dbc.frame_label(names, i): n for i, n in sorted(self.tester.sent.items())}
 
     def finish(self, read: bool) -> tuple[dict[str, list | str] | None, list[dict]]:
         """The fault memories (when ``read``: the ride ended, the boards are up: the requests
         left are answered first, each at its time) and the answers to the requests; the
         tester's bus closed. A request the run stopped before is on record as not sent."""
-        if not read:
-            self._stop.set()
-        if self._thread.is_alive():
-            self._thread.join()
+        (self._read if read else self._stop).set()
+        self._thread.join()
         for step in self._steps:
             self.answers.append({"t_s": step.t_s, "board": step.board, "request": step.request.text,
                                  "ok": False, "response": "not sent: the run stopped before its time"})
         self._steps.clear()
-        try:
-            if not read:
-                return None, self.answers
-            ecus = [b for b in ECU_NAMES if b in self.plan.emulated]
-            with self._lock:
-                return read_fault_memories(self.tester.client, ecus, self.release()), self.answers
-        finally:
-            self.tester.close()
+        self.tester.close()
+        return (self.dtcs if read else None), self.answers
