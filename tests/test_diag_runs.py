@@ -123,7 +123,12 @@ def test_in_real_time_the_killed_motors_dtc_is_read_after_the_fall_and_kept_in_n
     hmi_log = (out / "logs" / "hmi.log").read_text()
     assert "ECUReset (hard reset) by a tester: power cycle" in hmi_log
     lost_r = next(d for d in summary["dtcs"]["hmi"] if d["name"] == "LOST_COMMUNICATION_MOTOR_R")
-    assert lost_r["aging"] == 2 and lost_r["confirmed"]  # its restart, then the reset
+    assert lost_r["confirmed"]
+    if lost_r["occurrences"] == 1:
+        assert lost_r["aging"] == 2  # its restart, then the reset
+    else:  # it failed again since: only a host that held the HMI up past the timeout does that
+        assert lost_r["aging"] == 0 and summary["verdict"] == "host overrun"
+        assert "host overrun" in hmi_log  # (a killed instance's overruns are in its log only)
     dtc, = summary["dtcs"]["master"]
     assert dtc["name"] == "MOTOR_TIMEOUT" and dtc["confirmed"] and dtc["snapshot"]["pitch_deg"] is not None
     # the host's timing: the watchdog's timeout after the kill, give or take a few periods
