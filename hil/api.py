@@ -101,7 +101,8 @@ class Result:
         """The DTCs ``board`` held at the end of the run, as a tester read them through UDS
         after the ride (``code``, ``name``, ``status_bits``, ``confirmed``, ``occurrences``,
         ``aging``, ``snapshot``); a DiagError when the board did not answer."""
-        from hil.diag.client import ECU_NAMES, DiagError
+        from hil.diag import ECU_NAMES
+        from hil.diag.client import DiagError
 
         if board not in ECU_NAMES:
             raise ValueError(f"{board!r} is no ECU; ECUs: {', '.join(ECU_NAMES)}")

@@ -90,3 +90,13 @@ def test_a_scenario_fault_table_and_its_text_make_the_same_rule():
     (rule,) = sc.faults
     (again,) = BARE.with_faults([rule.text]).faults
     assert again.identity == rule.identity  # same values, same types: the same random stream
+
+
+def test_the_ecus_are_boards_by_the_same_names_and_the_dbcs_ecus():
+    """The tester's ECUs (hil.diag) are the schema's boards under the same DBC nodes, and the
+    nodes the DBC gives diagnostic responses: a board renamed in one place is caught here."""
+    import can_dbc
+    from hil.diag import ECU_NAMES
+
+    assert all(scenario_mod.schema.BOARD_NAMES[b] == n for b, n in ECU_NAMES.items())
+    assert list(ECU_NAMES.values()) == can_dbc.ecus(can_dbc.default_database())

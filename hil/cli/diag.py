@@ -22,8 +22,9 @@ import sys
 
 from firmware.diag import identifiers as ids
 from hil.cli.common import add_dbc_argument
+from hil.diag import ECU_NAMES
 from hil.diag.bus import TIMEOUT_S, BusTester
-from hil.diag.client import ECU_NAMES, DiagError
+from hil.diag.client import DiagError
 from hil.diag.requests import OPERATIONS, DiagRequest, perform
 from hil.diag.tables import tables
 from hil.errors import EscooterError

@@ -20,13 +20,13 @@ from udsoncan.connections import PythonIsoTpConnection
 
 import can_dbc
 from firmware.diag.isotp_link import PADDING
-from hil.diag.client import ECU_NAMES, DiagError, client_config
+from hil.diag import ECU_NAMES, TESTER
+from hil.diag.client import DiagError, client_config
 from hil.running.realtime.journal import TxJournal, journal_path
 from hil.transport.candump import iface_label
 from hil.transport.edge import EdgeBus
 from hil.transport.spec import BusSpec, open_bus
 
-TESTER = "tester"
 TIMEOUT_S = 2.0  # a request's answer, on the wall clock (the HMI's ticks are 100 ms apart)
 PARAMS = {"tx_padding": PADDING, "tx_data_min_length": 8, "blocking_send": False}
 

@@ -27,7 +27,7 @@ for _name in ("UdsClient", "isotp"):
     logging.getLogger(_name).addHandler(logging.NullHandler())
 
 ALL_DTCS = 0xFF  # status mask: every DTC with any status bit
-ECU_NAMES = {"master": "MASTER", "motor-left": "MOTOR_L", "motor-right": "MOTOR_R", "hmi": "HMI"}
+
 
 
 class DiagError(Exception):

@@ -22,10 +22,10 @@ from udsoncan.exceptions import TimeoutException
 
 import can_dbc
 from firmware.diag.isotp_link import PADDING, never_waits
-from hil.diag.client import ECU_NAMES, client_config
-from hil.diag.requests import DiagStep, answer
+from hil.diag import ECU_NAMES
+from hil.diag.client import client_config
+from hil.diag.requests import DiagStep, answer, not_sent
 
-TESTER = "tester"
 TIMEOUT_S = 2.0  # simulated seconds a request may take (an HMI answers at its 100 ms ticks)
 
 
@@ -92,9 +92,7 @@ class ScenarioTester:
     def rest(self, release: float | None) -> None:
         """After the ride, the ECUs still up: the requests left, each at its time."""
         if release is None:  # their times count from a release that never came
-            for step in self.steps:
-                self.answers.append({"t_s": step.t_s, "board": step.board, "request": step.request.text,
-                                     "ok": False, "response": "not sent: the scooter was never released"})
+            self.answers.extend(not_sent(step, "the scooter was never released") for step in self.steps)
             self.steps.clear()
             return
         while self.steps:

@@ -12,7 +12,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from firmware.diag.nvm import Nvm, NvmCorrupt
-from hil.diag.client import ECU_NAMES
+from hil.diag import ECU_NAMES
 from hil.errors import NvmError
 
 SUFFIX = ".nvm"

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from firmware.diag import dtc as dtcs
 from firmware.diag import identifiers as ids
-from hil.diag.client import ECU_NAMES
+from hil.diag import ECU_NAMES
 
 BOARD_NAMES = {node: board for board, node in ECU_NAMES.items()}
 

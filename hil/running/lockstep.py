@@ -33,8 +33,9 @@ from firmware.boards.base import Board
 from firmware.boards.master import MasterBoard
 from firmware.hal.display import Display, LogDisplay
 from hil.canbus.segment import Segment
-from hil.diag.client import ECU_NAMES, read_fault_memories
-from hil.diag.lockstep import TESTER, ScenarioTester
+from hil.diag import ECU_NAMES, TESTER
+from hil.diag.client import read_fault_memories
+from hil.diag.lockstep import ScenarioTester
 from hil.diag.nvm import open_nvm
 from hil.errors import Terminated
 from hil.evidence.recorder import RunRecorder

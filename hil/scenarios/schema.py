@@ -20,6 +20,7 @@ from firmware.app.motor_control import MotorControlConfig
 from firmware.app.sensor_loss import SensorLossConfig
 from firmware.app.yaw_pd import YawTuning
 from firmware.config import CALIBRATION_S_RANGE, CONTROL_RATE_RANGE_HZ, MasterConfig
+from hil.diag import ECU_NAMES
 from hil.errors import ScenarioError
 from hil.faults import rules as fault_rules
 from hil.faults.rules import FaultRule
@@ -32,7 +33,7 @@ from plant.sensors import ACCEL_MODELS, SensorConfig
 BOARD_NAMES = {"plant": "PLANT", "master": "MASTER", "motor-left": "MOTOR_L",
                "motor-right": "MOTOR_R", "hmi": "HMI"}
 BOARD_CHOICES = tuple(BOARD_NAMES)
-ECU_CHOICES = tuple(b for b in BOARD_NAMES if b != "plant")  # the boards that answer diagnostics
+ECU_CHOICES = tuple(ECU_NAMES)  # the boards that answer diagnostics
 KALMAN_PRESETS = {"firmware": FIRMWARE_TUNING, "paper": PAPER_TUNING}
 # The schema's defaults are the dataclasses' (ScooterParams.body_mass, ...): one place each.
 DEFAULT_KALMAN = next(name for name, tuning in KALMAN_PRESETS.items() if tuning == MasterConfig.kalman)

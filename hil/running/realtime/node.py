@@ -34,7 +34,7 @@ import can
 import can_dbc
 from firmware.hal.display import Display, LogDisplay, TerminalDisplay
 from hil.canbus.controller import CanController
-from hil.diag.client import ECU_NAMES
+from hil.diag import ECU_NAMES
 from hil.diag.nvm import NVM_DIR, open_nvm
 from hil.evidence.run_folder import STATES_CSV, logs_dir
 from hil.evidence.states import StatesWriter

@@ -10,7 +10,7 @@ from typing import Any, Protocol, TypeVar
 
 import can_dbc
 from firmware.boards.master import MasterReport
-from hil.diag.bus import TESTER
+from hil.diag import TESTER
 from hil.evidence.recorder import frame_counts
 from hil.evidence.run_folder import STATES_CSV, logs_dir
 from hil.evidence.states import figures_of_states, first_push, sensor_gap
