@@ -117,6 +117,12 @@ def _number(word: str, text: str) -> float:
         raise DiagRequestError(f"diag request {text!r}: {word!r} is not a number") from None
 
 
+def not_sent(step: DiagStep, why: str) -> dict:
+    """The record of a [[diag]] request the run never sent, and why."""
+    return {"t_s": step.t_s, "board": step.board, "request": step.request.text, "ok": False,
+            "response": f"not sent: {why}"}
+
+
 def answer(client_for, step: DiagStep, release_s: float | None) -> dict:
     """A [[diag]] step's record: its time, board, request and what came back (no answer: why)."""
     result: dict = {"t_s": step.t_s, "board": step.board}

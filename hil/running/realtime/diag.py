@@ -17,9 +17,10 @@ from collections.abc import Callable
 from pathlib import Path
 
 import can_dbc
+from hil.diag import ECU_NAMES
 from hil.diag.bus import BusTester
-from hil.diag.client import ECU_NAMES, read_fault_memories
-from hil.diag.requests import answer
+from hil.diag.client import read_fault_memories
+from hil.diag.requests import answer, not_sent
 from hil.evidence.run_folder import logs_dir
 from hil.running.plan import RunPlan
 from hil.running.realtime.host import GUEST_PRIORITY, use_scheduling
@@ -72,9 +73,7 @@ class RunTester:
         tester's bus closed. A request the run stopped before is on record as not sent."""
         (self._read if read else self._stop).set()
         self._thread.join()
-        for step in self._steps:
-            self.answers.append({"t_s": step.t_s, "board": step.board, "request": step.request.text,
-                                 "ok": False, "response": "not sent: the run stopped before its time"})
+        self.answers.extend(not_sent(step, "the run stopped before its time") for step in self._steps)
         self._steps.clear()
         self.tester.close()
         return (self.dtcs if read else None), self.answers
