@@ -31,7 +31,14 @@ from firmware.diag.dtc import Snapshot
 from firmware.diag.nvm import Nvm
 from firmware.diag.server import OUT_OF_RANGE, Ecu
 from firmware.diag.stack import DiagnosticStack
-from firmware.hal.can_driver import BUS_OFF, CanController, CanDriver, IdealController
+from firmware.hal.can_driver import (
+    BUS_OFF,
+    ERROR_ACTIVE,
+    ERROR_PASSIVE,
+    CanController,
+    CanDriver,
+    IdealController,
+)
 from firmware.hal.can_port import CanPort
 from firmware.hal.timer import Every
 
@@ -87,7 +94,7 @@ class Board(ABC):
             self._can_state = can_state
             if can_state == BUS_OFF:
                 self.dtc_failed("CAN_BUS_OFF", now)
-            elif self.diag is not None:
+            else:
                 self.dtc_passed("CAN_BUS_OFF")
         decode, diag_ids = self.port.decode, self._diag_ids
         for frame in frames:
@@ -148,7 +155,7 @@ class Board(ABC):
             return tuple(min(v, 0xFFFFFFFF) for v in (s.accepted, s.lost, s.rejected, s.wrong_dlc))
         if did.name == "can_controller":
             c = self.can.controller
-            state = {"error-active": 0, "error-passive": 1, BUS_OFF: 2}.get(c.state, 0)
+            state = {ERROR_ACTIVE: 0, ERROR_PASSIVE: 1, BUS_OFF: 2}[c.state]
             return state, min(c.tec, 255), min(c.rec, 255), min(c.bus_off_events, 0xFFFF)
         raise AssertionError(f"{self.node} lists DID {did.name} but does not read it")
 

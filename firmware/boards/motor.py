@@ -25,6 +25,7 @@ from firmware.app.motor_control import (
     MotorControlConfig,
 )
 from firmware.boards.base import Board
+from firmware.config import WHEEL_RADIUS_M
 from firmware.diag import identifiers as dids
 from firmware.diag.dtc import Snapshot
 from firmware.hal import calibration as cal
@@ -121,8 +122,6 @@ class MotorBoard(Board):
 
     def snapshot(self, now: float) -> Snapshot:
         """The slave knows no pitch; its speed is the wheel's, at the rim."""
-        from firmware.config import WHEEL_RADIUS_M
-
         return Snapshot(now, None, self.wheel_speed * WHEEL_RADIUS_M,
                         self.control.torque_from_current(self.current_a))
 

@@ -22,6 +22,7 @@ import math
 import random
 import struct
 import zlib
+from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -82,7 +83,7 @@ class SecurityState:
 class ServerCounters:
     requests: int = 0
     positive: int = 0
-    negative: dict[int, int] = field(default_factory=dict)  # NRC -> how many
+    negative: Counter[int] = field(default_factory=Counter)  # NRC -> how many
 
 
 class UdsServer:
@@ -129,11 +130,11 @@ class UdsServer:
             response = service(request, now)
         except Refused as refusal:
             nrc = refusal.nrc
-            self.counters.negative[nrc] = self.counters.negative.get(nrc, 0) + 1
+            self.counters.negative[nrc] += 1
             return None if functional and nrc in FUNCTIONAL_SILENT else bytes([0x7F, sid, nrc])
         self.counters.positive += 1
         if response is not None and len(response) > MAX_RESPONSE:
-            self.counters.negative[RESPONSE_TOO_LONG] = self.counters.negative.get(RESPONSE_TOO_LONG, 0) + 1
+            self.counters.negative[RESPONSE_TOO_LONG] += 1
             return bytes([0x7F, sid, RESPONSE_TOO_LONG])
         return response
 

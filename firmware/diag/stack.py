@@ -32,9 +32,10 @@ class DiagnosticStack:
         self.link = IsoTpLink(request, response, functional, port.raw)
         self.memory = FaultMemory(node)
         self.server = UdsServer(node, self.memory, ecu, period_s)
-        self.nvm = Nvm()
         self._reset_answered = self._reset_due = False
-        self.power_up(nvm or Nvm())
+        self.nvm = Nvm()  # a blank one in RAM until the bench fits its own (power_up)
+        if nvm is not None:
+            self.power_up(nvm)
 
     def power_up(self, nvm: Nvm) -> None:
         """The board's NVM read at power-up: its fault memory, one operation cycle older."""
