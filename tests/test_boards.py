@@ -12,6 +12,7 @@ from firmware.boards.hmi import HmiBoard
 from firmware.boards.master import FaultCode, MasterBoard, MasterState, MasterWarning
 from firmware.boards.motor import FAULT_COMMAND_TIMEOUT, MotorBoard
 from firmware.config import MasterConfig
+from firmware.diag import dtc as dtcs
 from firmware.hal.calibration import imu_sample
 from firmware.hal.can_port import CanPort
 from firmware.hal.display import LogDisplay, TerminalDisplay
@@ -280,3 +281,7 @@ def test_a_non_finite_torque_is_a_fault_never_a_frame(monkeypatch):
     assert (left["TorqueCmd"], left["Enable"], right["TorqueCmd"]) == (0.0, "OFF", 0.0)
     assert master.port.stats.tx_nonfinite == 0  # stopped before the CAN port had to clean up
     assert decoded(out, "EMERGENCY")[0]["FaultCode"] == "NON_FINITE"
+    # and its DTC (no fault rule can make the law non-finite: tests/test_dtc_catalogue.py)
+    rec = master.diag.memory.records[dtcs.BY_NAME["NON_FINITE"].number]
+    assert rec.status & dtcs.CONFIRMED
+    assert rec.snapshot is not None and rec.snapshot.torque_nm == 0.0  # the last sent: the NaN never was

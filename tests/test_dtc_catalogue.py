@@ -6,8 +6,6 @@ from __future__ import annotations
 
 import pytest
 
-from firmware.boards.master import FaultCode, MasterBoard, MasterState
-from firmware.config import MasterConfig
 from firmware.diag import dtc as dtcs
 from hil import api as sil
 from hil import scenarios as scenario_mod
@@ -40,7 +38,8 @@ CASES = {
     # tests/test_sensor_loss.py's case: a 120 kg rider, 450 ms without sensors in the push
     "TILT_LIMIT": ("master", "heavy", ["drop message=PLANT_SENSORS start_s=1.6 duration_s=0.45"]),
 }
-NOT_BY_A_RULE = {"NON_FINITE"}  # only a defective law gives NaN: the board test below
+# only a defective law gives NaN: tests/test_boards.py's non-finite torque test sets this one
+NOT_BY_A_RULE = {"NON_FINITE"}
 
 
 def test_every_dtc_of_the_catalogue_has_its_case():
@@ -68,23 +67,3 @@ def test_a_dtc_is_set_by_its_fault_and_read_through_uds(tmp_path, name):
     d = held[name]
     assert d["dtc"] == dtcs.BY_NAME[name].code and d["confirmed"] and d["occurrences"] >= 1
     assert d["snapshot"] is not None and d["snapshot"]["time_s"] is not None
-
-
-def test_a_non_finite_law_sets_its_dtc(monkeypatch):
-    from tests.test_boards import DB, Peer, T, _master_inputs
-
-    plant, ml, mr = Peer("PLANT"), Peer("MOTOR_L"), Peer("MOTOR_R")
-    master = MasterBoard(DB, MasterConfig(calibration_s=0.05))
-    k = 0
-    while master.state != MasterState.BALANCE:
-        master.tick(k * T, _master_inputs(plant, ml, mr))
-        k += 1
-    from firmware.app.balance import TorqueCommand
-
-    nan = TorqueCommand(float("nan"), 1.0, float("nan"), 0.0, False)
-    monkeypatch.setattr(master.control, "step", lambda *a: nan)
-    master.tick(k * T, _master_inputs(plant, ml, mr))
-    assert master.fault == FaultCode.NON_FINITE
-    rec = master.diag.memory.records[dtcs.BY_NAME["NON_FINITE"].number]
-    assert rec.status & dtcs.CONFIRMED
-    assert rec.snapshot is not None and rec.snapshot.torque_nm == 0.0  # the last sent: the NaN never was
