@@ -84,7 +84,6 @@ class _Progress:
     kills: list[dict] = field(default_factory=list)  # what the kill faults did, when
     wall_s: float | None = None
     dtcs: dict[str, list | str] | None = None  # each ECU's fault memory, read at the end
-    resets: list[dict] = field(default_factory=list)  # the power cycles ECUReset asked for
     ride: RideEnd | None = None  # how the ride ended, before the tester's read
     diag: list[dict] = field(default_factory=list)  # the answers to the [[diag]] requests
 
@@ -320,7 +319,6 @@ class _Simulation:
         bench.detach(name)
         bench.attach(name)
         bench.boards[name].log(now, "powered up again after the ECUReset")
-        self.state.resets.append({"board": name, "at_s": round(now, 9)})
 
     def _plant_ticked(self, k: int) -> bool:
         """The tap keeps send order, drained once a period; only the plant's tick can end the
