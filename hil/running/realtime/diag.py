@@ -38,6 +38,7 @@ class RunTester:
         self.tester = BusTester(plan.bus, plan.db, logs_dir(out))
         self.answers: list[dict] = []
         self.dtcs: dict[str, list | str] | None = None
+        self.finished = False
         self._steps = list(plan.scenario.diag)
         self._stop = threading.Event()  # the run stopped: no more requests
         self._read = threading.Event()  # the ride ended: the requests left, then the read
@@ -71,6 +72,7 @@ class RunTester:
         """The fault memories (when ``read``: the ride ended, the boards are up: the requests
         left are answered first, each at its time) and the answers to the requests; the
         tester's bus closed. A request the run stopped before is on record as not sent."""
+        self.finished = True
         (self._read if read else self._stop).set()
         self._thread.join()
         self.answers.extend(not_sent(step, "the run stopped before its time") for step in self._steps)

@@ -94,7 +94,6 @@ class Orchestrator:
         logs_dir(self.out)
         tap: Tap | None = None
         babbler: BabblingNode | None = None
-        tester: RunTester | None = None
         read: tuple[dict[str, list | str] | None, list[dict]] = (None, [])
         stopped_because = "not started"
         try:
@@ -109,12 +108,12 @@ class Orchestrator:
                                        lambda: self.events.release_time)
                 babbler.start()
             assert self.events.epoch is not None  # set by _start
-            tester = self.tester = RunTester(self.plan, self.out, self.events.epoch,
-                                             lambda: self.events.release_time)
+            self.tester = RunTester(self.plan, self.out, self.events.epoch,
+                                    lambda: self.events.release_time)
             stopped_because = self._supervise(tap.monitor)
             if stopped_because in ("fell", "scenario complete"):  # the ECUs are still up
                 self._say("reading the ECUs' fault memory (UDS) ...")
-                read = tester.finish(read=True)
+                read = self.tester.finish(read=True)
         except KeyboardInterrupt as exc:
             stopped_because = ("terminated (SIGTERM)" if isinstance(exc, Terminated)
                                else "interrupted (Ctrl-C)")
@@ -122,8 +121,8 @@ class Orchestrator:
         except RunError as exc:
             stopped_because = str(exc)
         finally:
-            if tester is not None and read[0] is None:
-                read = tester.finish(read=False)
+            if self.tester is not None and not self.tester.finished:
+                read = self.tester.finish(read=False)
             stop_time = time.monotonic()
             self.boards.stop(STOP_GRACE_S)
             self.events.drain()  # the last protocol lines (exit reports) the readers queued
