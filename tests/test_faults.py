@@ -119,8 +119,9 @@ def test_fully_corrupted_status_never_reaches_the_controller(tmp_path, monkeypat
     r = sil.run("rest_10s", ["corrupt message=MOTOR_L_STATUS board=master start_s=1"],
                 duration_s=2, out=tmp_path / "run")
     start = r.summary["release_time_s"] + 1.0
-    reached = [t for name, t in seen if name == "MOTOR_L_STATUS" and t > start + T]
-    on_wire = [f for f in r.frames("MOTOR_L_STATUS") if f["t"] > start]
+    end = r.summary["total_sim_time_s"]  # the ride's end: the rule's window closes there
+    reached = [t for name, t in seen if name == "MOTOR_L_STATUS" and start + T < t <= end]
+    on_wire = [f for f in r.frames("MOTOR_L_STATUS") if start < f["t"] <= end]
     assert reached == [] and len(on_wire) > 100  # sent all along, none accepted
     assert r.summary["rejected_frames"]["master"] == r.faults[0]["injected"]
     # 100 % bad frames: the bad-frame score (+4 each) reaches 4 x 25 cycles after 25 frames,

@@ -29,13 +29,14 @@ from hil.faults.rules import BABBLER
 
 class Segment:
     def __init__(self, db, bitrate: int, control_rate_hz: float, faults: FaultPlan,
-                 record: FaultRecord, iface: str, release: Callable[[], float | None]):
+                 record: FaultRecord, iface: str, release: Callable[[], float | None],
+                 ride_end: Callable[[], float | None] = lambda: None):
         self.db, self.bitrate, self.control_rate_hz = db, bitrate, control_rate_hz
         self.names = can_dbc.frame_names(db)
         self._messages = {m.frame_id: m for m in db.messages}
         self.io_ids = frozenset(m.frame_id for m in db.messages if can_dbc.is_io(m))
-        self.model = CanBusModel(bitrate, WireFaults(faults.wire, faults.dominant, faults.seed, release),
-                                 record, iface)
+        wire = WireFaults(faults.wire, faults.dominant, faults.seed, release, ride_end)
+        self.model = CanBusModel(bitrate, wire, record, iface)
         self.silences = [t for t in faults.targets if t.rule.kind == "silence" and t.rule.message is None]
         self.recorder = self.model.attach("recorder", None, None)
         self.nodes: dict[str, Node] = {}

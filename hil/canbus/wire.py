@@ -17,11 +17,12 @@ class WireFaults:
     """The plan's rules at the wire, with their random streams (one per rule and sender)."""
 
     def __init__(self, targets: tuple[Target, ...], dominant: tuple[FaultRule, ...], seed: int,
-                 release: Callable[[], float | None]):
+                 release: Callable[[], float | None],
+                 ride_end: Callable[[], float | None] = lambda: None):
         self.bit_errors = [t for t in targets if t.rule.kind == "bit_error"]
         self.babbles = [t for t in targets if t.rule.kind == "babble"]
         self.dominant = dominant
-        self.release = release
+        self.release, self.ride_end = release, ride_end  # a window closes with the ride at the latest
         self._rng = {(t.rule.index, t.board): random.Random(
             f"{seed}:{t.rule.index}:{t.rule.identity}:{t.board}:wire") for t in targets}
 
@@ -32,7 +33,8 @@ class WireFaults:
             return None
         begins = (release or 0.0) + rule.start_s if rule.start_s is not None else -math.inf
         ends = (release or 0.0) + rule.end_s if rule.end_s is not None and release is not None else math.inf
-        return begins, ends
+        ended = self.ride_end()
+        return begins, min(ends, ended) if ended is not None else ends
 
     def bit_error(self, sender: str, frame_id: int, at: float, record: FaultRecord) -> Target | None:
         """The bit_error rule that destroys this transmission, if one draws it."""

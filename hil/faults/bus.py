@@ -61,8 +61,9 @@ class _Active:
 class FaultBus(can.BusABC):
     def __init__(self, inner: can.BusABC, board: str, targets: list[Target], seed: int,
                  db, clock: Callable[[], float], release: Callable[[], float | None],
-                 record: FaultRecord, **kwargs):
+                 record: FaultRecord, ride_end: Callable[[], float | None] = lambda: None, **kwargs):
         self.inner = inner
+        self.ride_end = ride_end  # the rules' windows close with the ride (a tester's read goes on)
         # The inner bus's drain where it has one: the lockstep's buses do (hil.running.lockstep checks
         # it); the real-time EdgeBus is read with recv.
         self._inner_drain: Callable[[], list[can.Message]] | None = getattr(inner, "drain", None)
@@ -144,6 +145,9 @@ class FaultBus(can.BusABC):
         frames = [(msg, None)]
         if not actives:
             return frames
+        ended = self.ride_end()
+        if ended is not None and now >= ended - 1e-12:
+            return frames  # frames delayed before still come out; no rule acts any more
         release = self.release()
         for active in actives:
             rule = active.rule

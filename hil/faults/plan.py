@@ -62,14 +62,16 @@ class FaultPlan:
         return frozenset(i for t in self.wire if t.rule.kind == "babble" for i in t.frame_ids)
 
     def layer(self, bus: can.BusABC, board: str, db, clock: Callable[[], float],
-              release: Callable[[], float | None], record: FaultRecord) -> can.BusABC:
+              release: Callable[[], float | None], record: FaultRecord,
+              ride_end: Callable[[], float | None] = lambda: None) -> can.BusABC:
         """``bus`` with the fault layer on it where a frame rule acts at ``board``; else ``bus``.
-        ``clock`` is the board's time, ``release`` the scenario's (board time, None before)."""
+        ``clock`` is the board's time, ``release`` the scenario's (board time, None before),
+        ``ride_end`` when the ride ended (None: not yet), which closes every rule's window."""
         mine = self.at(board)
         if not mine:
             return bus
         return FaultBus(bus, board, list(mine), self.seed, db, clock=clock, release=release,
-                        record=record)
+                        record=record, ride_end=ride_end)
 
 
 def _refuse_control(rules: tuple[FaultRule, ...], targets: tuple[Target, ...],

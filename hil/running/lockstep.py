@@ -102,7 +102,8 @@ class _Bench:
         self.fault_buses: dict[str, FaultBus] = {}
         # The modelled CAN bus (None: the ideal one, every frame at once through the channel).
         self.segment = (Segment(self.db, plan.bitrate, plan.scenario.control_rate_hz, plan.faults,
-                                fault_record, LOCKSTEP_IFACE, lambda: self.plant.release_time)
+                                fault_record, LOCKSTEP_IFACE, lambda: self.plant.release_time,
+                                self.ride_end)
                         if plan.bus_model == "can" else None)
         # Each ECU's NVM: the bench's, so it outlives the board's power cycles.
         self.nvms = {name: open_nvm(plan.nvm, name) for name in ECU_NAMES}
@@ -124,11 +125,17 @@ class _Bench:
         if self.edge is not None:
             bus = self.edge(name, bus)
         bus = self.plan.faults.layer(bus, name, self.db, clock=lambda: self.state.now,
-                                     release=lambda: self.plant.release_time, record=self.fault_record)
+                                     release=lambda: self.plant.release_time, record=self.fault_record,
+                                     ride_end=self.ride_end)
         if isinstance(bus, FaultBus):
             self.fault_buses[name] = bus
         assert isinstance(bus, DrainingBus), f"{type(bus).__name__} has no drain()"
         self.boards[name], self.buses[name] = board, bus
+
+    def ride_end(self) -> float | None:
+        """When the ride ended (None: it goes on): every fault rule's window closes there, so
+        the tester's read after it is no fault's target and the counts are the ride's."""
+        return self.state.ride.now if self.state.ride is not None else None
 
     @property
     def plant(self) -> PlantBoard:

@@ -21,7 +21,8 @@ IDEAL_BUS = "ideal: every frame at its receivers at once (--bus-model ideal)"
 
 @dataclass(frozen=True)
 class RideEnd:
-    """The ride's end as the summary tells it: the boards go on for the tester's read."""
+    """The ride's end as the summary tells it, taken when it came: the boards go on for the
+    tester's read, and what they count meanwhile (frames, response times) is not the ride's."""
 
     now: float
     plant_t: float
@@ -29,22 +30,32 @@ class RideEnd:
     fell: bool
     master_state: str | None
     master_fault: str | None
+    rejected_frames: dict[str, int | None]
+    lost_frames: dict[str, int | None]
+    receive_errors: dict[str, dict[str, int] | None]
+    bus: BusEvidence
 
     @classmethod
     def of(cls, bench: _Bench, now: float) -> RideEnd:
-        plant = bench.plant if "plant" in bench.boards else None
-        master = bench.master if "master" in bench.boards else None
+        boards = bench.boards
+        plant = bench.plant if "plant" in boards else None
+        master = bench.master if "master" in boards else None
         return cls(now, plant.plant.t if plant is not None else 0.0,
                    plant is not None and plant.finished,
                    bool(plant is not None and plant.plant.fall.fell),
                    master.state.name if master is not None else None,
-                   master.fault.name if master is not None else None)
+                   master.fault.name if master is not None else None,
+                   rejected_frames={n: b.port.stats.rejected for n, b in boards.items()},
+                   lost_frames={n: b.port.stats.lost for n, b in boards.items()},
+                   receive_errors={n: receive_errors(b.port.stats) for n, b in boards.items()},
+                   bus=(bench.segment.evidence() if bench.segment is not None
+                        else BusEvidence(IDEAL_BUS)))
 
 
 def finish(scenario: Scenario, out_dir: Path, bench: _Bench, fault_record: FaultRecord,
             state: _Progress) -> dict:
-    boards, recorder = bench.boards, bench.recorder
-    plant = bench.plant if "plant" in boards else None
+    recorder = bench.recorder
+    plant = bench.plant if "plant" in bench.boards else None
     ride = state.ride or RideEnd.of(bench, state.now)
     now, wall, fell = ride.now, state.wall_s, ride.fell
     release = plant.release_time if plant is not None else None
@@ -62,16 +73,15 @@ def finish(scenario: Scenario, out_dir: Path, bench: _Bench, fault_record: Fault
         realtime_factor=round(now / wall, 2) if wall else None,
         master_state=ride.master_state,
         master_fault=ride.master_fault,
-        rejected_frames={n: b.port.stats.rejected for n, b in boards.items()},
-        lost_frames={n: b.port.stats.lost for n, b in boards.items()},
-        receive_errors={n: receive_errors(b.port.stats) for n, b in boards.items()},
+        rejected_frames=ride.rejected_frames,
+        lost_frames=ride.lost_frames,
+        receive_errors=ride.receive_errors,
         faults=summary_of(scenario.faults, fault_record.counts(), state.kills),
         injected_faults=state.kills,
         frames_by_message=recorder.frame_counts,
         mode="lockstep",
         scenario=scenario,
-        bus=(bench.segment.evidence() if bench.segment is not None
-             else BusEvidence(IDEAL_BUS)),
+        bus=ride.bus,
         dtcs=state.dtcs,
         diag=state.diag or None,
         dtc_read_s=round(state.now - ride.now, 6) if state.ride is not None else None,

@@ -38,7 +38,10 @@ class Kills:
         return True
 
     def cut_if_due(self, name: str, now: float, rank: int, queue: list) -> bool:
-        """Cuts the board's power if its outage is due (and queues its restart's first tick)."""
+        """Cuts the board's power if its outage is due (and queues its restart's first tick);
+        none after the ride (a board cut during it still comes back at restart_at_s)."""
+        if self.state.ride is not None:
+            return False
         release = self.bench.plant.release_time
         outage = _due(self.pending, name, release, now)
         if outage is None or release is None:
@@ -69,6 +72,8 @@ class Stalls:
         self.recorded: set[int] = set()  # rule indices on record
 
     def holds(self, name: str, now: float) -> bool:
+        if self.bench.state.ride is not None:
+            return False  # the ride is over: no fault holds a task up any more
         stall = stalls.holding(self.stalls, name, self.bench.plant.release_time, now)
         if stall is None:
             return False

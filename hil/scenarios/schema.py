@@ -114,7 +114,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "direction": F("choice", FaultRule.direction, choices=fault_rules.DIRECTIONS,
                        help="rx: at the receiving board; tx: at the sender"),
         "start_s": F("float", None, 0, 600, "s", "window start after release (default: run start)"),
-        "end_s": F("float", None, 0, 600, "s", "window end after release (default: run end)"),
+        "end_s": F("float", None, 0, 600, "s", "window end after release (default: the ride's end)"),
         "duration_s": F("float", None, 0.001, 600, "s", "window length from start_s (instead of end_s)"),
         "p": F("float", FaultRule.p, 0, 1, "", "probability per matching frame"),
         "burst": F("int", None, 1, 1_000_000, "frames", "drop: N consecutive frames from start_s"),
