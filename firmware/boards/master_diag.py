@@ -18,13 +18,12 @@ from firmware.boards.base import Board
 from firmware.config import MasterConfig
 from firmware.diag import identifiers as dids
 from firmware.diag.dtc import Snapshot
+from firmware.diag.identifiers import ROUTINE_DONE, ROUTINE_MOVED, ROUTINE_NEVER, ROUTINE_RUNNING
 from firmware.diag.server import CONDITIONS_NOT_CORRECT, OUT_OF_RANGE
 
 CALIBRATION_MAX_RATE = 0.2  # rad/s: a gyro reading above this while "held still" is motion
 GAIN_DIDS = {"gain_k1": "k1", "gain_k2": "k2", "gain_c1": "c1", "gain_k4": "k4", "gain_k5": "k5"}
 KALMAN_DIDS = {"kalman_q_angle": "q_angle", "kalman_q_bias": "q_bias", "kalman_r": "r"}
-# The gyro calibration routine's status, in its results
-ROUTINE_NEVER, ROUTINE_RUNNING, ROUTINE_DONE, ROUTINE_MOVED = 0, 1, 2, 3
 
 
 class CalibrationRoutine:

@@ -85,6 +85,10 @@ UNKNOWN_16 = -0x8000
 OCCURRENCE_RECORD, AGING_RECORD = 0x01, 0x02
 
 GYRO_CALIBRATION = 0x0201  # RoutineControl identifier, master only
+# A routine's status, the first byte of its results
+ROUTINE_NEVER, ROUTINE_RUNNING, ROUTINE_DONE, ROUTINE_MOVED = 0, 1, 2, 3
+ROUTINE_STATUS_NAMES = {ROUTINE_NEVER: "never run", ROUTINE_RUNNING: "running", ROUTINE_DONE: "done",
+                        ROUTINE_MOVED: "aborted (moved)"}
 
 
 @dataclass(frozen=True)

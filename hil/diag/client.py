@@ -154,15 +154,23 @@ def _extended(records) -> dict[int, int]:
     return {r.record_number: r.raw_data[0] for r in records if r.raw_data}
 
 
+#: what udsoncan raises when no usable answer came (a negative one is an answer)
+UNANSWERED = (TimeoutException, UnexpectedResponseException, udsoncan.exceptions.InvalidResponseException)
+
+
+def unanswered(exc: Exception) -> DiagError:
+    """One of UNANSWERED as the DiagError that says what came back."""
+    what = "no response" if isinstance(exc, TimeoutException) else "an unusable response"
+    return DiagError(f"{what} ({exc})")
+
+
 def call(method, *args):
-    """A client call; its failure as a DiagError saying what came back."""
+    """A client call; its failure, a negative response included, as a DiagError."""
     try:
         return method(*args)
     except NegativeResponseException as exc:
         response = exc.response
         raise DiagError(f"negative response 0x{response.code:02X} ({response.code_name})") from None
-    except TimeoutException as exc:
-        raise DiagError(f"no response ({exc})") from None
-    except (UnexpectedResponseException, udsoncan.exceptions.InvalidResponseException) as exc:
-        raise DiagError(f"an unusable response ({exc})") from None
+    except UNANSWERED as exc:
+        raise unanswered(exc) from None
 

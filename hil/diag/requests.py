@@ -23,15 +23,10 @@ from dataclasses import dataclass
 
 from udsoncan import Response
 from udsoncan.client import Client
-from udsoncan.exceptions import (
-    InvalidResponseException,
-    NegativeResponseException,
-    TimeoutException,
-    UnexpectedResponseException,
-)
+from udsoncan.exceptions import NegativeResponseException
 
 from firmware.diag import identifiers as ids
-from hil.diag.client import DiagError, fault_memory
+from hil.diag.client import UNANSWERED, DiagError, fault_memory, unanswered
 from hil.errors import EscooterError
 
 OPERATIONS = ("read-dtc", "clear-dtc", "read", "write", "session", "unlock", "reset",
@@ -145,10 +140,8 @@ def perform(client: Client, request: DiagRequest, release_s: float | None = None
         code = exc.response.code or 0
         out.update(ok=False, nrc=f"0x{code:02X}", response=f"negative response 0x{code:02X} "
                                                              f"({Response.Code.get_name(code)})")
-    except TimeoutException as exc:
-        raise DiagError(f"no response ({exc})") from None
-    except (UnexpectedResponseException, InvalidResponseException) as exc:
-        raise DiagError(f"an unusable response ({exc})") from None
+    except UNANSWERED as exc:
+        raise unanswered(exc) from None
     return out
 
 
@@ -188,13 +181,13 @@ def _run(client: Client, request: DiagRequest, release_s: float | None) -> dict:
         if what == "start":
             client.start_routine(routine.number)
             return {"response": f"{routine.name} started"}
-        answer = client.get_routine_result(routine.number)
-        data = (answer.service_data.routine_status_record if answer is not None else None) or b""
+        results = client.get_routine_result(routine.number)
+        data = (results.service_data.routine_status_record if results is not None else None) or b""
         if len(data) < 5:
             raise DiagError(f"{routine.name}: results of {len(data)} bytes, expected 5")
         status, offset = data[0], struct.unpack(">f", data[1:5])[0]
-        names = {0: "never run", 1: "running", 2: "done", 3: "aborted (moved)"}
-        return {"response": f"{routine.name}: {names.get(status, status)}, offset {offset:+.5f} rad/s",
+        shown = ids.ROUTINE_STATUS_NAMES.get(status, status)
+        return {"response": f"{routine.name}: {shown}, offset {offset:+.5f} rad/s",
                 "status": status, "value": offset}
     return _raw(client, args[0])
 
