@@ -520,9 +520,10 @@ def test_frames_missing_from_bus_log_make_the_evidence_incomplete_and_the_exit_s
 @pytest.mark.realtime
 def test_a_master_the_host_does_not_schedule_is_a_host_overrun_not_a_firmware_fault(tmp_path, reaper):
     # This test is the host: it stops the master's process for 60 ms (SIGSTOP, SIGCONT) 1 s
-    # after release, three times what the 20 ms timeouts on its frames allow.
+    # after release, three times what the 20 ms timeouts on its frames allow. The ride lasts 6 s:
+    # a loaded host may show us the release late (CI: 2.4 s late), and the stop must fall in it.
     out = tmp_path / "run"
-    run = Proc(run_cmd(out, udp_bus(), "--scenario", "rest_10s", "--duration", "2.5"))
+    run = Proc(run_cmd(out, udp_bus(), "--scenario", "rest_10s", "--duration", "6"))
     try:
         assert run.wait_for("plant RELEASED", READY_WAIT_S), run.stderr
         master = pids_with(f"node master --out {out}")
@@ -541,12 +542,14 @@ def test_a_master_the_host_does_not_schedule_is_a_host_overrun_not_a_firmware_fa
     assert s["verdict"] == "host overrun"
     # The stall we made is among the overruns; a busy host may have stalled a board longer
     # (then that one, the worst, is what the last line names).
-    ours = [o for o in s["host_overruns"] if o["board"] == "master" and o["gap_ms"] >= 55.0]
-    assert ours, s["host_overruns"]
-    assert ours[0]["message"] in ("PLANT_SENSORS", "MASTER_TORQUE_CMD_L", "MASTER_TORQUE_CMD_R")
-    # it began at its last tick before the stop: within a period of when we stopped it
+    # It began at its last tick before the stop: within a period of when we stopped it (a busy
+    # host's own stalls of the master, elsewhere in the ride, are not ours).
     stopped_s = stopped_at - s["recording_started_unix"] - s["release_time_s"]
-    assert stopped_s - 0.005 <= ours[0]["t_s"] <= stopped_s + 0.001, (ours[0], stopped_s)
+    assert stopped_s < 6.0 - 0.5, stopped_s  # we stopped it during the ride
+    ours = [o for o in s["host_overruns"] if o["board"] == "master" and o["gap_ms"] >= 55.0
+            and o["t_s"] is not None and stopped_s - 0.005 <= o["t_s"] <= stopped_s + 0.001]
+    assert ours, (stopped_s, s["host_overruns"])
+    assert ours[0]["message"] in ("PLANT_SENSORS", "MASTER_TORQUE_CMD_L", "MASTER_TORQUE_CMD_R")
     worst = s["host_overruns"][0]
     last = stdout.strip().splitlines()[-1]
     assert last.startswith(f"verdict: host overrun: {worst['board']} not scheduled for "
