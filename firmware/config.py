@@ -8,8 +8,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from firmware.app.backstepping import BacksteppingGains
+from firmware.app.laws.backstepping import BacksteppingGains
 from firmware.app.kalman import FIRMWARE_TUNING, KalmanTuning
+from firmware.app.laws import LawSpec, PitchModel
 from firmware.app.sensor_loss import SensorLossConfig
 from firmware.app.yaw_pd import YawTuning
 
@@ -22,8 +23,22 @@ WHEEL_RADIUS_M = 0.2  # R
 TRACK_WIDTH_M = 0.6  # D
 WHEEL_MASS_KG = 7.0  # M_W
 BODY_MASS_KG = 26.0  # M_B
+COG_DISTANCE_M = 0.6  # L
+GRAVITY_M_S2 = 9.8  # g, as the paper uses it
 # Yaw gain of eq. (30), delta'' = C3 C_delta (equations.md section 3).
 NOMINAL_C3 = 6.0 / ((9.0 * WHEEL_MASS_KG + BODY_MASS_KG) * WHEEL_RADIUS_M * TRACK_WIDTH_M)
+
+
+def _riderless_pitch_model() -> PitchModel:
+    """The paper's eqs. (23) at theta = 0: A theta'' = B1 + C1 C_theta, B1 ~ 0.75 g (2 M_W + M_B)
+    theta / L. A scenario's run is built with its rider's (``hil.scenarios``)."""
+    mw, mb, r, length = WHEEL_MASS_KG, BODY_MASS_KG, WHEEL_RADIUS_M, COG_DISTANCE_M
+    a0 = (2 * mw + mb) - 0.75 * (mw * r + mb * length) / length
+    c1 = -0.75 * ((2 * mw + mb) / (mb * length**2) + 1.0 / (r * length))
+    return PitchModel(0.75 * GRAVITY_M_S2 * (2 * mw + mb) / length / a0, c1 / a0)
+
+
+NOMINAL_PITCH_MODEL = _riderless_pitch_model()
 
 
 def check_control_rate(rate_hz: float) -> float:
@@ -51,6 +66,11 @@ class MasterConfig:
     handlebar_yaw_gain: float = 1.0  # delta_ref = gain * handlebar angle (the paper: pot -> yaw)
     tilt_cutoff_rad: float = 0.5  # beyond this the scooter is down: torque off (FAULT)
     sensor_loss: SensorLossConfig = field(default_factory=SensorLossConfig)  # PLANT_SENSORS silent
+    # The control laws (firmware.app.laws): the paper's balance law and yaw PD by default, built
+    # from gains and yaw above; any other law from its LawSpec's parameters.
+    law: LawSpec = LawSpec("adaptive_backstepping")
+    yaw_law: LawSpec = LawSpec("pd")
+    pitch_model: PitchModel = NOMINAL_PITCH_MODEL  # the design model a law may be built from
 
     def __post_init__(self) -> None:
         check_control_rate(self.control_rate_hz)

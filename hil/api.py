@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import math
 import tempfile
+from collections.abc import Callable
 from functools import cached_property
 from pathlib import Path
 
@@ -120,15 +121,23 @@ def run(scenario: str | Path = "default", faults=(), *, seed: int | None = None,
         duration_s: float | None = None, rate_hz: float | None = None,
         bus_model: str | None = None, bitrate: int | None = None,
         out: str | Path | None = None, dbc: str | Path | None = None,
-        overwrite: bool = False, nvm: str | Path | None = None) -> Result:
+        overwrite: bool = False, nvm: str | Path | None = None,
+        law: str | Callable | None = None, law_params: dict[str, float] | None = None) -> Result:
     """Run a scenario (a shipped name or a TOML file) in lockstep with fault rules, into ``out``
     (new or empty; with ``overwrite``, a folder an earlier run wrote) or a new temporary folder.
     ``bus_model`` ("can", "ideal") and ``bitrate`` override the scenario's ``[bus]``; ``nvm``
-    is a folder keeping the ECUs' fault memory across runs (``--nvm``)."""
+    is a folder keeping the ECUs' fault memory across runs (``--nvm``). ``law`` is the master's
+    balance law (a built-in's name, ``"package.module:factory"``, or the factory itself, a
+    module-level class or function), ``law_params`` its ``[controller.params]``."""
     from hil.running.boards import load_dbc
 
     sc = scenario_mod.load(scenario)
     sc = sc.with_overrides(seed=seed, duration_s=duration_s, control_rate_hz=rate_hz)
+    if law is not None:
+        sc = sc.with_law(law if isinstance(law, str) else _factory_name(law), "hil.api.run law")
+    if law_params:
+        sc = sc.with_values({("controller.params", k): v for k, v in law_params.items()},
+                            "hil.api.run law_params")
     bus = {("bus", "model"): bus_model, ("bus", "bitrate"): bitrate}
     sc = sc.with_values({k: v for k, v in bus.items() if v is not None}, "hil.api.run")
     sc = sc.with_faults(list(faults))
@@ -142,6 +151,16 @@ def run(scenario: str | Path = "default", faults=(), *, seed: int | None = None,
                            command=f"hil.api.run({str(scenario)!r}, faults={list(faults)!r})")
     plan = RunPlan.build(sc, db, Path(dbc) if dbc else None, nvm=Path(nvm) if nvm is not None else None)
     return Result(out, run_lockstep(plan, out), db)
+
+
+def _factory_name(factory: Callable) -> str:
+    """``module:name`` of a law's factory, as the scenario's [controller] law spells it."""
+    module, name = getattr(factory, "__module__", None), getattr(factory, "__qualname__", "")
+    if not module or not name.isidentifier() or module == "__main__":
+        raise scenario_mod.ScenarioError(f"hil.api.run law = {factory!r}: a law passed as an object "
+                                         "must be a class or function at the top of an importable "
+                                         "module; or give 'package.module:factory'")
+    return f"{module}:{name}"
 
 
 class Session:

@@ -17,8 +17,9 @@ LIMITS = {"function": 50, "class": 250, "module": 400}
 
 
 def modules() -> list[Path]:
+    """Every module, and the packages' __init__.py that define a class or function."""
     return sorted(p.relative_to(ROOT) for pkg in PACKAGES for p in (ROOT / pkg).rglob("*.py")
-                  if p.name != "__init__.py" or p.parent == ROOT / "can_dbc")
+                  if p.name != "__init__.py" or re.search(r"^(class|def) ", p.read_text(), re.M))
 
 
 def test_every_module_of_the_package_is_in_the_architectures_table():

@@ -266,17 +266,16 @@ def test_a_frame_with_the_wrong_length_is_counted_apart_from_e2e():
 
 def test_a_non_finite_torque_is_a_fault_never_a_frame(monkeypatch):
     plant, ml, mr = Peer("PLANT"), Peer("MOTOR_L"), Peer("MOTOR_R")
-    master = MasterBoard(DB, MasterConfig(calibration_s=0.05))
+    log = io.StringIO()
+    master = MasterBoard(DB, MasterConfig(calibration_s=0.05), log=log)
     k = 0
     while master.state != MasterState.BALANCE:
         master.tick(k * T, _master_inputs(plant, ml, mr))
         k += 1
-    from firmware.app.balance import TorqueCommand
-
-    nan = TorqueCommand(float("nan"), 1.0, float("nan"), 0.0, False)
-    monkeypatch.setattr(master.control, "step", lambda *a: nan)
+    monkeypatch.setattr(master.control.controller.pitch, "step", lambda *a: float("nan"))
     out = master.tick(k * T, _master_inputs(plant, ml, mr))
     assert master.fault == FaultCode.NON_FINITE
+    assert "NON_FINITE: the balance law returned nan" in log.getvalue(), log.getvalue()
     left, right = decoded(out, "MASTER_TORQUE_CMD_L")[0], decoded(out, "MASTER_TORQUE_CMD_R")[0]
     assert (left["TorqueCmd"], left["Enable"], right["TorqueCmd"]) == (0.0, "OFF", 0.0)
     assert master.port.stats.tx_nonfinite == 0  # stopped before the CAN port had to clean up

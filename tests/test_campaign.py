@@ -18,7 +18,7 @@ import can
 import pytest
 
 from firmware.app.sensor_loss import STRATEGIES
-from hil.campaign import driver, engine, job, results
+from hil.campaign import driver, engine, job, results, table
 from hil.campaign import matrix as matrix_mod
 from hil.errors import ScenarioError
 from hil.running.plan import RunPlan
@@ -414,7 +414,7 @@ def test_a_run_that_never_released_is_counted_stopped_not_stayed_up(tmp_path):
     assert (fine.runs, fine.falls, fine.stopped) == (1, 0, 0)
     assert (blind.runs, blind.falls, blind.stopped) == (0, 0, 1)
     assert outcome.rows[1]["verdict"] == "stopped"
-    table = results.format_table(m, outcome.cells).splitlines()
+    table = table.format_table(m, outcome.cells).splitlines()
     assert table[-1].split()[-2:] == ["1", "0"]  # stopped 1, errors 0
 
 
@@ -437,7 +437,7 @@ def test_a_bus_campaign_reports_overruns_late_frames_and_torque_latency_per_cell
     assert fast_noise.bus_offs == (0,)
     # 125 kbit/s cannot carry the frames: every torque command is late, many overrun
     assert slow.tx_overruns[0] > 100 and slow.frames_late[0] > 100
-    head = results.format_table(m, outcome.cells).splitlines()[0]
+    head = table.format_table(m, outcome.cells).splitlines()[0]
     assert "overruns/run" in head and "bus-offs/run" in head
     assert float(slow.row()["mean_tx_overruns"]) == slow.tx_overruns[0]  # summary.csv's
     # the onsets name the first bitrate with a late frame, with its counts

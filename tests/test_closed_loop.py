@@ -157,7 +157,7 @@ def test_control_rate_outside_100_1000_hz_is_refused(rate):
 def settle_with(g1_hat0: float, rider_kg: float, adapt: bool):
     """Ideal sensors from 0.1 rad; without adaptation the estimates stay where they start
     (k4, k5 at 1e-12: the law's gains must keep their signs)."""
-    from firmware.app.backstepping import BacksteppingGains
+    from firmware.app.laws.backstepping import BacksteppingGains
 
     gains = (BacksteppingGains(g1_hat0=g1_hat0) if adapt
              else BacksteppingGains(g1_hat0=g1_hat0, k4=1e-12, k5=-1e-12))

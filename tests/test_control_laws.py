@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import pytest
 
-from firmware.app.backstepping import AdaptiveBackstepping, BacksteppingGains
+from firmware.app.laws.backstepping import AdaptiveBackstepping, BacksteppingGains
 from firmware.config import NOMINAL_C3
 from firmware.hal.can_port import CanPort
 from firmware.hal.e2e import frame_crc

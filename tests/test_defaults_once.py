@@ -3,6 +3,8 @@ constants they feed; the fault grammar reads back what it writes."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import pytest
 
 from firmware.app.motor_control import MotorControlConfig
@@ -19,7 +21,12 @@ BARE = scenario_mod.Scenario(None, {})  # every key at the schema's default
 
 
 def test_a_scenario_without_keys_builds_the_dataclasses_defaults():
-    assert BARE.master_config() == MasterConfig()
+    built = BARE.master_config()
+    # The design model is the plant's linearisation (central differences, ~1e-12 off); the
+    # firmware's default is the paper's closed form for the same riderless scooter.
+    model, nominal = built.pitch_model, MasterConfig().pitch_model
+    assert (model.a, model.b) == pytest.approx((nominal.a, nominal.b), rel=1e-9)
+    assert dataclasses.replace(built, pitch_model=nominal) == MasterConfig()
     assert BARE.sensor_config() == SensorConfig()
     assert BARE.hub_motor_params() == HubMotorParams()
     assert BARE.motor_control_config() == MotorControlConfig()

@@ -93,6 +93,9 @@ def test_summary_fields_and_frame_counts(lockstep_run):
     assert s["seed"] == 7 and s["sim_time_s"] == pytest.approx(3.0)
     assert s["max_abs_pitch_rad"] == pytest.approx(np.abs(r["theta"]).max())
     assert s["peak_abs_torque_nm"] == pytest.approx((np.abs(r["C_L"]) + np.abs(r["C_R"])).max())
+    # one wheel's RMS, both pooled (not the sum's, which would be up to twice it)
+    assert s["torque_rms_nm"] == pytest.approx(np.sqrt(np.mean((r["C_L"] ** 2 + r["C_R"] ** 2) / 2)))
+    assert s["pitch_rms_deg"] == pytest.approx(np.degrees(np.sqrt(np.mean(r["theta"] ** 2))))
     assert s["settle_time_s"] == pytest.approx(settle_time(r["t"], r["theta"]))
     # Frame counts follow the DBC cycle times over the whole simulated time (hold included).
     total = s["total_sim_time_s"] + s["dtc_read_s"]  # bus.log goes on through the DTC read

@@ -200,10 +200,11 @@ def test_dump_of_a_live_run_decodes_every_message(tmp_path, reaper):
                         "[[kill]]\nboard = 'motor-left'\nt_s = 1.0\n")
     bus = udp_bus()
     # dump writes to a file, not a pipe nobody reads during the run: a full pipe would block it
-    # and its socket would overflow.
+    # and its socket would overflow. No --timeout: a loaded host's boards may take longer to
+    # send their first frame than any silence we would allow (CI: over 5 s); it is stopped
+    # once it has written as many lines as the run counted, or a minute after the run.
     dump_out = open(tmp_path / "dump.log", "w")
-    dump = Proc(escooter_cmd("dump", "--bus", bus, "-L", "--timeout", "5" if not IN_VM else "60"),
-                stdout=dump_out)
+    dump = Proc(escooter_cmd("dump", "--bus", bus, "-L"), stdout=dump_out)
     try:
         assert dump.wait_for("listening", READY_WAIT_S), dump.stderr
         out = tmp_path / "run"
@@ -219,12 +220,18 @@ def test_dump_of_a_live_run_decodes_every_message(tmp_path, reaper):
         assert [(k["kill"], k["t_s"]) for k in s["injected_faults"]] == [("motor-left", 1.0)]
         assert s["fell"] and s["frames_by_message"]["EMERGENCY"] > 0
         check_killed_motor_coasts(out, s)
-        dump.proc.wait(timeout=120)
+        expected = sum(s["frames_by_message"].values())
+        deadline = time.monotonic() + (60 if not IN_VM else 300)
+        while (tmp_path / "dump.log").read_text().count("\n") < expected and time.monotonic() < deadline:
+            time.sleep(0.2)
+        time.sleep(0.5)  # a frame beyond the count would show by now
+        dump.proc.send_signal(signal.SIGINT)
+        dump.proc.wait(timeout=60)
         dump_out.close()
         lines = (tmp_path / "dump.log").read_text()
     finally:
         dump.proc.kill()
-    assert lines.count("\n") == sum(s["frames_by_message"].values())
+    assert lines.count("\n") == expected
     decoded = subprocess.run([sys.executable, "-m", "cantools", "decode", str(can_dbc.DBC_PATH)],
                              input=lines, capture_output=True, text=True, timeout=300).stdout
     # every control message, and the diagnostic frames the run's tester exchanged at the end

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from firmware.app.laws import YawLaw
+
 
 @dataclass(frozen=True)
 class YawTuning:
@@ -20,7 +22,7 @@ class YawTuning:
             raise ValueError("yaw zeta and omega_n must be > 0")
 
 
-class YawPD:
+class YawPD(YawLaw):
     """C_delta = -(Kp (delta - delta_ref) + Kd delta'). ``c3`` is the firmware's nominal C3."""
 
     def __init__(self, c3: float, tuning: YawTuning = YawTuning()):

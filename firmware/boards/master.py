@@ -35,6 +35,7 @@ from enum import IntEnum, IntFlag
 import cantools
 
 import can_dbc
+from firmware.app.laws import LawFailure
 from firmware.app.master_control import MasterControl
 from firmware.app.sensor_loss import Action
 from firmware.boards.master_diag import CALIBRATION_MAX_RATE, CalibrationRoutine, MasterDiagnostics
@@ -52,6 +53,17 @@ SENSOR_MESSAGE = "PLANT_SENSORS"
 STATUS_MESSAGES = {"L": "MOTOR_L_STATUS", "R": "MOTOR_R_STATUS"}
 
 
+def implausible(sample: ImuSample) -> str | None:
+    """Why no sensor on the board could give this sample, or None."""
+    g = math.hypot(sample.f_fwd, sample.f_up) / G_STANDARD
+    lo, hi = PLAUSIBLE_ACCEL_G
+    if not lo <= g <= hi:
+        return f"accelerometer reads {g:.2f} g, plausible {lo:g} to {hi:g} g"
+    if abs(sample.gyro_rate) > PLAUSIBLE_GYRO_RAD_S:
+        return f"gyro at {math.degrees(sample.gyro_rate):+.0f} deg/s, its rail"
+    return None
+
+
 class MasterState(IntEnum):
     BOOT = 0
     CALIBRATE = 1
@@ -67,7 +79,7 @@ class FaultCode(IntEnum):
     TILT_LIMIT = 4
     BAD_FRAMES = 5
     CALIBRATION_MOVED = 6
-    NON_FINITE = 7  # the control law produced NaN or infinity: never sent as a torque
+    NON_FINITE = 7  # the control law produced NaN or infinity, or raised: never sent as a torque
 
 
 class MasterWarning(IntFlag):
@@ -125,7 +137,7 @@ class MasterBoard(MasterDiagnostics):
         if name == SENSOR_MESSAGE:
             sample = imu_sample(signals["AccelFwd"], signals["AccelUp"], signals["Gyro"],
                                 signals["Handlebar"])
-            why = self._implausible(sample)
+            why = implausible(sample)
             if why:
                 self.port.reject_implausible(name)
                 if self.port.stats.implausible == 1:
@@ -147,20 +159,18 @@ class MasterBoard(MasterDiagnostics):
         c_left = c_right = 0.0
         if self._routine.running and self._sample is not None and fresh:
             self._routine.add(now, self._sample.gyro_rate, self)
-        if self._sample is not None and self.state == MasterState.CALIBRATE and fresh:
-            self._calibrate(now, self._sample)
-        elif self._sample is not None and self.state == MasterState.BALANCE:
-            c_left, c_right = self._balance(now, dt, fresh, self._sample)
-            if not (math.isfinite(c_left) and math.isfinite(c_right)):
-                self._enter_fault(now, FaultCode.NON_FINITE,
-                                  f"the control law gave C_L = {c_left}, C_R = {c_right} "
-                                  f"(theta_hat {self.control.theta}); torque off")
-                c_left = c_right = 0.0
-            elif abs(self.control.theta) > self.config.tilt_cutoff_rad:
-                self._enter_fault(now, FaultCode.TILT_LIMIT,
-                                  f"pitch estimate {self.control.theta:+.3f} rad beyond "
-                                  f"+/-{self.config.tilt_cutoff_rad:g} rad")
-                c_left = c_right = 0.0
+        try:  # the law raised, or gave no finite number: never sent as a torque
+            if self._sample is not None and self.state == MasterState.CALIBRATE and fresh:
+                self._calibrate(now, self._sample)
+            elif self._sample is not None and self.state == MasterState.BALANCE:
+                c_left, c_right = self._balance(now, dt, fresh, self._sample)
+                if abs(self.control.theta) > self.config.tilt_cutoff_rad:
+                    self._enter_fault(now, FaultCode.TILT_LIMIT,
+                                      f"pitch estimate {self.control.theta:+.3f} rad beyond "
+                                      f"+/-{self.config.tilt_cutoff_rad:g} rad")
+                    c_left = c_right = 0.0
+        except LawFailure as exc:  # (so c_left, c_right were not set: 0)
+            self._enter_fault(now, FaultCode.NON_FINITE, f"{exc}; torque off")
         enable = int(self.state == MasterState.BALANCE and self._loss_action is not Action.TORQUE_OFF)
         port = self.port
         self._torques = (c_left, c_right)
@@ -169,10 +179,10 @@ class MasterBoard(MasterDiagnostics):
             port.encode("MASTER_TORQUE_CMD_R", {"TorqueCmd": c_right, "Enable": enable}, now),
         ]
         if self._telemetry.due(now):
-            est, adapt = self.control.estimator, self.control.controller.pitch
-            out.append(port.encode("MASTER_TELEMETRY", {
+            est, adapted = self.control.estimator, self._estimates(now)
+            out.append(port.encode("MASTER_TELEMETRY", {  # 0: a law without that estimate
                 "ThetaHat": est.theta, "ThetaDotHat": est.theta_dot,
-                "G1Hat": adapt.g1_hat, "TauHat": adapt.tau_hat}, now))
+                "G1Hat": adapted.get("g1_hat", 0.0), "TauHat": adapted.get("tau_hat", 0.0)}, now))
         if self._yaw_telemetry.due(now):
             control = self.control
             out.append(port.encode("MASTER_YAW_TELEMETRY", {
@@ -211,6 +221,15 @@ class MasterBoard(MasterDiagnostics):
         else:  # a lost frame, or the predict and latch strategies
             cmd = control.predict_step(dt, w_l, w_r)
         return cmd.c_left, cmd.c_right
+
+    def _estimates(self, now: float) -> dict[str, float]:
+        """The law's online estimates; one that cannot say is a failed law, as one that raises."""
+        try:
+            return self.control.controller.estimates()
+        except LawFailure as exc:
+            if self.state != MasterState.FAULT:
+                self._enter_fault(now, FaultCode.NON_FINITE, str(exc))
+            return {}
 
     def report(self) -> MasterReport:
         return MasterReport(self.state.name, self.fault.name)
@@ -302,16 +321,6 @@ class MasterBoard(MasterDiagnostics):
         self._warning_bits ^= bit
         self.log(now, f"warning {warning.name}: {cause}" if on else f"warning {warning.name} cleared")
 
-    @staticmethod
-    def _implausible(sample) -> str | None:
-        g = math.hypot(sample.f_fwd, sample.f_up) / G_STANDARD
-        lo, hi = PLAUSIBLE_ACCEL_G
-        if not lo <= g <= hi:
-            return f"accelerometer reads {g:.2f} g, plausible {lo:g} to {hi:g} g"
-        if abs(sample.gyro_rate) > PLAUSIBLE_GYRO_RAD_S:
-            return f"gyro at {math.degrees(sample.gyro_rate):+.0f} deg/s, its rail"
-        return None
-
     def _calibrate(self, now: float, sample) -> None:
         if abs(sample.gyro_rate) > CALIBRATION_MAX_RATE:
             self._enter_fault(now, FaultCode.CALIBRATION_MOVED,
@@ -321,7 +330,7 @@ class MasterBoard(MasterDiagnostics):
         self.control.calibrate(self.period_s, sample)
         assert self._calibration_end is not None  # set on entering CALIBRATE
         if now >= self._calibration_end - 1e-9:
-            self.control.start()
+            self.control.start()  # a LawFailure: NON_FINITE (step)
             self._transition(now, MasterState.BALANCE,
                              f"gyro offset {self.control.estimator.gyro_offset:+.5f} rad/s; "
                              "torque enabled")

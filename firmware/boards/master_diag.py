@@ -12,6 +12,7 @@ import dataclasses
 import math
 import struct
 
+from firmware.app.laws.backstepping import AdaptiveBackstepping
 from firmware.app.master_control import MasterControl
 from firmware.app.pitch_estimator import GyroCalibrator
 from firmware.boards.base import Board
@@ -71,15 +72,20 @@ class MasterDiagnostics(Board):
     def snapshot(self, now: float) -> Snapshot:
         return Snapshot(now, math.degrees(self.control.theta), self.speed_m_s, sum(self._torques))
 
+    def _estimates(self, now: float) -> dict[str, float]:
+        raise NotImplementedError
+
     def read_did(self, did: dids.Did):
         control = self.control
         pitch = control.controller.pitch
-        if did.name in GAIN_DIDS:
-            return getattr(pitch.gains, GAIN_DIDS[did.name])
+        if did.name in GAIN_DIDS:  # the paper's law's gains; another law has none of them
+            return (getattr(pitch.gains, GAIN_DIDS[did.name])
+                    if isinstance(pitch, AdaptiveBackstepping) else None)
         if did.name in KALMAN_DIDS:
             return getattr(control.estimator.kalman.tuning, KALMAN_DIDS[did.name])
-        live = {"pitch_estimate": lambda: control.theta, "g1_hat": lambda: pitch.g1_hat,
-                "tau_hat": lambda: pitch.tau_hat, "speed": lambda: self.speed_m_s,
+        if did.name in ("g1_hat", "tau_hat"):  # a law without the estimate: not supported
+            return self._estimates(self.now).get(did.name)
+        live = {"pitch_estimate": lambda: control.theta, "speed": lambda: self.speed_m_s,
                 "master_state": lambda: (self.node_state(), self.fault_code),
                 "gyro_offset": lambda: control.estimator.gyro_offset}
         return live[did.name]() if did.name in live else super().read_did(did)
@@ -92,8 +98,8 @@ class MasterDiagnostics(Board):
         if not math.isfinite(value):
             return OUT_OF_RANGE
         try:
-            if did.name in GAIN_DIDS:
-                pitch = self.control.controller.pitch
+            pitch = self.control.controller.pitch
+            if did.name in GAIN_DIDS and isinstance(pitch, AdaptiveBackstepping):
                 pitch.gains = dataclasses.replace(pitch.gains, **{GAIN_DIDS[did.name]: value})
             elif did.name in KALMAN_DIDS:
                 kalman = self.control.estimator.kalman

@@ -239,8 +239,9 @@ class UdsServer:
         out = bytearray([0x62])
         for i in range(1, len(request), 2):
             did = self.dids.get(int.from_bytes(request[i:i + 2], "big"))
-            if did is not None:  # unsupported ones are left out; none supported: 0x31
-                out += request[i:i + 2] + did.encode(self.ecu.read(did))
+            value = None if did is None else self.ecu.read(did)  # None: not in this build (law)
+            if did is not None and value is not None:  # unsupported ones are left out; none: 0x31
+                out += request[i:i + 2] + did.encode(value)
         if len(out) == 1:
             raise Refused(OUT_OF_RANGE)
         return bytes(out)

@@ -35,7 +35,10 @@ GAP_COLUMNS = ("gap_max_abs_pitch_deg", "gap_pitch_error_deg", "gap_back_within_
 # The modelled bus's figures (summary.json): the longest torque command's response, and the
 # run's transmit overruns, frames past their deadline and bus-off events (empty: ideal bus).
 BUS_COLUMNS = ("torque_latency_max_ms", "tx_overruns", "frames_late", "bus_off_events")
-COLUMNS = ("run", "cell", "seed", "verdict", "fell", "max_abs_pitch_deg", "fall_time_s",
+# The ride's figures (summary.json), what a control law is judged by.
+RIDE_COLUMNS = ("pitch_rms_deg", "push_recovery_s", "torque_rms_nm")
+NEVER = "never"  # push_recovery_s of a run pushed that never settled (empty: no push)
+COLUMNS = ("run", "cell", "seed", "verdict", "fell", "max_abs_pitch_deg", *RIDE_COLUMNS, "fall_time_s",
            "time_to_detect_s", "first_reaction", "time_in_fault_s", "master_fault",
            "frames_injected", *GAP_COLUMNS, *BUS_COLUMNS, "sim_time_s", "error", "folder")
 WALL_COLUMNS = ("wall_s", "worker")  # differ between two runs of one campaign; all else must not
@@ -127,6 +130,8 @@ def execute(run: Run, root: str) -> dict:
         watch = ReactionWatch(run.plan.db, run.scenario.control_rate_hz)
         summary = run_lockstep(run.plan, folder, listeners=[watch])
         row.update(outcome(summary, watch, logged_reactions(folder / LOGS_DIR)))
+        if run.scenario.pushes and row["push_recovery_s"] is None:
+            row["push_recovery_s"] = NEVER  # pushed, and the pitch never settled after it
         row.update(bus_figures(summary, torque_commands(run.plan.db)))
     except Exception as exc:  # a crashing run is a row with its error, never the campaign's end
         row["error"] = error_text(exc)
@@ -172,6 +177,7 @@ def outcome(summary: dict, watch: ReactionWatch, logged: list[tuple[float, str]]
         "verdict": summary["verdict"],
         "fell": summary["fell"],
         "max_abs_pitch_deg": math.degrees(pitch) if pitch is not None else None,
+        **{k: summary.get(k) for k in RIDE_COLUMNS},
         "fall_time_s": fall,
         "time_to_detect_s": time_to_detect,
         "first_reaction": reaction[1] if reaction else "",

@@ -44,9 +44,11 @@ from hil import scenarios as scenario_mod
 from hil.errors import ScenarioError
 from hil.faults.rules import fault_text, spell
 from hil.running.plan import RunPlan
+from hil.scenarios.schema import LAW_TABLES
 
 SHIPPED = resources.files("hil.scenarios.campaigns")  # installed with the package
-TOP_KEYS = ("name", "description", "scenario", "seeds", "fault", "axes", "map")
+TOP_KEYS = ("name", "description", "scenario", "seeds", "fault", "axes", "case", "map")
+CASE_AXIS = "case"  # the axis of [[case]] tables, by their names
 MAX_RUNS = 100_000
 RULE_AXIS = "fault"  # an axis of whole rules, as --fault takes them
 NO_RULE = "none"  # its value for a cell without a rule
@@ -73,6 +75,16 @@ class Run:
 
 
 @dataclass(frozen=True)
+class Case:
+    """One [[case]]: a named condition, its own base scenario, scenario keys and fault rules."""
+
+    name: str
+    base: scenario_mod.Scenario
+    values: tuple[tuple[tuple[str, str], Any], ...]  # ((section, key), value)
+    rules: tuple[str, ...]  # as --fault takes them
+
+
+@dataclass(frozen=True)
 class Matrix:
     path: Path | Traversable
     name: str
@@ -83,11 +95,18 @@ class Matrix:
     seeds: tuple[int, ...]
     map_axes: tuple[str, ...]  # up to two axis names: x, then y
     map_longest: str | None  # the axis whose longest value survived the map shows, if any
-    fingerprint: str  # of the matrix and its base scenario: a resumed campaign must match
+    fingerprint: str  # of the matrix and its base scenarios: a resumed campaign must match
+    cases: tuple[Case, ...] = ()  # [[case]]: the first axis, "case", when there are any
 
     @property
     def axis_names(self) -> tuple[str, ...]:
         return tuple(name for name, _ in self.axes)
+
+    @property
+    def varies_controller(self) -> bool:
+        """An axis of the master's control (a law, its parameters, the strategies): then the
+        table shows the ride's figures a law is judged by."""
+        return any(name.startswith("controller.") for name in self.axis_names)
 
     @cached_property
     def runs(self) -> tuple[Run, ...]:
@@ -137,13 +156,19 @@ def parse(data: dict, path: Path | Traversable, raw: bytes = b"") -> Matrix:
         raise ScenarioError(f"{where}: [fault] must be a table with at least kind "
                             "(the keys of a scenario's [[fault]])")
     axes = _axes(data.get("axes", {}), fault, where)
+    cases, case_files = _cases(data.get("case", []), base, path, where)
+    if cases:
+        if any(name in (RULE_AXIS, CASE_AXIS) for name, _ in axes):
+            raise ScenarioError(f"{where}: [axes] {CASE_AXIS} or {RULE_AXIS} cannot go with [[case]] "
+                                "tables (a case gives its own fault rules)")
+        axes.insert(0, (CASE_AXIS, tuple(c.name for c in cases)))
     map_axes, map_longest = _map_axes(data.get("map"), axes, where)
     n_runs = len(seeds) * math.prod(len(v) for _, v in axes)
     if n_runs > MAX_RUNS:
         raise ScenarioError(f"{where}: {n_runs} runs; at most {MAX_RUNS} in one campaign")
-    digest = hashlib.sha256(raw + b"\0" + base_path.read_bytes()).hexdigest()[:16]
+    digest = hashlib.sha256(b"\0".join([raw, base_path.read_bytes(), *case_files])).hexdigest()[:16]
     matrix = Matrix(path, data.get("name", Path(path.name).stem), data.get("description", ""), base,
-                    fault, tuple(axes), seeds, map_axes, map_longest, digest)
+                    fault, tuple(axes), seeds, map_axes, map_longest, digest, tuple(cases))
     matrix.runs  # every cell built and checked now, before any run starts
     return matrix
 
@@ -195,6 +220,8 @@ def _axes(table, fault, where: str) -> list[tuple[str, tuple]]:
             if key not in scenario_mod.SCHEMA["fault"]:
                 raise ScenarioError(f"{where}: [axes] {name}: {key!r} is not a fault key; keys: "
                                     + ", ".join(scenario_mod.SCHEMA["fault"]))
+        elif section in LAW_TABLES:
+            pass  # a law's parameter: checked against the law with each cell (_build_runs)
         elif section in scenario_mod.SECTIONS_AS_ARRAY or section not in scenario_mod.SCHEMA \
                 or key not in scenario_mod.SCHEMA[section]:
             raise ScenarioError(f"{where}: [axes] {name!r} is neither fault.KEY nor a scenario key "
@@ -204,6 +231,42 @@ def _axes(table, fault, where: str) -> list[tuple[str, tuple]]:
             raise ScenarioError(f"{where}: [axes] seed: give the seeds with seeds = ...")
         out.append((name, tuple(values)))
     return out
+
+
+def _cases(tables, base: scenario_mod.Scenario, path, where: str) -> tuple[list[Case], list[bytes]]:
+    """[[case]] tables: name (required), scenario (default: the matrix's), fault (a rule or a
+    list of rules), and any scenario key as "section.key" = value."""
+    if not isinstance(tables, list) or not all(isinstance(t, dict) for t in tables):
+        raise ScenarioError(f"{where}: case must be [[case]] tables")
+    cases, files, names = [], [], set()
+    for i, table in enumerate(tables):
+        at = f"{where} ([[case]] #{i + 1})"
+        name = table.get("name")
+        if not isinstance(name, str) or not name.strip():
+            raise ScenarioError(f"{at}: a case needs a name")
+        if name in names:
+            raise ScenarioError(f"{at}: case {name!r} is named twice")
+        names.add(name)
+        case_base = base
+        if "scenario" in table:
+            if not isinstance(table["scenario"], str):
+                raise ScenarioError(f"{at}: scenario must be a string")
+            case_path = _scenario_path(table["scenario"], path)
+            case_base = scenario_mod.load(case_path)
+            files.append(case_path.read_bytes())
+        rules = table.get("fault", [])
+        rules = [rules] if isinstance(rules, str) else rules
+        if not isinstance(rules, list) or not all(isinstance(r, str) for r in rules):
+            raise ScenarioError(f"{at}: fault is a rule as --fault takes it, or a list of them")
+        values = []
+        for key, value in table.items():
+            if key in ("name", "scenario", "fault"):
+                continue
+            section, _, field_name = key.rpartition(".")
+            values.append(((section, field_name), value))
+        case_base.with_values(dict(values), at)  # checked now, before any run
+        cases.append(Case(name, case_base, tuple(values), tuple(rules)))
+    return cases, files
 
 
 def _map_axes(table, axes: list[tuple[str, tuple]], where: str) -> tuple[tuple[str, ...], str | None]:
@@ -238,17 +301,22 @@ def _build_runs(matrix: Matrix) -> list[Run]:
         where = f"{matrix.path} (cell {cell})"
         scenario_keys, fault_keys = {}, {}  # fault.KEY axes exist only beside a [fault] (_axes)
         rules: list[str] = []  # the cell's rule: a [fault] completed by its axes, or the rule axis's
+        base = matrix.base
         for name, value in zip(names, combo):
             section, _, key = name.rpartition(".")
-            if name == RULE_AXIS:
+            if name == CASE_AXIS and matrix.cases:
+                case = next(c for c in matrix.cases if c.name == value)
+                base, rules = case.base, list(case.rules)
+                scenario_keys.update(case.values)
+            elif name == RULE_AXIS:
                 rules = [] if value == NO_RULE else [value]
             elif section == "fault":
                 fault_keys[key] = value
             else:
                 scenario_keys[(section, key)] = value
-        sc = matrix.base.with_values(scenario_keys, where)
+        sc = base.with_values(scenario_keys, where)
         if matrix.fault is not None:
-            rules = [fault_text({**matrix.fault, **fault_keys})]
+            rules += [fault_text({**matrix.fault, **fault_keys})]
         if rules:
             sc = sc.with_faults(rules, where)
         for seed in matrix.seeds:

@@ -17,7 +17,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
-from hil.campaign.job import COLUMNS, WALL_COLUMNS
+from hil.campaign.job import COLUMNS, NEVER, WALL_COLUMNS
 from hil.campaign.matrix import Matrix
 from hil.evidence.verdict import STOPPED
 
@@ -25,7 +25,8 @@ RESULTS_CSV = "results.csv"
 SUMMARY_CSV = "summary.csv"
 Z_95 = 1.959963984540054  # two-sided 95 % normal quantile
 SUMMARY_COLUMNS = ("runs", "falls", "fall_rate", "fall_rate_low", "fall_rate_high",
-                   "median_max_abs_pitch_deg", "worst_max_abs_pitch_deg",
+                   "median_max_abs_pitch_deg", "worst_max_abs_pitch_deg", "median_pitch_rms_deg",
+                   "median_push_recovery_s", "median_torque_rms_nm",
                    "median_time_to_detect_s", "median_gap_max_abs_pitch_deg",
                    "worst_gap_max_abs_pitch_deg", "median_abs_gap_pitch_error_deg",
                    "median_gap_back_within_s", "worst_torque_latency_ms", "mean_tx_overruns",
@@ -119,6 +120,10 @@ class Cell:
     tx_overruns: tuple[int, ...] = ()
     frames_late: tuple[int, ...] = ()
     bus_offs: tuple[int, ...] = ()
+    # The ride's figures (hil.campaign.job.RIDE_COLUMNS), of the runs that have them.
+    rms: tuple[float, ...] = ()
+    push_recoveries: tuple[float | None, ...] = ()  # None: a push the pitch never settled after
+    torque_rms: tuple[float, ...] = ()
 
     @property
     def worst_torque_latency(self) -> float | None:
@@ -146,6 +151,18 @@ class Cell:
         return max(self.pitches) if self.pitches else None
 
     @property
+    def median_rms(self) -> float | None:
+        return _median(self.rms)
+
+    @property
+    def median_push_recovery(self) -> float | None:
+        return _median_or_never(self.push_recoveries)
+
+    @property
+    def median_torque_rms(self) -> float | None:
+        return _median(self.torque_rms)
+
+    @property
     def median_detect(self) -> float | None:
         return _median(self.detects)
 
@@ -164,13 +181,7 @@ class Cell:
     @property
     def median_gap_back(self) -> float | None:
         """Median time back within the band; a run never back counts as longer than any."""
-        if not self.gap_backs:
-            return None
-        ranked = sorted(self.gap_backs, key=lambda v: math.inf if v is None else v)
-        n = len(ranked)
-        middle = ranked[(n - 1) // 2: n // 2 + 1]
-        back = [v for v in middle if v is not None]
-        return statistics.fmean(back) if len(back) == len(middle) else None
+        return _median_or_never(self.gap_backs)
 
     def row(self) -> dict[str, str]:
         low, high = self.interval
@@ -178,6 +189,8 @@ class Cell:
             "runs": self.runs, "falls": self.falls, "fall_rate": self.fall_rate,
             "fall_rate_low": low, "fall_rate_high": high,
             "median_max_abs_pitch_deg": self.median_pitch, "worst_max_abs_pitch_deg": self.worst_pitch,
+            "median_pitch_rms_deg": self.median_rms, "median_push_recovery_s": self.median_push_recovery,
+            "median_torque_rms_nm": self.median_torque_rms,
             "median_time_to_detect_s": self.median_detect,
             "median_gap_max_abs_pitch_deg": self.median_gap_pitch,
             "worst_gap_max_abs_pitch_deg": self.worst_gap_pitch,
@@ -193,6 +206,24 @@ class Cell:
 
 def _median(values) -> float | None:
     return statistics.median(values) if values else None
+
+
+def _median_or_never(values) -> float | None:
+    """Median of times where None is never (longer than any); None when the median is never."""
+    if not values:
+        return None
+    ranked = sorted(values, key=lambda v: math.inf if v is None else v)
+    n = len(ranked)
+    middle = ranked[(n - 1) // 2: n // 2 + 1]
+    known = [v for v in middle if v is not None]
+    return statistics.fmean(known) if len(known) == len(middle) else None
+
+
+def _ride_figures(ok: list[dict[str, str]]) -> dict:
+    pushed = [r["push_recovery_s"] for r in ok if r.get("push_recovery_s")]  # "": not pushed
+    return {"rms": tuple(float(r["pitch_rms_deg"]) for r in ok if r.get("pitch_rms_deg")),
+            "push_recoveries": tuple(None if v == NEVER else float(v) for v in pushed),
+            "torque_rms": tuple(float(r["torque_rms_nm"]) for r in ok if r.get("torque_rms_nm"))}
 
 
 def _mean(values) -> float | None:
@@ -235,7 +266,7 @@ def cells(matrix: Matrix, rows: list[dict[str, str]]) -> list[Cell]:
                         len(done) - len(finished),
                         tuple(float(r["max_abs_pitch_deg"]) for r in ok if r["max_abs_pitch_deg"]),
                         tuple(float(r["time_to_detect_s"]) for r in ok if r["time_to_detect_s"]),
-                        **_gap_figures(ok), **_bus_figures(ok)))
+                        **_gap_figures(ok), **_bus_figures(ok), **_ride_figures(ok)))
     return out
 
 
@@ -244,59 +275,6 @@ def write_summary(path: Path, matrix: Matrix, summary: list[Cell]) -> None:
         writer = csv.DictWriter(f, [*matrix.axis_names, *SUMMARY_COLUMNS])
         writer.writeheader()
         writer.writerows(c.row() for c in summary)
-
-
-def format_table(matrix: Matrix, summary: list[Cell]) -> str:
-    """The per-cell table for the terminal; with a sensor gap, its figures too, and the bus's
-    where a frame of some cell waited past its deadline, was overrun or lost to a bus-off."""
-    gaps = any(c.gap_pitches for c in summary)
-    bus = any(c.bus_troubled for c in summary)
-    head = [*matrix.axis_names, "runs", "falls", "fall rate [95 % CI]", "max|theta| med/worst deg",
-            "detect med s"]
-    if gaps:
-        head += ["gap max|theta| med/worst deg", "gap |error| med deg", "back med s"]
-    if bus:
-        head += ["torque lat. max ms", "overruns/run", "late/run", "bus-offs/run"]
-    head += ["stopped", "errors"]
-    body = []
-    for c in summary:
-        low, high = c.interval
-        rate = (f"{c.fall_rate:4.0%} [{low:.0%}-{high:.0%}]" if c.runs else "-")
-        row = [v for _, v in c.values] + [str(c.runs), str(c.falls), rate,
-                                          _pair(c.median_pitch, c.worst_pitch), _num(c.median_detect, 3)]
-        if gaps:
-            back = c.median_gap_back
-            row += [_pair(c.median_gap_pitch, c.worst_gap_pitch), _num(c.median_gap_error, 2),
-                    _num(back, 3) if back is not None else ("never" if c.gap_backs else "-")]
-        if bus:
-            row += [_num(c.worst_torque_latency, 3), _num(_mean(c.tx_overruns), 1),
-                    _num(_mean(c.frames_late), 1), _num(_mean(c.bus_offs), 1)]
-        body.append(row + [str(c.stopped), str(c.errors)])
-    return _table(head, body)
-
-
-def format_quiet_bus(summary: list[Cell]) -> str | None:
-    """One line for a campaign whose table leaves the bus out because nothing went wrong on it."""
-    worst = max((t for c in summary for t in c.torque_latencies), default=None)
-    if worst is None or any(c.bus_troubled for c in summary):
-        return None
-    return ("bus: no transmit overrun, no frame past its deadline, no bus-off in any cell; "
-            f"torque commands on the bus within {worst:.3f} ms")
-
-
-def _num(value: float | None, places: int) -> str:
-    return "-" if value is None else f"{value:.{places}f}"
-
-
-def _pair(median: float | None, worst: float | None) -> str:
-    return "-" if median is None else f"{median:.2f} / {worst:.2f}"
-
-
-def _table(head: list[str], body: list[list[str]]) -> str:
-    widths = [max(len(r[i]) for r in [head, *body]) for i in range(len(head))]
-    lines = ["  ".join(v.ljust(w) for v, w in zip(r, widths)).rstrip() for r in [head, *body]]
-    lines.insert(1, "  ".join("-" * w for w in widths))
-    return "\n".join(lines)
 
 
 def longest_survived(matrix: Matrix, summary: list[Cell]) -> dict[tuple[str, str], str | None]:

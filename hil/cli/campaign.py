@@ -85,11 +85,11 @@ def main(args: argparse.Namespace) -> int:
 
 def _report(matrix, out: Path, outcome) -> None:
     """summary.csv, the table, the onsets, map.png and the last line."""
-    from hil.campaign import heatmap, results
+    from hil.campaign import heatmap, results, table
 
     results.write_summary(out / results.SUMMARY_CSV, matrix, outcome.cells)
-    print(results.format_table(matrix, outcome.cells))
-    quiet = results.format_quiet_bus(outcome.cells)
+    print(table.format_table(matrix, outcome.cells))
+    quiet = table.format_quiet_bus(outcome.cells)
     if quiet:
         print(quiet)
     for line in results.onsets(matrix, outcome.cells):

@@ -20,6 +20,7 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from firmware.app.laws.catalogue import PITCH_LAWS
 from firmware.config import CONTROL_RATE_RANGE_HZ, DEFAULT_CONTROL_RATE_HZ
 from hil import scenarios as scenario_mod
 from hil.cli.common import add_dbc_argument
@@ -58,6 +59,10 @@ def add_scenario_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rate", type=float, default=None, metavar="HZ",
                    help="override the control rate, {:g}-{:g} Hz (default: the scenario's, {:g})"
                         .format(*CONTROL_RATE_RANGE_HZ, DEFAULT_CONTROL_RATE_HZ))
+    p.add_argument("--law", default=None, metavar="NAME",
+                   help="the master's balance law: " + ", ".join(PITCH_LAWS) + ", or "
+                        "package.module:factory, your own (default: the scenario's [controller] law; "
+                        "its [controller.params] go with it)")
     p.add_argument("--fault", action="append", default=[], metavar='"KIND key=value ..."',
                    help="a fault rule, after the scenario's [[fault]] tables; repeatable. KIND: "
                         f"{', '.join(FAULT_KINDS)}; keys: {_fault_keys_help()} "
@@ -123,6 +128,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def load_scenario(args: argparse.Namespace) -> scenario_mod.Scenario:
     sc = scenario_mod.load(args.scenario) if args.scenario else scenario_mod.default()
     sc = sc.with_overrides(seed=args.seed, duration_s=args.duration, control_rate_hz=args.rate)
+    if getattr(args, "law", None) is not None:
+        sc = sc.with_law(args.law, "--law")
     # python-can's -b/--bitrate (the interface's, with -i) is the bus's bitrate in lockstep too
     bus = {("bus", "model"): getattr(args, "bus_model", None),
            ("bus", "bitrate"): getattr(args, "bitrate", None)}

@@ -116,6 +116,7 @@ class PitchFigures:
         self.max_abs_pitch = 0.0
         self.final_abs_pitch: float | None = None
         self.peak_abs_torque = 0.0
+        self._torque_sum_sq = 0.0  # of both wheels' torques: C_L^2 + C_R^2
         self.settling = Settling()
         self.push_start = push_start
         self.after_push = Settling(from_t=push_start) if push_start is not None else None
@@ -130,6 +131,7 @@ class PitchFigures:
         if a > self.max_abs_pitch:
             self.max_abs_pitch = a
         self.final_abs_pitch = a
+        self._torque_sum_sq += c_left * c_left + c_right * c_right
         torque = abs(c_left) + abs(c_right)
         if torque > self.peak_abs_torque:
             self.peak_abs_torque = torque
@@ -142,6 +144,11 @@ class PitchFigures:
     @property
     def rms(self) -> float:
         return math.sqrt(self._sum_sq / self.n) if self.n else float("nan")
+
+    @property
+    def torque_rms(self) -> float:
+        """RMS of one wheel's torque, both wheels pooled: what heats the motors (I^2 R, I ~ C)."""
+        return math.sqrt(self._torque_sum_sq / (2 * self.n)) if self.n else float("nan")
 
     @property
     def push_recovery_s(self) -> float | None:

@@ -20,7 +20,7 @@ from hil.evidence.run_folder import SUMMARY_JSON
 
 KEY_ORDER = (
     "fell", "max_abs_pitch_rad", "final_abs_pitch_rad", "settle_time_s", "pitch_rms_deg",
-    "peak_abs_torque_nm", "push_recovery_s", "sensor_gap",
+    "peak_abs_torque_nm", "torque_rms_nm", "push_recovery_s", "sensor_gap",
     "verdict", "completed", "stopped_because", "fall_time_s", "host_overruns", "sim_time_s",
     "total_sim_time_s", "release_time_s", "wall_time_s", "realtime_factor", "master_state",
     "master_fault", "scheduling", "deadline_misses", "lateness_ms", "longest_gap_ms", "periods",
@@ -145,6 +145,7 @@ def _figures(figures: metrics.PitchFigures) -> dict[str, Any]:
         "settle_time_s": figures.settling.time if have else None,
         "pitch_rms_deg": math.degrees(figures.rms) if have else None,
         "peak_abs_torque_nm": figures.peak_abs_torque if have else None,
+        "torque_rms_nm": figures.torque_rms if have else None,
         "push_recovery_s": figures.push_recovery_s,
     }
     if figures.gap is not None:

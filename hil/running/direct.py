@@ -112,7 +112,7 @@ class _DirectRun:
         return u
 
     def run(self) -> Trace:
-        plant, pitch = self.plant, self.control.controller.pitch
+        plant, controller = self.plant, self.control.controller
         if self.suite is not None:
             self._calibrate(self.suite)
         n = int(round(self.setup.duration_s / self.dt))
@@ -123,7 +123,8 @@ class _DirectRun:
             rows[k, 0] = plant.t
             rows[k, 1:7] = plant.x
             rows[k, 7:9] = self.u
-            rows[k, 9:] = (th, pitch.g1_hat, pitch.tau_hat)
+            adapted = controller.estimates()  # NaN: a law without the estimate
+            rows[k, 9:] = (th, adapted.get("g1_hat", np.nan), adapted.get("tau_hat", np.nan))
             if self.drivetrain is None:
                 plant.advance(self.u, self.dt)
             else:

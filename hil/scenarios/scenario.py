@@ -15,7 +15,7 @@ from importlib.resources.abc import Traversable
 from pathlib import Path
 from typing import Any
 
-from firmware.app.backstepping import BacksteppingGains
+from firmware.app.laws.backstepping import BacksteppingGains
 from firmware.app.kalman import KalmanTuning
 from firmware.app.motor_control import MotorControlConfig
 from firmware.app.sensor_loss import SensorLossConfig
@@ -26,7 +26,9 @@ from hil.errors import ScenarioError
 from hil.faults import kills, stalls
 from hil.faults import rules as fault_rules
 from hil.faults.rules import FaultRule, cli_table
-from hil.scenarios.schema import KALMAN_PRESETS, SCHEMA, SECTIONS_AS_ARRAY, check_table, check_value, dotted
+from hil.scenarios import laws
+from hil.scenarios.schema import (KALMAN_PRESETS, LAW_TABLES, SCHEMA, SECTIONS_AS_ARRAY, check_law_value,
+                                  check_table, check_value, dotted)
 from plant.drivetrain import HubMotorParams
 from plant.params import Push, ScooterParams
 from plant.profiles import Profile
@@ -118,6 +120,8 @@ class Scenario:
                                   c1=g("controller", "c1"), k4=g("controller", "k4"),
                                   k5=g("controller", "k5"), g1_hat0=g("controller", "g1_hat0"))
         return MasterConfig(
+            law=laws.law_spec(self, "law"), yaw_law=laws.law_spec(self, "yaw_law"),
+            pitch_model=laws.pitch_model(self),
             control_rate_hz=self.control_rate_hz, kalman=tuning, gains=gains,
             yaw=YawTuning(zeta=g("controller", "yaw_zeta"), omega_n=g("controller", "yaw_omega_n")),
             torque_limit_nm=g("controller", "torque_limit_nm"),
@@ -178,11 +182,21 @@ class Scenario:
         return self.with_values({("", k): v for k, v in overrides.items() if v is not None},
                                 "command line")
 
+    def with_law(self, name: str, where: str) -> Scenario:
+        """Another balance law (``--law``): the scenario's [controller.params], its law's, go."""
+        if name == self.get("controller", "law"):
+            return self
+        kept = {k: v for k, v in self.values.items() if k[0] != "controller.params"}
+        return replace(self, values=kept).with_values({("controller", "law"): name}, where)
+
     def with_values(self, values: dict[tuple[str, str], Any], where: str) -> Scenario:
         """Keys ``(section, key)`` replaced (a campaign's axes), each validated like the file,
         and the result checked across fields; errors name ``where``."""
         merged = dict(self.values)
         for (section, key), value in values.items():
+            if section in LAW_TABLES:  # a law's parameter: checked against the law (check_fields)
+                merged[(section, key)] = check_law_value(section, key, value, where)
+                continue
             if section not in SCHEMA or section in SECTIONS_AS_ARRAY or key not in SCHEMA[section]:
                 raise ScenarioError(f"{where}: {dotted(section, key)!r} is not a scenario key")
             merged[(section, key)] = check_value(SCHEMA[section][key], section, key, value, where)
@@ -198,7 +212,8 @@ def _or(value, default):
 def check_fields(scenario: Scenario, where: str) -> None:
     """The cross-field checks the dataclasses make (a rider that does not fit, ...)."""
     try:
-        scenario.scooter_params(), scenario.master_config(), scenario.hub_motor_params()
+        scenario.scooter_params(), scenario.hub_motor_params()
+        laws.check_laws(scenario.master_config())
         scenario.motor_control_config()
         scenario.sensor_config()
     except ValueError as exc:

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from firmware.app import sensor_loss
-from firmware.app.backstepping import BacksteppingGains
+from firmware.app.laws.backstepping import BacksteppingGains
 from firmware.app.kalman import FIRMWARE_TUNING, PAPER_TUNING
 from firmware.app.motor_control import MotorControlConfig
 from firmware.app.sensor_loss import SensorLossConfig
@@ -158,6 +158,15 @@ SCHEMA: dict[str, dict[str, Field]] = {
                               "hall tachometer noise"),
     },
     "controller": {
+        "law": F("str", MasterConfig.law.name, help="balance law: adaptive_backstepping (the paper's), "
+                 "pd, lqr, or 'package.module:factory' (hil.scenarios.laws); parameters in "
+                 "[controller.params]"),
+        "yaw_law": F("str", MasterConfig.yaw_law.name, help="turning law: pd (the paper's), or "
+                     "'package.module:factory'; parameters in [controller.yaw_params]"),
+        "design_rider_mass_kg": F("float", None, *PLANT_RANGES["rider_mass"], "kg",
+                                  "rider the law is designed for (default: [rider] mass_kg)"),
+        "design_rider_cog_height_m": F("float", None, *PLANT_RANGES["rider_cog_height"], "m",
+                                       "its CoG height (default: [rider] cog_height_m)"),
         "kalman": F("choice", DEFAULT_KALMAN, choices=tuple(KALMAN_PRESETS),
                     help="Kalman preset: " + ", ".join(
                         f"{name} Q=diag({t.q_angle:g},{t.q_bias:g})" for name, t in KALMAN_PRESETS.items())),
@@ -222,6 +231,9 @@ SCHEMA: dict[str, dict[str, Field]] = {
     },
 }
 SECTIONS_AS_ARRAY = {"push", "kill", "fault", "diag"}
+# Sub-tables of [controller] whose keys are the chosen law's parameters: checked against the law
+# (hil.scenarios.laws), so their keys are not in SCHEMA. Law table -> the key naming the law.
+LAW_TABLES = {"controller.params": "law", "controller.yaw_params": "yaw_law"}
 RENAMED = {("fault", "restart_s"): "restart_at_s: when the fresh board starts, a time after "
                                    "release like start_s (not a down-time)"}
 
@@ -282,6 +294,9 @@ def check_table(table: Any, section: str, where: str) -> dict[tuple[str, str], A
     fields = SCHEMA[section]
     out = {}
     for key, value in table.items():
+        if f"{section}.{key}" in LAW_TABLES:
+            out.update(check_law_table(value, f"{section}.{key}", where))
+            continue
         if (section, key) in RENAMED:
             raise ScenarioError(f"{where}: {fmt_key(section, key)} is now {RENAMED[section, key]}")
         if key not in fields:
@@ -290,3 +305,17 @@ def check_table(table: Any, section: str, where: str) -> dict[tuple[str, str], A
                                 + ", ".join(fields))
         out[(section, key)] = check_value(fields[key], section, key, value, where)
     return out
+
+
+def check_law_value(section: str, key: str, value: Any, where: str) -> float:
+    """A law parameter's type (a number); its name and range are the law's (hil.scenarios.laws)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value):
+        raise ScenarioError(f"{where}: [{section}] {key} = {value!r} has the wrong type; a law's "
+                            "parameters are numbers")
+    return float(value)
+
+
+def check_law_table(table: Any, section: str, where: str) -> dict[tuple[str, str], float]:
+    if not isinstance(table, dict):
+        raise ScenarioError(f"{where}: [{section}] must be a table of the law's parameters")
+    return {(section, k): check_law_value(section, k, v, where) for k, v in table.items()}

@@ -15,6 +15,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from firmware.app.laws import PitchLaw
+
 
 @dataclass(frozen=True)
 class BacksteppingGains:
@@ -41,7 +43,7 @@ class BacksteppingGains:
             raise ValueError("g1_hat0 must lie inside the negative interval (g1_hat_min, g1_hat_max)")
 
 
-class AdaptiveBackstepping:
+class AdaptiveBackstepping(PitchLaw):
     """Holds z1, g1_hat, tau_hat. ``step`` returns C_theta and then advances the estimates."""
 
     def __init__(self, gains: BacksteppingGains = BacksteppingGains()):
@@ -76,3 +78,6 @@ class AdaptiveBackstepping:
         g1 = self.g1_hat + g.k5 * v * e2 * dt
         self.g1_hat = g.g1_hat_min if g1 < g.g1_hat_min else g.g1_hat_max if g1 > g.g1_hat_max else g1
         return c_theta
+
+    def estimates(self) -> dict[str, float]:
+        return {"g1_hat": self.g1_hat, "tau_hat": self.tau_hat}
