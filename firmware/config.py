@@ -62,7 +62,11 @@ class MasterConfig:
     # centripetal acceleration from the accelerometer before taking its tilt.
     accel_compensation: bool = True
     imu_height_m: float = 0.3
-    accel_comp_filter_s: float = 0.02  # low-pass on the differentiated wheel speed
+    # Low-pass on the differentiated wheel speed. 10 ms, not 20: the correction came 24 ms late
+    # (the filter plus two periods) and its error entered the loop; at 10 ms the default ride's
+    # pitch RMS is 0.280 deg instead of 0.300, the starts settle in 0.2 s instead of 0.6, for the
+    # same torque RMS (docs/model.md).
+    accel_comp_filter_s: float = 0.01
     handlebar_yaw_gain: float = 1.0  # delta_ref = gain * handlebar angle (the paper: pot -> yaw)
     tilt_cutoff_rad: float = 0.5  # beyond this the scooter is down: torque off (FAULT)
     sensor_loss: SensorLossConfig = field(default_factory=SensorLossConfig)  # PLANT_SENSORS silent

@@ -59,8 +59,11 @@ def test_ideal_sensors_reproduce_fig7_to_10(ideal, theta0):
 @pytest.mark.parametrize(
     "firmware,tol",
     # Deviation from the ideal-sensor trajectory, measured over seeds 0-2: paper tuning
-    # 5.0-6.7 mrad (its loose bias state follows the noise), firmware tuning 1.7-2.7 mrad.
-    [(PAPER_FIRMWARE, 0.010), (MasterConfig(accel_compensation=False), 0.004)],
+    # 5.0-6.7 mrad (its loose bias state follows the noise), firmware tuning 6.5-7.9 mrad (its
+    # angle follows the accelerometer over about a second, so the start's estimate error and
+    # the gyro bias take longer to leave it; 1.7-2.7 mrad with R = 0.03, which rang on the
+    # physical sensor). 10 mrad leaves a quarter over the worst seed.
+    [(PAPER_FIRMWARE, 0.010), (MasterConfig(accel_compensation=False), 0.010)],
     ids=["paper-kalman", "firmware-kalman"],
 )
 def test_adc_kalman_path_gravity_accel_meets_same_criteria(ideal, theta0, firmware, tol):
@@ -103,10 +106,14 @@ def test_paper_kalman_on_specific_force_does_not_settle():
 
 
 def test_firmware_choices_each_help_on_specific_force():
-    # Gyro-dominant filter alone passes Fig. 20; adding acceleration compensation settles faster.
+    # The gyro-dominant filter alone does not settle a -3 deg start on the physical sensor (it
+    # swings about 0.5 deg: the uncorrected tilt error of the accelerating wheels, weighted over
+    # the filter's second); with the acceleration compensation it settles (measured 0.17 s).
     plain = physical(math.radians(-3.0), 4.0, MasterConfig(kalman=FIRMWARE_TUNING, accel_compensation=False))
     comp = physical(math.radians(-3.0), 4.0, MasterConfig(kalman=FIRMWARE_TUNING, accel_compensation=True))
-    assert settle_time(comp["t"], comp["theta"]) < settle_time(plain["t"], plain["theta"])
+    settled = settle_time(comp["t"], comp["theta"])
+    assert settled is not None and settled < 0.6
+    assert settle_time(plain["t"], plain["theta"]) is None
 
 
 def yaw_step(zeta, step=0.3):

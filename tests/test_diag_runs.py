@@ -237,11 +237,12 @@ def test_an_ecu_reset_power_cycles_the_board_and_its_memory_survives_one_cycle_o
 
 def test_the_gyro_calibration_routine_runs_once_the_torque_is_off(tmp_path):
     path = tmp_path / "routine.toml"
-    path.write_text('name = "routine"\nduration_s = 4.0\n' + diag_steps(
+    # FAULT at ~1.05 s; with the torque off the scooter is down at about 2.65 s, lying still
+    path.write_text('name = "routine"\nduration_s = 5.0\n' + diag_steps(
         (0.5, "master", "session extended"), (0.5, "master", "routine gyro_calibration start"),
-        (2.5, "master", "tester-present"), (2.5, "master", "routine gyro_calibration start"),
-        (3.5, "master", "routine gyro_calibration results"), (3.5, "master", "read gyro_offset")))
-    r = sil.run(path, ["kill board=motor-left start_s=1"], out=tmp_path / "run")  # FAULT at ~1.05 s
+        (3.5, "master", "tester-present"), (3.5, "master", "routine gyro_calibration start"),
+        (4.5, "master", "routine gyro_calibration results"), (4.5, "master", "read gyro_offset")))
+    r = sil.run(path, ["kill board=motor-left start_s=1"], out=tmp_path / "run")
     balancing, start, results, offset = (r.summary["diag"][i] for i in (1, 3, 4, 5))
     assert balancing["nrc"] == "0x22"  # not while it balances
     assert start["ok"] and results["status"] == 2  # done: the scooter lay still

@@ -79,3 +79,30 @@ def test_acceleration_compensation_spans_the_periods_without_a_sample(missed):
     est.step(dt, accel, g, 0.0, accel * k * dt / radius)
     # 0.0012 deg measured with none missed (the filter settling); the bug gave 1.06 and 3.19 deg
     assert abs(math.degrees(est.accel_angle)) < 0.01
+
+
+def test_q_and_r_are_discretised_for_the_period():
+    # The tuning is written per step at 500 Hz: at 1 kHz a step's random walk is half as large,
+    # and its sample's noise twice (the same density).
+    k = PitchKalman(0.001, PAPER_TUNING)
+    assert np.allclose(k._kf.Q, np.diag([0.5e-5, 0.05])) and np.allclose(k._kf.R, [[0.06]])
+    assert np.array_equal(PitchKalman(0.002, PAPER_TUNING)._kf.Q, np.diag([1e-5, 0.1]))
+
+
+@pytest.mark.parametrize("tuning", [FIRMWARE_TUNING, PAPER_TUNING])
+def test_the_filters_bandwidth_is_the_same_at_every_control_rate(tuning):
+    # Converged (P at its steady state), the angle's answer to a 0.1 rad step of the
+    # accelerometer: the time to 63 % must not depend on the rate. With Q and R per step
+    # whatever the period, 1 kHz answered 4 times as fast as 250 Hz.
+    def rise_time(dt: float) -> float:
+        k = PitchKalman(dt, tuning)
+        for _ in range(int(20.0 / dt)):
+            k.step(dt, 0.0, 0.0)
+        n = 0
+        while k.angle < 0.063:
+            k.step(dt, 0.0, 0.1)
+            n += 1
+        return n * dt
+
+    fast, slow = rise_time(0.001), rise_time(0.004)
+    assert fast == pytest.approx(slow, abs=0.004), (fast, slow)  # within a step at 250 Hz

@@ -14,6 +14,7 @@ from firmware.app.sensor_loss import MAX_LIMIT_S, Action, SensorLossConfig
 from hil import api as sil
 from hil import scenarios as scenario_mod
 from hil.campaign import heatmap, results
+from hil.campaign import table as campaign_table
 from hil.campaign import matrix as matrix_mod
 from hil.evidence import metrics
 from hil.evidence.states import sensor_gap
@@ -54,16 +55,17 @@ def test_the_limits_are_parameters_and_a_permanent_loss_stays_under_half_a_secon
 
 def test_reopening_the_angle_lets_the_next_samples_set_it_and_keeps_the_bias():
     kf = PitchKalman(0.002, FIRMWARE_TUNING)
-    for _ in range(2000):  # converged on a level, still scooter with a 0.02 rad/s gyro bias
+    for _ in range(10000):  # converged on a level, still scooter with a 0.02 rad/s gyro bias
         kf.step(0.002, 0.02, 0.0)
     bias, p_bias = kf.bias, kf.covariance[1, 1]
-    assert kf.covariance[0, 0] < 1e-3
+    # steady state of the gyro-dominant tuning: P00 = 0.0150 (gain 0.15 % per sample)
+    assert kf.covariance[0, 0] < 0.02 and bias == pytest.approx(0.02, rel=1e-3)
     kf.reopen_angle()
     p = kf.covariance
     assert p[0, 0] == FIRMWARE_TUNING.p0_angle and p[0, 1] == p[1, 0] == 0.0
     assert kf.bias == bias and p[1, 1] == p_bias
     # One sample at 0.1 rad: the gain is P/(P + R) with P = p0 plus one step's Q,
-    # 0.5/(0.5 + 0.03) = 0.943, where a converged filter would have moved ~2 %.
+    # 0.5/(0.5 + 10) = 4.8 %, where the converged filter moves 0.15 %: 32 times as fast.
     kf.step(0.002, bias, 0.1)
     p0 = FIRMWARE_TUNING.p0_angle + FIRMWARE_TUNING.q_angle
     assert kf.angle == pytest.approx(0.1 * p0 / (p0 + FIRMWARE_TUNING.r), rel=1e-3)
@@ -123,7 +125,7 @@ def test_the_longest_gap_survived_is_the_last_length_before_any_fall(tmp_path):
     assert results.longest_survived(matrix, summary) == {
         ("1.0", "latch"): "0.1", ("2.0", "latch"): None,
         ("1.0", "torque_off"): "0.1", ("2.0", "torque_off"): "0.3"}
-    table = results.format_longest(matrix, summary)
+    table = campaign_table.format_longest(matrix, summary)
     assert table.splitlines()[0] == "longest fault.duration_s survived in every run (all seeds):"
     assert table.splitlines()[3].split() == ["latch", "0.1", "none"]
     drawn = heatmap.draw(tmp_path / "map.png", matrix, summary)

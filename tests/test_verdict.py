@@ -27,7 +27,8 @@ DRIVE_TIMEOUT_S = can_dbc.timeout_s(DB.get_message_by_name("MOTOR_L_DRIVE"), 500
 
 def kill_scenario(tmp_path, board: str, t_s: float = 1.0):
     path = tmp_path / f"kill_{board}.toml"
-    path.write_text(f"duration_s = 3.0\nseed = 5\n[initial]\ntheta_rad = 0.02\n"
+    # 4.5 s: with no torque from 1 s, the balanced scooter falls at about 3.1 s
+    path.write_text(f"duration_s = 4.5\nseed = 5\n[initial]\ntheta_rad = 0.02\n"
                     f"[[kill]]\nboard = '{board}'\nt_s = {t_s}\n")
     return sm.load(path)
 

@@ -1,6 +1,13 @@
 """Pitch angle / gyro bias Kalman filter of equations.md section 6, on filterpy.
 
 x = [angle, bias], x' = A x + B u with u the gyro rate, z = the accelerometer's tilt angle.
+
+A tuning's Q and R are written per step at ``REFERENCE_PERIOD_S`` (500 Hz, the default rate)
+and discretised for the control period: Q x dt/2 ms (a random walk's variance grows with time),
+R x 2 ms/dt (the same noise density over a shorter sample). So the filter's bandwidth is the
+tuning's at every control rate; with Q and R per step whatever the period, the same values
+made a filter 4 times as fast at 1000 Hz as at 250 Hz (measured: the default ride at 1000 Hz
+never settled).
 """
 
 from __future__ import annotations
@@ -23,11 +30,18 @@ class KalmanTuning:
             raise ValueError("Kalman Q and P0 must be >= 0 and R > 0")
 
 
+REFERENCE_PERIOD_S = 0.002  # the period a tuning's Q and R are written for
+
 # The values of the paper's extraction: Q = diag(1e-5, 0.1), R = 0.03, P0 = diag(0.5, 0.5).
 PAPER_TUNING = KalmanTuning(q_angle=1e-5, q_bias=0.1, r=0.03)
-# The firmware's default: the same but a bias random walk 1e5 times smaller, so the bias state
-# cannot soak up the accelerometer's acceleration error (equations.md section 8).
-FIRMWARE_TUNING = KalmanTuning(q_angle=1e-5, q_bias=1e-6, r=0.03)
+# The firmware's default, gyro-dominant (equations.md section 8): a bias random walk 1e5 times
+# smaller than the paper's, so the bias state cannot soak up the accelerometer's acceleration
+# error, and R = 10 instead of 0.03, so the angle follows the accelerometer over about a second
+# instead of 0.1 s. With R = 0.03 the tilt's error while the wheels accelerate (1.3 deg RMS on
+# the default ride, the correction 24 ms late) entered the loop and rang it at 1.2-1.3 Hz with
+# a damping ratio near 0.2: pitch RMS 0.495 deg on the default ride, push recovery 1.84 s;
+# with R = 10, 0.300 deg and 0.42 s (docs/model.md, "Why our master rode rougher than a PD").
+FIRMWARE_TUNING = KalmanTuning(q_angle=1e-5, q_bias=1e-6, r=10.0)
 
 
 class PitchKalman:
@@ -42,8 +56,6 @@ class PitchKalman:
         kf = KalmanFilter(dim_x=2, dim_z=1, dim_u=1)
         kf.x = np.array([[angle0], [0.0]])
         kf.H = np.array([[1.0, 0.0]])
-        kf.Q = np.diag([tuning.q_angle, tuning.q_bias])
-        kf.R = np.array([[tuning.r]])
         kf.P = np.diag([tuning.p0_angle, tuning.p0_bias])
         # S is 1x1: a reciprocal instead of numpy's general inverse (about 20 us less per step).
         kf.inv = np.reciprocal
@@ -56,14 +68,22 @@ class PitchKalman:
     def retune(self, tuning: KalmanTuning) -> None:
         """New noise values (a calibration write): Q and R change, the state and P stay."""
         self.tuning = tuning
-        self._kf.Q = np.diag([tuning.q_angle, tuning.q_bias])
-        self._kf.R = np.array([[tuning.r]])
+        self._discretise_noise()
 
     def _set_dt(self, dt: float) -> None:
         if dt != self._dt:
             self._kf.F = np.array([[1.0, -dt], [0.0, 1.0]])
             self._kf.B = np.array([[dt], [0.0]])
             self._dt = dt
+            self._discretise_noise()
+
+    def _discretise_noise(self) -> None:
+        """Q and R for this period from the tuning's, written for REFERENCE_PERIOD_S."""
+        assert self._dt is not None
+        ratio = self._dt / REFERENCE_PERIOD_S  # exactly 1.0 at 500 Hz
+        t = self.tuning
+        self._kf.Q = np.diag([t.q_angle * ratio, t.q_bias * ratio])
+        self._kf.R = np.array([[t.r / ratio]])
 
     def predict(self, dt: float, gyro_rate: float) -> float:
         """Time update only: no measurement came this period."""

@@ -306,26 +306,6 @@ def longest_survived(matrix: Matrix, summary: list[Cell]) -> dict[tuple[str, str
     return out
 
 
-def format_longest(matrix: Matrix, summary: list[Cell]) -> str:
-    """``longest_survived`` as a table: the map's y axis down, its x axis across."""
-    table = longest_survived(matrix, summary)
-    if not table:
-        return ""
-    x, y = (list(matrix.map_axes) + [None, None])[:2]
-    xs = [cell_text(v) for v in dict(matrix.axes)[x]] if x else [""]
-    ys = [cell_text(v) for v in dict(matrix.axes)[y]] if y else [""]
-    pooled = [a for a in matrix.axis_names if a not in (*matrix.map_axes, matrix.map_longest)]
-    head = [f"{y or ''} \\ {x or ''}".strip(), *xs]
-    body = [[v, *[_longest_text(table.get((u, v))) for u in xs]] for v in ys]
-    return (f"longest {matrix.map_longest} survived in every run"
-            + (f" (pooled over {', '.join(pooled)} and seeds)" if pooled else " (all seeds)")
-            + ":\n" + _table(head, body))
-
-
-def _longest_text(value: str | None) -> str:
-    return "none" if value is None else value or "-"
-
-
 def onsets(matrix: Matrix, summary: list[Cell]) -> list[str]:
     """Per combination of the other axes, the first value of the map's longest axis (else its
     x axis), in the axis's order, at which the scooter falls (``MASTER_TORQUE_CMD_L: falls from

@@ -5,7 +5,7 @@ from __future__ import annotations
 import statistics
 
 from hil.campaign.matrix import Matrix
-from hil.campaign.results import Cell
+from hil.campaign.results import Cell, cell_text, longest_survived
 
 
 def format_table(matrix: Matrix, summary: list[Cell]) -> str:
@@ -55,6 +55,26 @@ def format_quiet_bus(summary: list[Cell]) -> str | None:
         return None
     return ("bus: no transmit overrun, no frame past its deadline, no bus-off in any cell; "
             f"torque commands on the bus within {worst:.3f} ms")
+
+
+def format_longest(matrix: Matrix, summary: list[Cell]) -> str:
+    """``longest_survived`` as a table: the map's y axis down, its x axis across."""
+    table = longest_survived(matrix, summary)
+    if not table:
+        return ""
+    x, y = (list(matrix.map_axes) + [None, None])[:2]
+    xs = [cell_text(v) for v in dict(matrix.axes)[x]] if x else [""]
+    ys = [cell_text(v) for v in dict(matrix.axes)[y]] if y else [""]
+    pooled = [a for a in matrix.axis_names if a not in (*matrix.map_axes, matrix.map_longest)]
+    head = [f"{y or ''} \\ {x or ''}".strip(), *xs]
+    body = [[v, *[_longest_text(table.get((u, v))) for u in xs]] for v in ys]
+    return (f"longest {matrix.map_longest} survived in every run"
+            + (f" (pooled over {', '.join(pooled)} and seeds)" if pooled else " (all seeds)")
+            + ":\n" + _table(head, body))
+
+
+def _longest_text(value: str | None) -> str:
+    return "none" if value is None else value or "-"
 
 
 def _num(value: float | None, places: int) -> str:

@@ -94,7 +94,7 @@ def _report(matrix, out: Path, outcome) -> None:
         print(quiet)
     for line in results.onsets(matrix, outcome.cells):
         print(line)
-    longest = results.format_longest(matrix, outcome.cells)
+    longest = table.format_longest(matrix, outcome.cells)
     if longest:
         print(longest)
     map_note = ""
