@@ -8,9 +8,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from firmware.app.laws.backstepping import BacksteppingGains
 from firmware.app.kalman import FIRMWARE_TUNING, KalmanTuning
 from firmware.app.laws import LawSpec, PitchModel
+from firmware.app.laws.backstepping import BacksteppingGains
 from firmware.app.sensor_loss import SensorLossConfig
 from firmware.app.yaw_pd import YawTuning
 

@@ -414,8 +414,8 @@ def test_a_run_that_never_released_is_counted_stopped_not_stayed_up(tmp_path):
     assert (fine.runs, fine.falls, fine.stopped) == (1, 0, 0)
     assert (blind.runs, blind.falls, blind.stopped) == (0, 0, 1)
     assert outcome.rows[1]["verdict"] == "stopped"
-    table = table.format_table(m, outcome.cells).splitlines()
-    assert table[-1].split()[-2:] == ["1", "0"]  # stopped 1, errors 0
+    lines = table.format_table(m, outcome.cells).splitlines()
+    assert lines[-1].split()[-2:] == ["1", "0"]  # stopped 1, errors 0
 
 
 def test_a_bus_campaign_reports_overruns_late_frames_and_torque_latency_per_cell(tmp_path):

@@ -14,8 +14,8 @@ from firmware.app.sensor_loss import MAX_LIMIT_S, Action, SensorLossConfig
 from hil import api as sil
 from hil import scenarios as scenario_mod
 from hil.campaign import heatmap, results
-from hil.campaign import table as campaign_table
 from hil.campaign import matrix as matrix_mod
+from hil.campaign import table as campaign_table
 from hil.evidence import metrics
 from hil.evidence.states import sensor_gap
 

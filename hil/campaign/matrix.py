@@ -299,7 +299,8 @@ def _build_runs(matrix: Matrix) -> list[Run]:
     for combo in itertools.product(*(values for _, values in matrix.axes)):
         cell = ",".join(f"{n}={_cell_spelling(v)}" for n, v in zip(names, combo)) or "all"
         where = f"{matrix.path} (cell {cell})"
-        scenario_keys, fault_keys = {}, {}  # fault.KEY axes exist only beside a [fault] (_axes)
+        scenario_keys: dict[tuple[str, str], Any] = {}
+        fault_keys: dict[str, Any] = {}  # fault.KEY axes exist only beside a [fault] (_axes)
         rules: list[str] = []  # the cell's rule: a [fault] completed by its axes, or the rule axis's
         base = matrix.base
         for name, value in zip(names, combo):

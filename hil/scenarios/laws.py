@@ -25,7 +25,14 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from firmware.app.laws import LawSpec, PitchModel, factory_of
-from firmware.app.laws.catalogue import PAPER_LAW, PITCH_LAWS, YAW_LAWS, YAW_PD, build_pitch_law, build_yaw_law
+from firmware.app.laws.catalogue import (
+    PAPER_LAW,
+    PITCH_LAWS,
+    YAW_LAWS,
+    YAW_PD,
+    build_pitch_law,
+    build_yaw_law,
+)
 from firmware.config import MasterConfig
 from hil.errors import ScenarioError
 from hil.scenarios.schema import LAW_TABLES, Field, check_value
@@ -88,7 +95,8 @@ def pitch_model(scenario: Scenario) -> PitchModel:
 
 def check_laws(config: MasterConfig) -> None:
     """Build both laws once, as the master will: a factory that fails is refused now."""
-    for key, spec, build in (("law", config.law, build_pitch_law), ("yaw_law", config.yaw_law, build_yaw_law)):
+    for key, spec, build in (("law", config.law, build_pitch_law),
+                             ("yaw_law", config.yaw_law, build_yaw_law)):
         try:
             build(config)
         except Exception as exc:  # the user's factory is a guest: refused in one line

@@ -15,8 +15,8 @@ from importlib.resources.abc import Traversable
 from pathlib import Path
 from typing import Any
 
-from firmware.app.laws.backstepping import BacksteppingGains
 from firmware.app.kalman import KalmanTuning
+from firmware.app.laws.backstepping import BacksteppingGains
 from firmware.app.motor_control import MotorControlConfig
 from firmware.app.sensor_loss import SensorLossConfig
 from firmware.app.yaw_pd import YawTuning
@@ -27,8 +27,16 @@ from hil.faults import kills, stalls
 from hil.faults import rules as fault_rules
 from hil.faults.rules import FaultRule, cli_table
 from hil.scenarios import laws
-from hil.scenarios.schema import (KALMAN_PRESETS, LAW_TABLES, SCHEMA, SECTIONS_AS_ARRAY, check_law_value,
-                                  check_table, check_value, dotted)
+from hil.scenarios.schema import (
+    KALMAN_PRESETS,
+    LAW_TABLES,
+    SCHEMA,
+    SECTIONS_AS_ARRAY,
+    check_law_value,
+    check_table,
+    check_value,
+    dotted,
+)
 from plant.drivetrain import HubMotorParams
 from plant.params import Push, ScooterParams
 from plant.profiles import Profile

@@ -14,8 +14,8 @@ from dataclasses import dataclass
 from typing import Any
 
 from firmware.app import sensor_loss
-from firmware.app.laws.backstepping import BacksteppingGains
 from firmware.app.kalman import FIRMWARE_TUNING, PAPER_TUNING
+from firmware.app.laws.backstepping import BacksteppingGains
 from firmware.app.motor_control import MotorControlConfig
 from firmware.app.sensor_loss import SensorLossConfig
 from firmware.app.yaw_pd import YawTuning

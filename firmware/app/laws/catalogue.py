@@ -7,8 +7,7 @@ and the yaw ``pd`` from ``MasterConfig.yaw`` (the scenario's ``[controller] k1 .
 
 from __future__ import annotations
 
-from firmware.app.laws import BuiltIn, LawContext, LawSpec, PitchLaw, YawLaw, factory_of
-from firmware.app.laws import lqr, pd
+from firmware.app.laws import BuiltIn, LawContext, LawSpec, PitchLaw, YawLaw, factory_of, lqr, pd
 from firmware.app.laws.backstepping import AdaptiveBackstepping
 from firmware.app.yaw_pd import YawPD
 from firmware.config import NOMINAL_C3, MasterConfig
