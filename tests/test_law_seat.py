@@ -6,7 +6,6 @@ into the firmware's NON_FINITE fault."""
 from __future__ import annotations
 
 import csv
-import json
 import math
 import subprocess
 import textwrap
@@ -15,6 +14,7 @@ import numpy as np
 import pytest
 from scipy.linalg import solve_continuous_are
 
+import can_dbc
 from firmware.app.laws import LawFailure, PitchModel
 from firmware.app.laws.backstepping import AdaptiveBackstepping
 from firmware.app.laws.lqr import PARAMS as LQR_PARAMS
@@ -23,10 +23,9 @@ from firmware.app.laws.pd import KD, KP, PitchPD
 from firmware.config import NOMINAL_PITCH_MODEL
 from hil import api as sil_api
 from hil import scenarios as scenario_mod
-from hil.campaign import matrix as matrix_mod
 from hil.campaign import results
 from hil.scenarios.laws import pitch_model
-from tests.cli import ROOT, escooter, read_summary, run_cmd, udp_bus
+from tests.cli import escooter, read_summary, run_cmd, udp_bus
 from tests.processes import READY_WAIT_S
 
 # A user's module, as a control engineer would write one beside a scenario. ``Gains`` reports a
@@ -140,14 +139,16 @@ def test_lqr_refuses_a_model_without_input():
 
 # -- a user's law rides -------------------------------------------------------------------
 
-def test_a_users_law_rides_in_lockstep_and_its_parameters_reach_it(seat, tmp_path):
-    ridden = sil_api.run(seat, out=tmp_path / "a")
-    assert ridden.summary["verdict"] == "stayed up" and ridden.master_fault in (None, "NONE")
+def test_a_users_law_rides_the_default_scenario_in_lockstep_and_its_parameters_reach_it(
+        seat, tmp_path, monkeypatch):
+    monkeypatch.chdir(seat.parent)  # the module is found in the current folder, as --law finds it
+    ridden = sil_api.run("default", law="my_law:Gains", out=tmp_path / "a")
+    assert ridden.summary["verdict"] == "stayed up" and ridden.master_fault == "NONE"
     assert telemetry_estimates(ridden) == {(-1.25, 0.025)}  # the user's object balanced it
-    # scale 0: no torque at all, so a 0.05 rad start falls (kp = 0 alone does not: the wheels'
+    # scale 0: no torque at all, so the 2 deg start falls (kp = 0 alone does not: the wheels'
     # damping torque drives them under the body)
-    floppy = sil_api.run(seat, out=tmp_path / "b", law_params={"scale": 0.0})
-    assert floppy.fell and not ridden.fell
+    floppy = sil_api.run("default", law="my_law:Gains", out=tmp_path / "b", law_params={"scale": 0.0})
+    assert floppy.fell and floppy.summary["fall_time_s"] < 2.0
 
 
 def test_a_law_passed_as_an_object_through_the_pytest_plugin(seat, sil, monkeypatch):
@@ -233,38 +234,38 @@ def test_law_on_the_command_line_picks_a_built_in(tmp_path):
     s = read_summary(tmp_path / "o")
     assert not s["fell"]
     # an LQR has no online estimate: the telemetry's G1Hat is 0 where the paper's starts at -2
-    result = sil_api.Result(tmp_path / "o", s, __import__("can_dbc").default_database())
+    result = sil_api.Result(tmp_path / "o", s, can_dbc.default_database())
     assert {f["G1Hat"] for f in result.frames("MASTER_TELEMETRY")} == {0.0}
 
 
 # -- in real time, and in a campaign on two workers ---------------------------------------
 
 @pytest.mark.realtime
-def test_a_users_law_rides_in_real_time(seat, tmp_path, reaper):
+def test_a_users_law_rides_the_default_scenario_in_real_time(seat, tmp_path, reaper):
     out = tmp_path / "rt"
-    res = subprocess.run(run_cmd(out, udp_bus(), "--scenario", seat), cwd=ROOT,
-                         capture_output=True, text=True, timeout=READY_WAIT_S + 60)
+    res = subprocess.run(run_cmd(out, udp_bus(), "--scenario", "default", "--law", "my_law:Gains"),
+                         cwd=seat.parent, capture_output=True, text=True, timeout=READY_WAIT_S + 60)
     s = read_summary(out)
     assert s["verdict"] in ("stayed up", "host overrun"), res.stderr[-2000:]  # a busy host's first
     assert res.returncode == (0 if s["verdict"] == "stayed up" else 3)
-    result = sil_api.Result(out, s, __import__("can_dbc").default_database())
-    assert telemetry_estimates(result) == {(-1.25, 0.025)}  # the node imported the user's module
+    result = sil_api.Result(out, s, can_dbc.default_database())
+    assert telemetry_estimates(result) == {(-1.25, 0.025)}  # the nodes imported the user's module
 
 
 @pytest.mark.campaign
-def test_a_users_law_in_a_two_worker_campaign(seat, tmp_path):
+def test_a_users_law_rides_the_default_scenario_in_a_two_worker_campaign(seat, tmp_path):
     matrix = tmp_path / "laws.toml"
-    matrix.write_text('scenario = "ride.toml"\nseeds = 2\n'
-                      '[axes]\n"controller.params.scale" = [0.0, 1.0]\n')
-    assert [r.scenario.master_config().law.params for r in matrix_mod.load(matrix).runs][::2] == [
-        (("scale", 0.0),), (("scale", 1.0),)]
-    res = escooter("campaign", matrix, "--out", tmp_path / "c", "--workers", 2, timeout=600)
+    matrix.write_text('scenario = "default"\nseeds = 2\n[axes]\n"controller.law" = ["my_law:Gains"]\n'
+                      '"controller.params.scale" = [0.0, 1.0]\n')
+    res = escooter("campaign", matrix, "--out", tmp_path / "c", "--workers", 2, cwd=seat.parent,
+                   timeout=600)
     assert res.returncode == 0, res.stderr
     rows = {(r["controller.params.scale"], r["seed"]): r
             for r in csv.DictReader((tmp_path / "c" / results.RESULTS_CSV).open())}
     assert len(rows) == 4 and not any(r["error"] for r in rows.values())
-    assert {k: r["fell"] for k, r in rows.items()} == {
+    assert {k: r["fell"] for k, r in rows.items()} == {  # the parameter reached the law
         ("0.0", "0"): "true", ("0.0", "1"): "true", ("1.0", "0"): "false", ("1.0", "1"): "false"}
-    assert len({r["worker"] for r in rows.values()}) >= 1
-    summary = json.loads((tmp_path / "c" / rows[("1.0", "0")]["folder"] / "summary.json").read_text())
-    assert summary["pitch_rms_deg"] > 0 and summary["torque_rms_nm"] > 0
+    ridden = tmp_path / "c" / rows[("1.0", "0")]["folder"]
+    result = sil_api.Result(ridden, read_summary(ridden), can_dbc.default_database())
+    assert telemetry_estimates(result) == {(-1.25, 0.025)}  # a worker imported the user's module
+    assert float(rows[("1.0", "0")]["pitch_rms_deg"]) > 0 and float(rows[("1.0", "0")]["torque_rms_nm"]) > 0

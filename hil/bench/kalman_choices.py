@@ -11,6 +11,8 @@ from __future__ import annotations
 import argparse
 import math
 
+from dataclasses import replace
+
 from firmware.app.kalman import FIRMWARE_TUNING, PAPER_TUNING
 from firmware.config import MasterConfig
 from hil.evidence.metrics import rms, settle_time
@@ -18,14 +20,19 @@ from hil.running.direct import DirectSetup, run_direct
 from plant.drivetrain import HubMotorParams
 from plant.sensors import SensorConfig
 
+R_PAPER = replace(FIRMWARE_TUNING, r=PAPER_TUNING.r)  # the firmware's Q with the paper's R
 CHOICES = {
     "paper Kalman Q=diag(1e-5,0.1), no gyro calibration, no compensation":
         MasterConfig(kalman=PAPER_TUNING, gyro_calibration=False, accel_compensation=False),
     "paper Kalman Q=diag(1e-5,0.1), no compensation":
         MasterConfig(kalman=PAPER_TUNING, accel_compensation=False),
-    "gyro offset calibrated + Q=diag(1e-5,1e-6)":
+    "gyro offset calibrated + Q=diag(1e-5,1e-6), R=0.03":
+        MasterConfig(kalman=R_PAPER, accel_compensation=False),
+    "... + acceleration compensation, 20 ms filter (the defaults before)":
+        MasterConfig(kalman=R_PAPER, accel_comp_filter_s=0.02),
+    "gyro offset calibrated + Q=diag(1e-5,1e-6), R=10":
         MasterConfig(kalman=FIRMWARE_TUNING, accel_compensation=False),
-    "... + acceleration compensation (default)": MasterConfig(),
+    "... + acceleration compensation, 10 ms filter (default)": MasterConfig(),
 }
 
 
