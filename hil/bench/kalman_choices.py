@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import math
-
 from dataclasses import replace
 
 from firmware.app.kalman import FIRMWARE_TUNING, PAPER_TUNING

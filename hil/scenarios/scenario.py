@@ -136,6 +136,7 @@ class Scenario:
             gyro_calibration=g("controller", "gyro_calibration"),
             calibration_s=g("controller", "calibration_s"),
             accel_compensation=g("controller", "accel_compensation"),
+            accel_comp_filter_s=g("controller", "accel_comp_filter_s"),
             imu_height_m=g("controller", "imu_height_m"),
             handlebar_yaw_gain=g("controller", "handlebar_yaw_gain"),
             sensor_loss=SensorLossConfig(g("controller", "sensor_loss"),

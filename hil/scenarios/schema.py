@@ -169,7 +169,8 @@ SCHEMA: dict[str, dict[str, Field]] = {
                                        "its CoG height (default: [rider] cog_height_m)"),
         "kalman": F("choice", DEFAULT_KALMAN, choices=tuple(KALMAN_PRESETS),
                     help="Kalman preset: " + ", ".join(
-                        f"{name} Q=diag({t.q_angle:g},{t.q_bias:g})" for name, t in KALMAN_PRESETS.items())),
+                        f"{name} Q=diag({t.q_angle:g},{t.q_bias:g}) R={t.r:g}"
+                        for name, t in KALMAN_PRESETS.items())),
         "q_angle": F("float", None, 0, 10, "", "override Q[0,0]"),
         "q_bias": F("float", None, 0, 10, "", "override Q[1,1]"),
         "r": F("float", None, 1e-9, 100, "", "override R"),
@@ -179,6 +180,8 @@ SCHEMA: dict[str, dict[str, Field]] = {
                            "calibration time"),
         "accel_compensation": F("bool", MasterConfig.accel_compensation,
                                 help="remove axle acceleration from the accelerometer"),
+        "accel_comp_filter_s": F("float", MasterConfig.accel_comp_filter_s, 0.0, 0.5, "s",
+                                 "low-pass on the differentiated wheel speed it removes"),
         "imu_height_m": F("float", MasterConfig.imu_height_m, 0, 2.0, "m",
                           "IMU height the firmware assumes"),
         "k1": F("float", BacksteppingGains.k1, 0.01, 1000, "", "backstepping gain"),

@@ -15,7 +15,7 @@ Default weights by Bryson's rule: 3 deg of pitch, 30 deg/s of pitch rate and 50 
 C_theta (one wheel's rating) weigh the same: q_theta = 1/0.0524^2, q_rate = 1/0.524^2,
 r = 1/50^2. For the 75 kg rider that gives C = 1148 theta + 136 theta', closed-loop poles at
 -10.4 and -22.8 rad/s; the paper's law linearised (the ``pd`` law) puts them at
--10.1 +/- 6.2j. Bryson at 1 deg, 10 deg/s would ask for a -70 rad/s pole, faster than the
+-10.1 +/- 7.0j. Bryson at 1 deg, 10 deg/s would ask for a -70 rad/s pole, faster than the
 filter and the motors' current loop can follow.
 Like the PD, no integral: the speed is not held by any of the laws.
 """
