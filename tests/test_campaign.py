@@ -99,6 +99,51 @@ def test_the_shipped_matrices_load():
     assert {r.plan.bitrate for r in bus.runs} == {125_000, 250_000, 500_000, 1_000_000}
 
 
+def test_cases_are_the_first_axis_each_with_its_scenario_keys_and_rules(tmp_path):
+    path = tmp_path / "m.toml"
+    path.write_text('scenario = "rest_10s"\nseeds = [7]\n[axes]\n"controller.law" = ["pd", "lqr"]\n'
+                    '[[case]]\nname = "calm"\n'
+                    '[[case]]\nname = "pushed heavy"\nscenario = "push_recovery"\n"rider.mass_kg" = 110.0\n'
+                    'fault = ["drop message=PLANT_SENSORS p=0.1",\n'
+                    '         "delay message=MOTOR_L_STATUS delay_ms=2"]\n')
+    m = matrix_mod.load(path)
+    assert m.axis_names == ("case", "controller.law") and len(m.runs) == 4
+    by_cell = {r.cell: r.scenario for r in m.runs}
+    assert list(by_cell) == ["case=calm,controller.law=pd", "case=calm,controller.law=lqr",
+                             "case=pushed heavy,controller.law=pd", "case=pushed heavy,controller.law=lqr"]
+    calm, heavy = by_cell["case=calm,controller.law=pd"], by_cell["case=pushed heavy,controller.law=lqr"]
+    assert calm.name == "rest_10s" and not calm.faults and calm.get("rider", "mass_kg") == 85.0  # its own
+    assert heavy.name == "push_recovery" and heavy.get("rider", "mass_kg") == 110.0  # the case's key wins
+    assert [(f.kind, f.message) for f in heavy.faults] == [("drop", "PLANT_SENSORS"),
+                                                           ("delay", "MOTOR_L_STATUS")]
+    assert heavy.master_config().law.name == "lqr" and heavy.seed == 7
+    # the LQR is designed for the case's rider (the default design rider is the scenario's own)
+    calm_lqr = by_cell["case=calm,controller.law=lqr"]
+    assert heavy.master_config().pitch_model != calm_lqr.master_config().pitch_model
+    assert m.varies_controller and not matrix_mod.load("drop_sweep").varies_controller
+
+
+def test_the_ride_figures_of_a_cell_count_a_push_never_settled_as_longer_than_any():
+    m = matrix_mod.load("controllers")
+    base = {c: "" for c in results.columns(m)}
+    def row(case, seed, rms, push):
+        return {**base, "case": case, "controller.law": "pd", "seed": str(seed), "run": str(seed),
+                "cell": f"case={case},controller.law=pd",
+                "verdict": "stayed up", "fell": "false", "max_abs_pitch_deg": "1.0",
+                "pitch_rms_deg": rms, "push_recovery_s": push, "torque_rms_nm": "2.0"}
+    rows = [row("push", 0, "0.2", "0.5"), row("push", 1, "0.4", job.NEVER), row("push", 2, "0.3", job.NEVER),
+            row("rest", 0, "0.1", ""), row("rest", 1, "0.3", "")]
+    cells = {dict(c.values)["case"]: c for c in results.cells(m, rows) if c.runs}
+    push, rest = cells["push"], cells["rest"]
+    assert push.median_rms == pytest.approx(0.3) and push.median_torque_rms == 2.0
+    assert push.push_recoveries == (0.5, None, None) and push.median_push_recovery is None
+    assert push.row()["median_push_recovery_s"] == job.NEVER  # 2 of 3 never: the median is never
+    assert rest.push_recoveries == () and rest.row()["median_push_recovery_s"] == ""  # no push
+    rows[2] = row("push", 2, "0.3", "0.7")
+    push = next(c for c in results.cells(m, rows) if dict(c.values)["case"] == "push" and c.runs)
+    assert push.median_push_recovery == pytest.approx(0.7)  # 0.5, 0.7, never: the middle one
+
+
 @pytest.mark.parametrize("text,expect", first_fast(2, [
     ('scenario = "rest_10s"\nseedz = 3', "unknown key 'seedz'"),
     ('seeds = 3', "scenario is missing"),
@@ -130,6 +175,18 @@ def test_the_shipped_matrices_load():
     ('scenario = "rest_10s"\n[axes]\nfault = ["none", 0.1]', "each value is a rule"),
     ('scenario = "rest_10s"\n[axes]\nfault = ["none", "bit_error p=2"]',
      "(cell fault=bit_error p=2): [fault] p = 2 is out of range"),
+    ('scenario = "rest_10s"\n[[case]]\nscenario = "push_recovery"', "([[case]] #1): a case needs a name"),
+    ('scenario = "rest_10s"\n[[case]]\nname = "a"\n[[case]]\nname = "a"', "case 'a' is named twice"),
+    ('scenario = "rest_10s"\n[[case]]\nname = "a"\n"rider.mass_kg" = 900.0',
+     "mass_kg = 900.0 is out of range"),
+    ('scenario = "rest_10s"\n[[case]]\nname = "a"\nfault = "drop p=2"', "p = 2 is out of range"),
+    ('scenario = "rest_10s"\n[[case]]\nname = "a"\nfault = 3', "fault is a rule as --fault takes it"),
+    ('scenario = "rest_10s"\n[axes]\nfault = ["none"]\n[[case]]\nname = "a"',
+     "cannot go with [[case]] tables"),
+    ('scenario = "rest_10s"\n[axes]\n"controller.params.kp" = [1.0]',
+     "[controller] law = 'adaptive_backstepping' takes its parameters as [controller] k1"),
+    ('scenario = "rest_10s"\n[axes]\n"controller.law" = ["pd"]\n"controller.params.ki" = [1.0]',
+     "unknown parameter [controller.params] 'ki'; its parameters: kp, kd"),
 ]))
 def test_a_bad_matrix_is_refused_in_one_line_before_anything_runs(tmp_path, text, expect):
     path = tmp_path / "m.toml"

@@ -189,19 +189,26 @@ class Cell:
             "runs": self.runs, "falls": self.falls, "fall_rate": self.fall_rate,
             "fall_rate_low": low, "fall_rate_high": high,
             "median_max_abs_pitch_deg": self.median_pitch, "worst_max_abs_pitch_deg": self.worst_pitch,
-            "median_pitch_rms_deg": self.median_rms, "median_push_recovery_s": self.median_push_recovery,
+            "median_pitch_rms_deg": self.median_rms,
+            "median_push_recovery_s": _never_if_none(self.median_push_recovery, self.push_recoveries),
             "median_torque_rms_nm": self.median_torque_rms,
             "median_time_to_detect_s": self.median_detect,
             "median_gap_max_abs_pitch_deg": self.median_gap_pitch,
             "worst_gap_max_abs_pitch_deg": self.worst_gap_pitch,
             "median_abs_gap_pitch_error_deg": self.median_gap_error,
-            "median_gap_back_within_s": self.median_gap_back,
+            "median_gap_back_within_s": _never_if_none(self.median_gap_back, self.gap_backs),
             "worst_torque_latency_ms": self.worst_torque_latency,
             "mean_tx_overruns": _mean(self.tx_overruns), "mean_frames_late": _mean(self.frames_late),
             "mean_bus_off_events": _mean(self.bus_offs),
             "stopped": self.stopped, "errors": self.errors,
         }
         return {**dict(self.values), **{k: cell_text(v) for k, v in figures.items()}}
+
+
+def _never_if_none(median: float | None, times: tuple) -> float | str | None:
+    """A median time for summary.csv: "never" where there were times but the median is never
+    (empty only where nothing was timed: no push, no gap)."""
+    return NEVER if median is None and times else median
 
 
 def _median(values) -> float | None:
