@@ -64,8 +64,8 @@ class MasterConfig:
     imu_height_m: float = 0.3
     # Low-pass on the differentiated wheel speed. 10 ms, not 20: the correction came 24 ms late
     # (the filter plus two periods) and its error entered the loop; at 10 ms the default ride's
-    # pitch RMS is 0.280 deg instead of 0.300 and push_recovery settles in 0.37 s instead of
-    # 0.42, for the same torque RMS (python -m hil.bench.rough_ride, docs/model.md).
+    # pitch RMS is 0.280 deg instead of 0.300 and push_recovery settles in 0.41 s instead of
+    # 0.80, for the same torque RMS (python -m hil.bench.rough_ride, docs/model.md).
     accel_comp_filter_s: float = 0.01
     handlebar_yaw_gain: float = 1.0  # delta_ref = gain * handlebar angle (the paper: pot -> yaw)
     tilt_cutoff_rad: float = 0.5  # beyond this the scooter is down: torque off (FAULT)

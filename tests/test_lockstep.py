@@ -47,10 +47,12 @@ def test_push_recovery_like_fig19(lockstep_run):
     r = lockstep_run("push_recovery")
     s = r.summary
     assert not s["fell"]
-    assert math.radians(2) < s["max_abs_pitch_rad"] < math.radians(6)  # "a few degrees"
-    # measured 1.84 s at the scenario's seed, 1.81-2.21 s over seeds 1-3 (the paper: 0.7 s,
-    # with its idealised sensor): 2.5 s is an eighth above the worst seed
-    assert s["push_recovery_s"] is not None and s["push_recovery_s"] <= 2.5
+    # Fig. 19 sways by about 3 deg; the push (unknown in the paper) is sized for it: measured
+    # 2.86 deg at the scenario's seed, 2.88-2.98 over seeds 1-3
+    assert math.radians(2.5) < s["max_abs_pitch_rad"] < math.radians(3.5)
+    # measured 0.404 s at the scenario's seed, 0.404-0.414 s over seeds 1-3 (the paper: about
+    # 0.7 s, docs/model.md says why ours is shorter): 0.5 s leaves a fifth over the worst seed
+    assert s["push_recovery_s"] is not None and s["push_recovery_s"] <= 0.5
     assert s["paper"]["settle_time_s"] == 0.7  # reported beside ours
 
 

@@ -39,8 +39,8 @@ PAPER_TUNING = KalmanTuning(q_angle=1e-5, q_bias=0.1, r=0.03)
 # error, and R = 10 instead of 0.03, so the angle follows the accelerometer over about a second
 # instead of 0.1 s. With R = 0.03 what the acceleration compensation leaves of the tilt's
 # error while the wheels accelerate (its correction 24 ms late) entered the loop and rang it at
-# 1.3 Hz: pitch RMS 0.495 deg on the default ride, push recovery 1.86 s; with R = 10, 0.300 deg
-# and 0.42 s (python -m hil.bench.rough_ride; docs/model.md, "Why our master rode rougher").
+# 1.3 Hz: pitch RMS 0.495 deg on the default ride, push recovery 2.43 s; with R = 10, 0.300 deg
+# and 0.80 s (python -m hil.bench.rough_ride; docs/model.md, "Why our master rode rougher").
 FIRMWARE_TUNING = KalmanTuning(q_angle=1e-5, q_bias=1e-6, r=10.0)
 
 
