@@ -8,7 +8,6 @@ import pytest
 
 from firmware.diag import dtc as dtcs
 from hil import api as sil
-from hil import scenarios as scenario_mod
 from tests.cli import first_fast
 
 # DTC -> (board that holds it, a scenario or TOML text of a condition, fault rules)
@@ -35,8 +34,12 @@ CASES = {
     "CAN_BUS_OFF": ("motor-left", "default", ["bit_error board=motor-left start_s=1 duration_s=0.1"]),
     # a gyro whose zero-rate offset is past what "held still" allows
     "CALIBRATION_MOVED": ("master", "[sensors]\ngyro_bias_rad_s = 0.5\n", []),
-    # tests/test_sensor_loss.py's case: a 120 kg rider, 450 ms without sensors in the push
-    "TILT_LIMIT": ("master", "heavy", ["drop message=PLANT_SENSORS start_s=1.6 duration_s=0.45"]),
+    # a fall the master sees coming: motors too weak for a 0.1 rad start (4 N m against the
+    # ~80 N m gravity puts on the body), on a plant that lets it lean past the 0.5 rad cutoff.
+    # No fault rule does it any more: the default strategy rides out every sensor gap below
+    # its permanent-loss limit, which then faults SENSOR_TIMEOUT first (docs/faults.md).
+    "TILT_LIMIT": ("master", "[initial]\ntheta_rad = 0.1\n[plant]\nfall_angle_rad = 0.8\n"
+                   "[controller]\ntorque_limit_nm = 2.0\n", []),
 }
 # only a defective law gives NaN: tests/test_boards.py's non-finite torque test sets this one
 NOT_BY_A_RULE = {"NON_FINITE"}
@@ -52,16 +55,11 @@ def test_every_dtc_of_the_catalogue_has_its_case():
 @pytest.mark.parametrize("name", first_fast(3, list(CASES)))
 def test_a_dtc_is_set_by_its_fault_and_read_through_uds(tmp_path, name):
     board, scenario, faults = CASES[name]
-    seed = None
-    if scenario == "heavy":
-        scenario, seed = tmp_path / "heavy.toml", 2
-        scenario.write_text(scenario_mod.SHIPPED.joinpath("default.toml").read_text(encoding="utf-8")
-                            .replace("mass_kg = 75.0", "mass_kg = 120.0"))
-    elif "\n" in scenario:
+    if "\n" in scenario:
         path = tmp_path / "cond.toml"
         path.write_text('name = "condition"\nduration_s = 3.0\n' + scenario)
         scenario = path
-    r = sil.run(scenario, faults, seed=seed, duration_s=None if seed else 3.0, out=tmp_path / "run")
+    r = sil.run(scenario, faults, duration_s=3.0, out=tmp_path / "run")
     held = {d["name"]: d for d in r.dtcs(board)}
     assert name in held, (r.verdict, r.summary["dtcs"])
     d = held[name]

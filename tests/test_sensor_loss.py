@@ -153,21 +153,21 @@ def test_after_a_gap_the_accelerometer_is_compensated_without_a_derivative_acros
     assert abs(math.degrees(across.accel_angle)) > 20
 
 
-@pytest.mark.parametrize("gap_s,survives", [(0.40, True), (0.45, False)])
+@pytest.mark.parametrize("gap_s,survives", [(0.45, True), (0.50, False)])
 @pytest.mark.slow
 def test_the_default_rides_out_what_the_campaign_says_and_no_more(tmp_path, gap_s, survives):
     """The campaign's hardest cell for the default (torque_off): the 120 kg rider, the gap at
-    1.6 s during the push, seed 2. It rode out 400 ms (peak 12.4 deg) and fell at 450 ms,
-    by the tilt cutoff, before the permanent-loss limit: there the physics sets the limit."""
+    4.5 s while turning, seed 2. It rode out 450 ms (peak 16.5 deg over the seeds) and fell at
+    500 ms, past the 450 ms permanent-loss limit: there the limit, not the physics, ends it."""
     sc = scenario_mod.load("default")
     assert sc.master_config().sensor_loss == SensorLossConfig()  # the default strategy
     path = tmp_path / "heavy.toml"
     path.write_text(scenario_mod.SHIPPED.joinpath("default.toml").read_text(encoding="utf-8")
                     .replace("mass_kg = 75.0", "mass_kg = 120.0"))
-    r = sil.run(path, [f"drop message=PLANT_SENSORS start_s=1.6 duration_s={gap_s}"], seed=2,
+    r = sil.run(path, [f"drop message=PLANT_SENSORS start_s=4.5 duration_s={gap_s}"], seed=2,
                 out=tmp_path / "run")
     assert r.fell is not survives
     if survives:
         assert r.master_fault == "NONE" and r.summary["sensor_gap"]["back_within_s"] is not None
     else:
-        assert r.master_fault == "TILT_LIMIT"  # a fall, not the 450 ms latch
+        assert r.master_fault == "SENSOR_TIMEOUT"  # the permanent loss, not a tilt
