@@ -117,13 +117,14 @@ class Result:
         return (self.out / LOGS_DIR / f"{board}.log").read_text(encoding="utf-8")
 
 
-def run(scenario: str | Path = "default", faults=(), *, seed: int | None = None,
+def run(scenario: str | Path | scenario_mod.Scenario = "default", faults=(), *, seed: int | None = None,
         duration_s: float | None = None, rate_hz: float | None = None,
         bus_model: str | None = None, bitrate: int | None = None,
         out: str | Path | None = None, dbc: str | Path | None = None,
         overwrite: bool = False, nvm: str | Path | None = None,
         law: str | Callable | None = None, law_params: dict[str, float] | None = None) -> Result:
-    """Run a scenario (a shipped name or a TOML file) in lockstep with fault rules, into ``out``
+    """Run a scenario (a shipped name, a TOML file, or a ``Scenario`` already loaded, with
+    ``Scenario.with_values`` say) in lockstep with fault rules, into ``out``
     (new or empty; with ``overwrite``, a folder an earlier run wrote) or a new temporary folder.
     ``bus_model`` ("can", "ideal") and ``bitrate`` override the scenario's ``[bus]``; ``nvm``
     is a folder keeping the ECUs' fault memory across runs (``--nvm``). ``law`` is the master's
@@ -131,7 +132,10 @@ def run(scenario: str | Path = "default", faults=(), *, seed: int | None = None,
     module-level class or function), ``law_params`` its ``[controller.params]``."""
     from hil.running.boards import load_dbc
 
-    sc = scenario_mod.load(scenario)
+    if isinstance(scenario, scenario_mod.Scenario):
+        sc, named = scenario, scenario.name
+    else:
+        sc, named = scenario_mod.load(scenario), str(scenario)
     sc = sc.with_overrides(seed=seed, duration_s=duration_s, control_rate_hz=rate_hz)
     if law is not None:
         sc = sc.with_law(law if isinstance(law, str) else _factory_name(law), "hil.api.run law")
@@ -142,13 +146,13 @@ def run(scenario: str | Path = "default", faults=(), *, seed: int | None = None,
     sc = sc.with_values({k: v for k, v in bus.items() if v is not None}, "hil.api.run")
     sc = sc.with_faults(list(faults))
     if sc.sweep:
-        raise scenario_mod.ScenarioError(f"{scenario}: a scenario with a [sweep] runs several "
+        raise scenario_mod.ScenarioError(f"{named}: a scenario with a [sweep] runs several "
                                          "variants; run each with its overrides instead")
     db = load_dbc(Path(dbc)) if dbc else can_dbc.default_database()
     if out is None:
         out = tempfile.mkdtemp(prefix=f"escooter-{sc.name}-")
     out = run_folder.claim(out, run_folder.RUN, overwrite, option="out",
-                           command=f"hil.api.run({str(scenario)!r}, faults={list(faults)!r})")
+                           command=f"hil.api.run({named!r}, faults={list(faults)!r})")
     plan = RunPlan.build(sc, db, Path(dbc) if dbc else None, nvm=Path(nvm) if nvm is not None else None)
     return Result(out, run_lockstep(plan, out), db)
 

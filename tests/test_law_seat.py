@@ -269,3 +269,11 @@ def test_a_users_law_rides_the_default_scenario_in_a_two_worker_campaign(seat, t
     result = sil_api.Result(ridden, read_summary(ridden), can_dbc.default_database())
     assert telemetry_estimates(result) == {(-1.25, 0.025)}  # a worker imported the user's module
     assert float(rows[("1.0", "0")]["pitch_rms_deg"]) > 0 and float(rows[("1.0", "0")]["torque_rms_nm"]) > 0
+
+
+def test_a_scenario_given_as_an_object_runs_with_its_values(tmp_path):
+    # hil.api.run takes a Scenario as loaded and changed (hil.bench.rough_ride's variants)
+    sc = scenario_mod.load("rest_10s").with_values({("controller", "law"): "lqr"}, "test")
+    result = sil_api.run(sc, duration_s=1.0, out=tmp_path / "o")
+    assert result.summary["scenario"].startswith("rest_10s") and not result.fell
+    assert telemetry_estimates(result) == {(0.0, 0.0)}  # the LQR ran: no online estimate

@@ -29,12 +29,8 @@ from pathlib import Path
 
 import numpy as np
 
-import can_dbc
 from hil import api
 from hil import scenarios as scenario_mod
-from hil.evidence import run_folder
-from hil.running.lockstep import run_lockstep
-from hil.running.plan import RunPlan
 
 BEFORE = {("controller", "r"): 0.03, ("controller", "accel_comp_filter_s"): 0.02}
 FROZEN = {("controller", "k4"): 1e-9, ("controller", "k5"): -1e-9}  # no adaptation to speak of
@@ -58,11 +54,7 @@ VARIANTS: dict[str, dict] = {  # (a label twice would keep one row: dict keys)
 def ride(scenario: str, values: dict, seed: int, out: Path) -> api.Result:
     """One lockstep run of a shipped scenario with ``values`` ((section, key): value) set."""
     sc = scenario_mod.load(scenario).with_values(values, "hil.bench.rough_ride")
-    sc = sc.with_overrides(seed=seed)
-    folder = run_folder.claim(out / f"{scenario}-{seed}-{len(list(out.iterdir()))}", run_folder.RUN,
-                              False, option="out", command="hil.bench.rough_ride")
-    db = can_dbc.default_database()
-    return api.Result(folder, run_lockstep(RunPlan.build(sc, db, None), folder), db)
+    return api.run(sc, seed=seed, out=out / scenario, overwrite=True)
 
 
 def ring_hz(t: np.ndarray, theta: np.ndarray) -> float:
