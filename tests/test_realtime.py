@@ -7,6 +7,7 @@ line), also when it fails.
 
 from __future__ import annotations
 
+import inspect
 import ipaddress
 import json
 import math
@@ -23,6 +24,9 @@ import numpy as np
 import pytest
 
 import can_dbc
+from firmware.boards.hmi import REFRESH_S as HMI_PERIOD_S
+from firmware.boards.hmi import HmiBoard
+from firmware.boards.motor import MotorBoard
 from hil.cli.replay import outgoing
 from hil.evidence.metrics import max_abs_after, value_at
 from hil.evidence.states import read_states
@@ -315,7 +319,15 @@ def host_starved(s: dict) -> bool:
 # A cut aimed at in time but woken later than this is a host that starved the node (the HMI's
 # 100 ms period: a cut left to its next tick could be that late, were it not aimed at).
 CUT_WAKE_UP_LIMIT_S = 0.1
-TICK_S = 0.005  # the longest an HMI tick takes on a busy host, with room
+
+
+def next_release_after(board: str, t: float, control_rate_hz: float = 500.0) -> float:
+    """Board time of the killed board's first release after ``t``: its grid, (k + phase) x
+    period from the epoch, as the runner ticks (hil.running.realtime.runner)."""
+    cls = {"hmi": HmiBoard, "motor-right": MotorBoard}[board]
+    period = HMI_PERIOD_S if cls is HmiBoard else 1.0 / control_rate_hz
+    phase = inspect.signature(cls).parameters["phase"].default
+    return (math.floor(t / period - phase) + 1 + phase) * period
 
 
 def check_kills_came(out: Path, s: dict, mode: str) -> None:
@@ -348,10 +360,12 @@ def check_kills_came(out: Path, s: dict, mode: str) -> None:
             starved = host_stalled(out, s, k) or host_starved(s)
             due = release + k["t_s"]
             assert k["aimed_at_s"] is not None, k
-            # In time, or at its first wake-up after the due time: its last tick's release woke
-            # late by as much (an idle CI run woke the HMI 35 ms late there), plus the tick.
-            aim_late = k["aimed_at_s"] - due
-            assert aim_late <= 0.0 or aim_late <= k["last_release_late_ms"] / 1e3 + TICK_S or starved, k
+            # In time, or at its first wake-up after the due time: the tick that was running
+            # when it fell due ends before the next release. That tick's release may wake late
+            # (an idle CI run woke the HMI 35 ms late) and, below the control boards' priority
+            # on 2 cores, the tick itself may run past the due time (an idle CI run: aimed 9 ms late).
+            assert k["aimed_at_s"] <= due or k["aimed_at_s"] < next_release_after(k["kill"], due) \
+                or starved, k
             assert 0.0 <= late < CUT_WAKE_UP_LIMIT_S or starved, \
                 (k, s["scheduling"], s["longest_gap_ms"], s["host_overruns"])
         if k["restart_at_s"] is not None:  # the HMI's first 100 ms period from then
