@@ -32,6 +32,8 @@ from plant.dynamics import wheel_speeds
 from plant.integrator import Plant
 from plant.params import ScooterParams
 from plant.profiles import Profile
+from plant.rider import MESSAGE as BENCH_RIDER
+from plant.rider import BenchRider
 from plant.sensors import SensorConfig, SensorSuite
 
 STATE_COLUMNS = ("t", "theta", "theta_dot", "x", "x_dot", "delta", "delta_dot", "C_L", "C_R",
@@ -68,7 +70,7 @@ class PlantBoard(Board):
         watchdogs = {side: self.port.rx_timeout_s(name, period_s) for name, side in DRIVE_MESSAGES.items()}
         self.drivetrain = Drivetrain(motor, watchdogs)
         self.sensors = SensorSuite(sensors, seed, params.gravity)
-        self.handlebar = handlebar
+        self.rider = BenchRider(params, handlebar)
         self.duration_s = duration_s
         self.on_state = on_state
         self.estimates = (0.0, 0.0, 0.0)  # theta_hat, g1_hat, tau_hat from MASTER_TELEMETRY
@@ -89,6 +91,15 @@ class PlantBoard(Board):
             self._gates_seen = self._gates_seen or gate
         elif name == "MASTER_TELEMETRY":
             self.estimates = (signals["ThetaHat"], signals["G1Hat"], signals["TauHat"])
+        elif name == BENCH_RIDER:
+            # Scenario time of its arrival (held: from the release on). The body has been
+            # integrated up to the previous period's end, so a step at the arrival is ahead.
+            rider = self.rider
+            at = 0.0 if self.release_time is None else max(0.0, min(stamp, now) - self.release_time)
+            if rider.follow(signals, at):
+                self.plant.params = rider.params
+                self.log(now, f"bench rider at t = {at:.4f} s: lean {signals['Lean']:+.2f} deg, "
+                              f"handlebar {signals['Handlebar']:+.2f} deg, pushes {len(rider.params.pushes)}")
 
     # -- periodic task ------------------------------------------------------------------------
     def step(self, now: float) -> list:
@@ -107,7 +118,7 @@ class PlantBoard(Board):
         x = plant.x
         u = drivetrain.torques
         sensors = self.sensors
-        raw = sensors.sample(x, plant.derivative(u), self.handlebar(t_rel))
+        raw = sensors.sample(x, plant.derivative(u), self.rider.handlebar(t_rel))
         port = self.port
         out = [port.encode("PLANT_SENSORS", {"AccelFwd": raw.accel_fwd, "AccelUp": raw.accel_up,
                                              "Gyro": raw.gyro, "Handlebar": raw.handlebar}, now)]

@@ -48,3 +48,11 @@ class Profile:
         if t1 == t0:
             return values[i + 1]
         return values[i] + (values[i + 1] - values[i]) * (t - t0) / (t1 - t0)
+
+    def then(self, t: float, value: float) -> Profile:
+        """This profile up to ``t``, ``value`` from ``t`` on (a step there, whatever the kind:
+        a linear profile gets two points at ``t``, so that it does not ramp to the new value)."""
+        kept = [(ti, vi) for ti, vi in zip(self.times, self.values) if ti < t]
+        if self.kind == "linear" and kept:
+            kept.append((t, self(t)))
+        return Profile.from_points([*kept, (t, value)], self.kind)

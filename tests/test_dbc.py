@@ -15,7 +15,8 @@ from hil.canbus.busload import bus_load, frame_bits
 from tests.cli import escooter
 
 DB = cantools.database.load_file(str(can_dbc.DBC_PATH), strict=True)
-NODES = {"MASTER", "MOTOR_L", "MOTOR_R", "HMI", "PLANT", "TESTER"}  # the tester: a diagnostic tool
+NODES = {"MASTER", "MOTOR_L", "MOTOR_R", "HMI", "PLANT", "TESTER",  # the tester: a diagnostic tool
+         "BENCH"}  # the bench: the rider the live page drives
 
 
 def test_nodes_bitrate_and_classic_11_bit_ids():
@@ -115,12 +116,15 @@ def test_bench_io_is_marked_apart_from_the_vehicle_can():
     # pitch and yaw). Everything else is the scooter's CAN.
     io = {m.name for m in DB.messages if can_dbc.is_io(m)}
     assert io == {"PLANT_SENSORS", "PLANT_MOTOR_L_SENSE", "PLANT_MOTOR_R_SENSE", "MOTOR_L_DRIVE",
-                  "MOTOR_R_DRIVE", "PLANT_HEARTBEAT", "PLANT_TRUTH"}
+                  "MOTOR_R_DRIVE", "PLANT_HEARTBEAT", "PLANT_TRUTH", "BENCH_RIDER"}
     assert {can_dbc.role(m) for m in DB.messages} == {"vehicle", "io"}
     # The plant neither reads what a board reports about itself nor a vehicle frame that
-    # could change the physics: its inputs are the drive frames (and telemetry to record).
+    # could change the physics: its inputs are the drive frames and the bench's rider (both
+    # bench I/O), and telemetry to record.
     plant_rx = {m.name for m in DB.messages if "PLANT" in m.receivers}
-    assert plant_rx == {"MOTOR_L_DRIVE", "MOTOR_R_DRIVE", "MASTER_TELEMETRY"}
+    assert plant_rx == {"MOTOR_L_DRIVE", "MOTOR_R_DRIVE", "MASTER_TELEMETRY", "BENCH_RIDER"}
+    assert all(can_dbc.is_io(m) for m in DB.messages if "PLANT" in m.receivers
+               and m.name != "MASTER_TELEMETRY")
 
 
 def test_timeouts_come_from_the_dbc_in_cycles():

@@ -174,12 +174,13 @@ def test_cli_dbc_prints_matrix_and_load():
     # bytes) 10/s x 125 = 1.25 kbit/s; EMERGENCY at its 100 ms cycle (counted, though only sent
     # in FAULT) and 4 heartbeats, 10/s x 75 = 3.75 kbit/s: 260.0 kbit/s, 26.0 %. The I/O frames
     # add the sensors (8 bytes), 2 motor senses (6 bytes), 2 drive frames (4 bytes) at 500/s,
-    # the plant heartbeat and PLANT_TRUTH (8 bytes, 100/s): 291.5 kbit/s more, 55.2 % in all.
+    # the plant heartbeat and PLANT_TRUTH (8 bytes, 100/s), the bench's rider (8 bytes, 10/s,
+    # counted though only sent while the live page drives a run): 292.85 kbit/s more, 55.3 %.
     res = escooter("dbc")
     assert res.returncode == 0
     assert "PLANT_SENSORS        io" in res.stdout and "MOTOR_L_STATUS       vehicle" in res.stdout
     assert "bus load 26.0 % (the real scooter's bus" in res.stdout
-    assert "bus load 55.2 % (the emulator's bus" in res.stdout
+    assert "bus load 55.3 % (the emulator's bus" in res.stdout
     res = escooter("dbc", "--rate", "1000", "--max-load", "40")  # vehicle frames: 49.0 %
     assert res.returncode == 1 and "bus load 49.0 %" in res.stdout and "ABOVE LIMIT" in res.stdout
 

@@ -6,6 +6,8 @@ heartbeat; losing and regaining one is written to the debug port.
 
 from __future__ import annotations
 
+from enum import IntEnum
+
 import cantools
 
 from firmware.boards.base import Board
@@ -19,6 +21,14 @@ REFRESH_S = 0.1
 NODES = ("MASTER", "MOTOR_L", "MOTOR_R", "PLANT")
 #: a lost heartbeat of a peer ECU is a U-code (the plant is the bench, not a peer)
 LOST_DTCS = {n: f"LOST_COMMUNICATION_{n}" for n in ("MASTER", "MOTOR_L", "MOTOR_R")}
+
+
+class HmiState(IntEnum):
+    """NodeState of HMI_HEARTBEAT (the DBC's value table)."""
+    INIT = 0  # nothing of the master shown yet
+    READY = 1  # shows the master's data; the master is not balancing (yet)
+    RUNNING = 2  # shows a balancing master
+    FAULT = 3  # shows a fault: EMERGENCY, the master in FAULT, or a peer ECU's heartbeat lost
 
 
 class HmiBoard(Board):
@@ -40,6 +50,8 @@ class HmiBoard(Board):
         self._was_alive = dict.fromkeys(NODES, False)
         self._refresh = Every(REFRESH_S)
         self._shown: tuple | None = None
+        self._master_heard = False
+        self._lost: set[str] = set()  # peer ECUs heard once, whose heartbeat has gone
 
     def on_frame(self, name: str, signals: dict, now: float, stamp: float) -> None:
         if name == "MASTER_HMI":
@@ -48,6 +60,7 @@ class HmiBoard(Board):
             self.speed_m_s, self.pitch_deg = signals["Speed"], signals["Pitch"]
             self.state, self.fault = state, fault
             self.warnings = MasterWarning(signals["Warnings"])
+            self._master_heard = True
         elif name == "EMERGENCY":
             self.fault = FaultCode(signals["FaultCode"])
             self.emergency = True
@@ -56,6 +69,13 @@ class HmiBoard(Board):
 
     def alive(self, now: float) -> dict[str, bool]:
         return {n: w.started and not w.expired(now) for n, w in self._heartbeats.items()}
+
+    def node_state(self) -> int:
+        if self.emergency or self.state == MasterState.FAULT or self._lost:
+            return HmiState.FAULT
+        if not self._master_heard:
+            return HmiState.INIT
+        return HmiState.RUNNING if self.state == MasterState.BALANCE else HmiState.READY
 
     def snapshot(self, now: float) -> Snapshot:
         """What the screen shows: the master's pitch and speed (the HMI applies no torque)."""
@@ -89,8 +109,10 @@ class HmiBoard(Board):
                     self._was_alive[n] = ok
                     if n in LOST_DTCS:
                         if ok:
+                            self._lost.discard(n)
                             self.dtc_passed(LOST_DTCS[n])
                         else:
+                            self._lost.add(n)
                             self.dtc_failed(LOST_DTCS[n], now)
             key = (self.state, self.fault, self.warnings, self.emergency, tuple(alive.values()))
             self.display.show(now, self.screen(now), key != self._shown)
