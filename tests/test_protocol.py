@@ -41,7 +41,7 @@ NODE_JSON_KEYS = [
     protocol.Ready("master", 1234, "SCHED_OTHER", "no CAP_SYS_NICE"),
     protocol.Released(0.5060000000012224),  # a float the orchestrator passes on to every node
     protocol.Finished(fell=True, t=3.25),
-    protocol.Status("hmi", 10, 0, 0, 0.7, 0, 3),
+    protocol.Status("hmi", 10, 0, 0, 0.7, 0, 3, "error-active (TEC 0, REC 0)"),
     protocol.Killed(rule=2, at_s=1.006059, due_s=1.0, aimed_at_s=0.975, last_release_late_ms=0.2,
                     longest_gap_ms=100.3),
     protocol.Killed(rule=3, at_s=3.1, due_s=3.0, aimed_at_s=None, last_release_late_ms=0.0,

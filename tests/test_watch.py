@@ -15,6 +15,7 @@ import signal
 import subprocess
 import threading
 import time
+import urllib.error
 import urllib.request
 from collections import Counter
 from pathlib import Path
@@ -36,7 +37,9 @@ from tests.processes import READY_WAIT_S, Proc, pids_with, reap
 DB = can_dbc.default_database()
 NAMES = can_dbc.frame_names(DB)
 HEARTBEATS = ("MASTER", "MOTOR_L", "MOTOR_R", "HMI", "PLANT")
-URL_LINE = re.compile(rb"^http://127\.0\.0\.1:(\d+)/$", re.M)
+# The URL as printed: its port, and the token without which the page refuses (403).
+URL_LINE = re.compile(rb"^http://127\.0\.0\.1:(\d+)/\?token=[\w-]+$", re.M)
+LIVE_VIEW = re.compile(r"live view: (http://127\.0\.0\.1:\d+/\?token=[\w-]+)$", re.M)
 
 
 @pytest.fixture(scope="module")
@@ -394,7 +397,7 @@ def test_live_faults_count_each_rule_from_the_nodes_logs_as_they_grow(tmp_path):
     logs.mkdir()
     kills: list[dict] = []
     faults = LiveFaults()
-    faults.follow(rules, logs, lambda: kills)
+    faults.follow(lambda: rules, logs, lambda: kills)
     assert [(r.rule, r.fault, r.injected, r.seen_at_s) for r in faults.rows(0.5)] == [
         (1, "drop message=PLANT_SENSORS p=0.5", 0, None),
         (2, "corrupt message=MOTOR_L_STATUS", 0, None), (3, "kill board=hmi start_s=1", 0, None)]
@@ -415,7 +418,7 @@ def test_live_faults_count_each_rule_from_the_nodes_logs_as_they_grow(tmp_path):
     (logs / "faults-master.log").unlink()  # merged into faults.log as the run ends
     assert [r.injected for r in faults.rows(2.0)] == [4, 1, 1]
 
-    faults.follow(rules[:1], tmp_path / "next" / "logs")  # a sweep's next variant starts at 0
+    faults.follow(lambda: rules[:1], tmp_path / "next" / "logs")  # a sweep's next variant starts at 0
     assert [(r.rule, r.injected) for r in faults.rows(0.1)] == [(1, 0)]
 
 
@@ -465,8 +468,14 @@ def read_stderr_until(proc: subprocess.Popen, pattern: re.Pattern, timeout: floa
     return seen, match
 
 
-def websocket_status(port: int, origin: str) -> str:
-    """'open' or the HTTP status a Bokeh websocket handshake from ``origin`` gets."""
+def session_token(page: str) -> str:
+    """The session token a served page opens its websocket with (the server signed it)."""
+    return re.search(r'"token":"([^"]+)"', page).group(1)
+
+
+def websocket_status(port: int, origin: str, token: str | None = None) -> str:
+    """'open' or the HTTP status a Bokeh websocket handshake from ``origin`` gets, with the
+    session ``token`` (None: one made here, which the server did not sign)."""
     from bokeh.util.token import generate_jwt_token, generate_session_id
     from tornado.httpclient import HTTPClientError, HTTPRequest
     from tornado.websocket import websocket_connect
@@ -474,9 +483,9 @@ def websocket_status(port: int, origin: str) -> str:
     async def attempt() -> str:
         request = HTTPRequest(f"ws://127.0.0.1:{port}/ws", headers={"Origin": origin},
                               request_timeout=10)
-        token = generate_jwt_token(generate_session_id())
+        made = token if token is not None else generate_jwt_token(generate_session_id())
         try:
-            conn = await websocket_connect(request, subprotocols=["bokeh", token])
+            conn = await websocket_connect(request, subprotocols=["bokeh", made])
         except HTTPClientError as exc:
             return str(exc.code)
         conn.close()
@@ -493,16 +502,20 @@ def test_watch_serves_a_log_on_127_0_0_1_and_exits_after_its_duration(bus_log, t
     proc = start(escooter_cmd("watch", "--log", log, "--speed", "0", "--port", "0", "--duration", "5"))
     with reap(proc):
         seen, match = read_stderr_until(proc, URL_LINE)
-        port = int(match.group(1))
-        url = f"http://127.0.0.1:{port}/"
+        port, url = int(match.group(1)), match.group(0).decode()
+        with pytest.raises(urllib.error.HTTPError, match="403"):  # the page needs the token
+            urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=10)
         with urllib.request.urlopen(url, timeout=10) as response:
             assert response.status == 200
             body = response.read().decode()
         assert "bokeh" in body.lower() and "<html" in body.lower()
-        # The page's websocket is allowed from the URL printed and from localhost, no other.
-        assert websocket_status(port, f"http://127.0.0.1:{port}") == "open"
-        assert websocket_status(port, f"http://localhost:{port}") == "open"
-        assert websocket_status(port, "http://example.com") == "403"
+        # The page's websocket is allowed from the URL printed and from localhost, no other,
+        # and only with the session token the page was served with.
+        token = session_token(body)
+        assert websocket_status(port, f"http://127.0.0.1:{port}", token) == "open"
+        assert websocket_status(port, f"http://localhost:{port}", token) == "open"
+        assert websocket_status(port, "http://example.com", token) == "403"
+        assert websocket_status(port, f"http://127.0.0.1:{port}") == "403"
         assert proc.wait(timeout=20) == 0
         rest = seen + proc.stderr.read()
     assert b"Traceback" not in rest, rest.decode()
@@ -551,8 +564,10 @@ def test_run_watch_serves_the_page_while_the_run_goes(tmp_path):
                        "--watch"))
     try:
         assert run.wait_for("live view: http://127.0.0.1:", 60), run.stderr
-        url = re.search(r"live view: (http://127\.0\.0\.1:\d+/)", run.stderr).group(1)
+        url = LIVE_VIEW.search(run.stderr).group(1)
         assert run.wait_for("plant RELEASED", READY_WAIT_S), run.stderr
+        with pytest.raises(urllib.error.HTTPError, match="403"):  # the page needs the token
+            urllib.request.urlopen(url.split("?")[0], timeout=10)
         with urllib.request.urlopen(url, timeout=10) as response:
             assert response.status == 200 and "bokeh" in response.read().decode().lower()
         assert run.proc.wait(120) in (0, 3), run.stderr[-2000:]  # stayed up, or host overrun
@@ -609,7 +624,7 @@ def test_run_watch_in_headless_chromium_the_plots_grow_while_the_run_goes(tmp_pa
                            "25", "--watch", "--fault", rule))
         try:
             assert run.wait_for("live view: http://127.0.0.1:", 60), run.stderr
-            url = re.search(r"live view: (http://127\.0\.0\.1:\d+/)", run.stderr).group(1)
+            url = LIVE_VIEW.search(run.stderr).group(1)  # with its token
             assert browser.open(url) == sum(len(plot.lines) for plot in PLOTS)
             assert browser.install_probe() == sum(len(plot.lines) for plot in PLOTS)
             # The look at the page comes after the run: beside the boards a question to the

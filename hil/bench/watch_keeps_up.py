@@ -41,7 +41,7 @@ from hil.bench import browser as chromium
 from hil.bench.realtime_holds import fresh_bus
 from hil.evidence.recorder import frame_counts
 
-URL = re.compile(r"live view: (http://127\.0\.0\.1:\d+/)")
+URL = re.compile(r"live view: (http://127\.0\.0\.1:\d+/\?token=[\w-]+)")  # with its token
 GOALS = "goals: at least 10 updates/s, at most 200 ms behind, no frame lost"
 
 

@@ -19,12 +19,24 @@ class WireFaults:
     def __init__(self, targets: tuple[Target, ...], dominant: tuple[FaultRule, ...], seed: int,
                  release: Callable[[], float | None],
                  ride_end: Callable[[], float | None] = lambda: None):
-        self.bit_errors = [t for t in targets if t.rule.kind == "bit_error"]
-        self.babbles = [t for t in targets if t.rule.kind == "babble"]
-        self.dominant = dominant
+        self.seed = seed
+        self.bit_errors: list[Target] = []
+        self.babbles: list[Target] = []
+        self.dominant = tuple(dominant)
         self.release, self.ride_end = release, ride_end  # a window closes with the ride at the latest
-        self._rng = {(t.rule.index, t.board): random.Random(
-            f"{seed}:{t.rule.index}:{t.rule.identity}:{t.board}:wire") for t in targets}
+        self._rng: dict[tuple[int, str], random.Random] = {}
+        self.add(targets)
+
+    def add(self, targets, dominant: tuple[FaultRule, ...] = ()) -> None:
+        """More rules at the wire (the live page's, while the run goes)."""
+        for t in targets:
+            if (t.rule.index, t.board) in self._rng or t.rule.kind not in ("bit_error", "babble"):
+                continue
+            (self.bit_errors if t.rule.kind == "bit_error" else self.babbles).append(t)
+            self._rng[(t.rule.index, t.board)] = random.Random(
+                f"{self.seed}:{t.rule.index}:{t.rule.identity}:{t.board}:wire")
+        known = {r.index for r in self.dominant}
+        self.dominant += tuple(r for r in dominant if r.index not in known)
 
     def window(self, rule: FaultRule) -> tuple[float, float] | None:
         """Board time a rule's window opens and closes (None before the release it counts from)."""

@@ -153,18 +153,22 @@ def _record_name(record: Path | None, out: str | Path, sweep: bool) -> str | Non
 def _served_page(plan: RunPlan):
     """run --watch: the dashboard served beside the run, its LiveView (which the run makes one
     of its tap's listeners: one receiver for both, which on two cores beside five real-time
-    boards and a browser is what keeps the page in time) and its LiveFaults (pointed at each
-    variant's logs in turn); one page for the whole invocation (a sweep's variants follow)."""
+    boards and a browser is what keeps the page in time), its LiveFaults (pointed at each
+    variant's logs in turn) and its RunControl (the panel's: attached to each variant's run in
+    turn); one page for the whole invocation (a sweep's variants follow)."""
+    from hil.drive.control import RunControl
     from hil.watch.faults import LiveFaults
     from hil.watch.live import LiveView
     from hil.watch.page import make_application
     from hil.watch.server import ServedBeside
 
-    live, faults = LiveView(plan.db), LiveFaults()
+    live, faults, control = LiveView(plan.db), LiveFaults(), RunControl()
     page = ServedBeside(make_application(live, f"{plan.scenario.name}, real time on {plan.bus}",
-                                         faults=faults))
+                                         faults=faults, control=control))
     print(f"live view: {page.start()}", file=sys.stderr, flush=True)
-    return page, live, faults
+    print("  only this URL (its token) drives the run; the page listens on 127.0.0.1 only",
+          file=sys.stderr, flush=True)
+    return page, live, faults, control
 
 
 def main(args: argparse.Namespace) -> int:
@@ -249,7 +253,8 @@ def _run_variants(args: argparse.Namespace, plans: list[RunPlan], out: Path,
     also = (record_name,) if record_name else ()
     summaries: list[dict] = []
     interrupted = None
-    page, live, faults = _served_page(plans[0]) if args.watch else (None, None, None)
+    page, live, faults, control = (_served_page(plans[0]) if args.watch
+                                   else (None, None, None, None))
     try:
         for plan in plans:
             v = plan.scenario
@@ -257,7 +262,7 @@ def _run_variants(args: argparse.Namespace, plans: list[RunPlan], out: Path,
                 out / v.label.replace(",", "_"), run_folder.RUN, also=also, command=args.command_line)
             record = vdir / record_name if record_name else args.record
             try:
-                summary = _run_one(args, plan, vdir, record, live, faults)
+                summary = _run_one(args, plan, vdir, record, live, faults, control)
             except KeyboardInterrupt as exc:  # Ctrl-C or SIGTERM: the runner wrote the summary
                 if not (vdir / SUMMARY_JSON).exists():
                     raise
@@ -280,7 +285,7 @@ def _run_variants(args: argparse.Namespace, plans: list[RunPlan], out: Path,
 
 
 def _run_one(args: argparse.Namespace, plan: RunPlan, vdir: Path, record: Path | None,
-             live, faults) -> dict:
+             live, faults, control=None) -> dict:
     """One variant: in lockstep, or as five board processes on the plan's bus (fewer:
     --external), fed to the page's live view and fault list when --watch serves one."""
     v = plan.scenario
@@ -291,10 +296,12 @@ def _run_one(args: argparse.Namespace, plan: RunPlan, vdir: Path, record: Path |
     from hil.running.realtime.orchestrator import Orchestrator
 
     print(f"{v.title}: real time on {plan.bus}, output in {vdir}", file=sys.stderr)
+    if control is not None:
+        plan = plan.driven()  # the page may add rules: every board gets its fault layer
     orchestrator = Orchestrator(plan, vdir, record, external_timeout_s=args.external_timeout,
-                                listeners=[live] if live else ())
+                                listeners=[live] if live else (), control=control)
     if faults is not None:
-        faults.follow(v.faults, logs_dir(vdir), lambda: orchestrator.injected)
+        faults.follow(lambda: orchestrator.sc.faults, logs_dir(vdir), lambda: orchestrator.injected)
     return orchestrator.run()
 
 

@@ -8,9 +8,11 @@ DBC (nothing else is needed, so it works on a real scooter's CAN too).
   escooter-sil watch --log bus.log --speed 0       # as fast as possible
 
 The page is served on 127.0.0.1 only; its URL is printed on stderr, one line
-(http://127.0.0.1:PORT/). --log reads any format python-can reads, picked by the suffix
-(bus.log is candump -L); silences longer than a second are shortened to one. A log in a run's
-folder shows the run's fault rules too, with what each did over the whole run (summary.json).
+(http://127.0.0.1:PORT/?token=TOKEN): without that token, a new one each time, the server
+refuses (403), so only who started it gets in. --log reads any format python-can reads,
+picked by the suffix (bus.log is candump -L); silences longer than a second are shortened to
+one. A log in a run's folder shows the run's fault rules too, with what each did over the
+whole run (summary.json).
 Ctrl-C or SIGTERM stop cleanly (exit 0). Needs the [watch] extra (Bokeh).
 """
 

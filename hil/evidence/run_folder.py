@@ -53,6 +53,7 @@ Layout: TypeAlias = dict[str, Union[str, "Layout"]]
 RUN_LAYOUT: Layout = {
     "bus.log": FILE, "states.csv": FILE, "summary.json": FILE, "faults.log": FILE,
     "states.png": FILE, "node-*.json": FILE,
+    "ride.toml": FILE,  # the ride driven from the live page, as a scenario (hil.drive)
     "logs": {"*.log": FILE},  # the boards' debug ports, the tx journals, the fault logs
     "nvm": {"*.nvm": FILE, "*.nvm.tmp": FILE},  # a real-time run's ECU memories (hil.diag.nvm)
 }

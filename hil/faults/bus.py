@@ -72,9 +72,10 @@ class FaultBus(can.BusABC):
         self.release = release
         self.record = record
         self.channel_info = f"faults({inner.channel_info})"
-        mine = [t for t in targets if t.board == board]
-        self._tx = [_Active(t, seed) for t in mine if t.direction == "tx"]
-        self._rx = [_Active(t, seed) for t in mine if t.direction == "rx"]
+        self.seed = seed
+        self._tx: list[_Active] = []
+        self._rx: list[_Active] = []
+        self.add(targets)
         self._messages = {m.frame_id: m for m in db.messages}
         self._value_bits = {m.frame_id: _value_bit_positions(m) for m in db.messages}
         self._held_rx: list = []  # heap of (due, order, frame)
@@ -83,6 +84,17 @@ class FaultBus(can.BusABC):
         self._order = itertools.count()
         # BusABC keeps no channel: the name it is given is only what the inner bus is.
         super().__init__(channel=self.channel_info, **kwargs)
+
+    def add(self, targets) -> None:
+        """More rules at this board (the live page's, while the run goes); each draws from its
+        own stream, as if it had been there from the start."""
+        for t in targets:
+            if t.board == self.board:
+                (self._tx if t.direction == "tx" else self._rx).append(_Active(t, self.seed))
+
+    @property
+    def rule_indices(self) -> set[int]:
+        return {a.rule.index for a in (*self._tx, *self._rx)}
 
     # -- the wire ---------------------------------------------------------------------------
     def send(self, msg: can.Message, timeout: float | None = None) -> None:

@@ -63,12 +63,13 @@ class FaultPlan:
 
     def layer(self, bus: can.BusABC, board: str, db, clock: Callable[[], float],
               release: Callable[[], float | None], record: FaultRecord,
-              ride_end: Callable[[], float | None] = lambda: None) -> can.BusABC:
-        """``bus`` with the fault layer on it where a frame rule acts at ``board``; else ``bus``.
+              ride_end: Callable[[], float | None] = lambda: None, live: bool = False) -> can.BusABC:
+        """``bus`` with the fault layer on it where a frame rule acts at ``board``, or on every
+        board when ``live`` (rules may come later: ``FaultBus.add``); else ``bus``.
         ``clock`` is the board's time, ``release`` the scenario's (board time, None before),
         ``ride_end`` when the ride ended (None: not yet), which closes every rule's window."""
         mine = self.at(board)
-        if not mine:
+        if not mine and not live:
             return bus
         return FaultBus(bus, board, list(mine), self.seed, db, clock=clock, release=release,
                         record=record, ride_end=ride_end)

@@ -43,6 +43,9 @@ class RunPlan:
     bitrate: int = 1_000_000  # the bus's, from the scenario or the DBC's Baudrate
     db: Any = field(default=None, compare=False, repr=False)  # the loaded DBC (cantools)
     nvm: Path | None = None  # the ECUs' NVM files' folder (--nvm): None, a fresh memory per run
+    # The live page may add fault rules while it runs (run --watch): every board gets its fault
+    # layer and its fault log from the start, so that a rule added later has a place to act.
+    live: bool = False
 
     @classmethod
     def build(cls, scenario: Scenario, db, dbc: Path | None = None, bus: BusSpec | None = None,
@@ -69,12 +72,24 @@ class RunPlan:
         """The same plan on a real bus: a real-time run."""
         return replace(self, bus=bus)
 
+    def driven(self) -> RunPlan:
+        """The same plan, open to fault rules added while it runs (the live page's)."""
+        return replace(self, live=True)
+
+    def with_faults(self, texts: Iterable[str], where: str) -> RunPlan:
+        """The plan with more fault rules (the live page's), checked and placed as the
+        scenario's are: a rule that does not fit is a ``ScenarioError`` naming ``where``."""
+        scenario = self.scenario.with_faults(list(texts), where)
+        faults = FaultPlan.build(scenario.faults, scenario.seed, self.db, BOARD_NAMES, self.external)
+        return replace(self, scenario=scenario, faults=faults)
+
     def __reduce__(self):
         # Pickled without the loaded DBC (cantools objects): the receiver loads it from its path.
         return (_restored, (self.scenario, self.faults, self.dbc, self.bus, self.external,
-                            self.scheduling, self.bus_model, self.bitrate, self.nvm))
+                            self.scheduling, self.bus_model, self.bitrate, self.nvm, self.live))
 
 
-def _restored(scenario, faults, dbc, bus, external, scheduling, bus_model, bitrate, nvm) -> RunPlan:
+def _restored(scenario, faults, dbc, bus, external, scheduling, bus_model, bitrate, nvm,
+              live) -> RunPlan:
     return RunPlan(scenario, faults, dbc, bus, external, scheduling, bus_model, bitrate,
-                   load_dbc(dbc), nvm)
+                   load_dbc(dbc), nvm, live)

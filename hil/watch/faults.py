@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import json
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import NamedTuple
 
@@ -39,22 +39,25 @@ class LiveFaults:
     heading = "Fault rules (so far)"
 
     def __init__(self):
-        self._rules: tuple[tuple[int, str], ...] = ()
+        self._rules_now: Callable[[], Sequence] = tuple
         self._logs: Path | None = None
         self._kills: Callable[[], list[dict]] = list
         self._offsets: dict[Path, int] = {}
         self._injected: Counter[int] = Counter()
         self._seen_at: dict[int, float | None] = {}
 
-    def follow(self, rules, logs: Path, kills: Callable[[], list[dict]] = list) -> None:
-        """``rules``: the run's FaultRule list; ``logs``: its logs folder; ``kills``: the
-        supervisor's records of the kills so far (``Orchestrator.injected``)."""
-        self._rules = tuple((r.index, r.text) for r in rules)
+    def follow(self, rules: Callable[[], Sequence], logs: Path,
+               kills: Callable[[], list[dict]] = list) -> None:
+        """``rules``: the run's FaultRule list as it is now (the live page adds to it);
+        ``logs``: its logs folder; ``kills``: the supervisor's records of the kills so far
+        (``Orchestrator.injected``)."""
+        self._rules_now = rules
         self._logs, self._kills = Path(logs), kills
         self._offsets, self._injected, self._seen_at = {}, Counter(), {}
 
     def rows(self, now_s: float | None = None) -> list[FaultRow]:
-        if self._logs is not None and self._rules:
+        rules = tuple((r.index, r.text) for r in self._rules_now())
+        if self._logs is not None and rules:
             for path in sorted(self._logs.glob(FAULT_LOG_GLOB)):
                 self._read_new(path)
             kills = Counter(int(k["rule"]) for k in list(self._kills()))
@@ -64,7 +67,7 @@ class LiveFaults:
             if n:
                 self._seen_at.setdefault(rule, now_s)
         return [FaultRow(i, text, self._injected[i], self._seen_at.get(i))
-                for i, text in self._rules]
+                for i, text in rules]
 
     def _read_new(self, path: Path) -> None:
         start = self._offsets.get(path, 0)

@@ -31,6 +31,8 @@ from bokeh.plotting import figure
 from tornado.ioloop import PeriodicCallback
 
 from hil.watch.live import LiveState, LiveView
+from hil.watch.panel import Panel, run_html
+from hil.watch.tables import table
 
 UPDATE_MS = 80  # 12.5 updates/s: at least 10 in every second, whatever the jitter
 DEFAULT_WINDOW_S = 20.0
@@ -234,10 +236,11 @@ class Page:
     job (``Dashboard.tick``) schedules with every advance of the shared grid."""
 
     def __init__(self, doc, grid: Grid, title: str, window_s: float = DEFAULT_WINDOW_S,
-                 faults=None):
+                 faults=None, control=None):
         self.doc = doc
         self.grid = grid
         self.faults = faults
+        self.control = control
         fast_plots = [plot for plot in PLOTS if not plot.slow]
         slow_plots = [plot for plot in PLOTS if plot.slow]
         self.fast, self.slow = _Panel(fast_plots, grid, window_s), _Panel(slow_plots, grid, window_s)
@@ -247,7 +250,8 @@ class Page:
         header = Div(text=f"<h2>escooter-sil watch</h2><p>{html.escape(title)}</p>")
         rows = [row(fast_cells[i:i + 2], sizing_mode="stretch_width")
                 for i in range(0, len(fast_cells), 2)]
-        doc.add_root(column(header, *rows, row(slow_cells, sizing_mode="stretch_width"),
+        panel = [Panel(doc, control).layout] if control is not None else []
+        doc.add_root(column(header, *panel, *rows, row(slow_cells, sizing_mode="stretch_width"),
                             self.status, sizing_mode="stretch_width"))
         doc.title = f"escooter-sil watch: {title}"
         # The newest frame's t at each update, last in it: the browser can tell when an update
@@ -257,9 +261,9 @@ class Page:
         self.updates = 0
 
     def status_text(self, state: LiveState) -> str:
-        if self.faults is None:
-            return status_html(state, self.grid.live)
-        return status_html(state, self.grid.live, self.faults.rows(state.t_s), self.faults.heading)
+        text = (status_html(state, self.grid.live) if self.faults is None else
+                status_html(state, self.grid.live, self.faults.rows(state.t_s), self.faults.heading))
+        return text + (run_html(self.control) if self.control is not None else "")
 
     def update(self, state: LiveState) -> None:
         """Stream the grid's rows this page has not shown; ``state``: the grid's advance's."""
@@ -284,19 +288,21 @@ class Dashboard(Handler):
     lock; one whose redraw has not run yet (a busy host) is given no second one, and takes the
     newest state when it runs: redraws never pile up behind a slow page."""
 
-    def __init__(self, grid: Grid, title: str, window_s: float = DEFAULT_WINDOW_S, faults=None):
+    def __init__(self, grid: Grid, title: str, window_s: float = DEFAULT_WINDOW_S, faults=None,
+                 control=None):
         super().__init__()
         self.grid = grid
         self.title = title
         self.window_s = window_s
         self.faults = faults
+        self.control = control
         self.pages: list[Page] = []  # those of the sessions not destroyed yet
         self.state = grid.live.snapshot()  # the newest advance's
         self._due: set[Page] = set()  # pages whose redraw is scheduled and has not run
         self._job: PeriodicCallback | None = None
 
     def modify_document(self, doc) -> None:
-        page = Page(doc, self.grid, self.title, self.window_s, self.faults)
+        page = Page(doc, self.grid, self.title, self.window_s, self.faults, self.control)
         self.pages.append(page)
         doc.on_session_destroyed(lambda _session_context: self._forget(page))
 
@@ -334,22 +340,16 @@ def _swatch(color: str, dashed: bool, label: str) -> str:
 
 
 def make_application(live: LiveView, title: str, window_s: float = DEFAULT_WINDOW_S,
-                     faults=None) -> Application:
-    """``faults``: where the fault rules' counts come from (``hil.watch.faults``), or None."""
+                     faults=None, control=None) -> Application:
+    """``faults``: where the fault rules' counts come from (``hil.watch.faults``), or None;
+    ``control``: the run the panel drives (``hil.drive.control.RunControl``), or None: no
+    panel (a recorded log)."""
     # What the browser keeps: the window's rows, and a quarter more.
     grid = Grid(live, math.ceil(1.25 * window_s * 2 / BUCKET_S))
-    return Application(Dashboard(grid, title, window_s, faults))
+    return Application(Dashboard(grid, title, window_s, faults, control))
 
 
-# -- the table --------------------------------------------------------------------------------
-def _table(head: tuple[str, ...], rows: list[tuple]) -> str:
-    cells = "".join(f"<th style='text-align:left;padding:0 1em 0 0'>{html.escape(h)}</th>"
-                    for h in head)
-    body = "".join("<tr>" + "".join(f"<td style='padding:0 1em 0 0'>{html.escape(str(c))}</td>"
-                                    for c in row) + "</tr>" for row in rows)
-    return f"<table style='font-family:monospace'><tr>{cells}</tr>{body}</table>"
-
-
+# -- the tables --------------------------------------------------------------------------------
 def rejections(state: LiveState, label: str) -> str:
     kinds = state.rejected.get(label, {})
     if kinds:
@@ -377,17 +377,17 @@ def status_html(state: LiveState, live: LiveView, fault_rows=(),
                  rejections(state, label)) for label in labels]
     return (f"<p>bus time t = {t}</p>"
             "<div style='display:flex;gap:3em;flex-wrap:wrap'>"
-            f"<div><h3>Boards</h3>{_table(('board', 'state', 'last heard (t, s)'), boards)}</div>"
-            f"<div><h3>Faults</h3>{_table(('', ''), faults)}</div>"
+            f"<div><h3>Boards</h3>{table(('board', 'state', 'last heard (t, s)'), boards)}</div>"
+            f"<div><h3>Faults</h3>{table(('', ''), faults)}</div>"
             f"<div><h3>Messages</h3>"
-            f"{_table(('message', 'frames', 'load', 'rejected'), messages)}</div>"
+            f"{table(('message', 'frames', 'load', 'rejected'), messages)}</div>"
             f"{_rules_table(fault_rows, faults_heading)}</div>")
 
 
 def _rules_table(rows, heading: str) -> str:
     if not rows:
         return ""
-    table = [(r.rule, r.fault, r.injected, "-" if r.seen_at_s is None else f"{r.seen_at_s:.2f}")
+    shown = [(r.rule, r.fault, r.injected, "-" if r.seen_at_s is None else f"{r.seen_at_s:.2f}")
              for r in rows]
     return (f"<div><h3>{html.escape(heading)}</h3>"
-            f"{_table(('rule', 'fault', 'injected', 'first seen (t, s)'), table)}</div>")
+            f"{table(('rule', 'fault', 'injected', 'first seen (t, s)'), shown)}</div>")

@@ -54,6 +54,21 @@ class BabblingNode:
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name=BABBLER, daemon=True)
 
+    @classmethod
+    def bring(cls, babbler: BabblingNode | None, plan: RunPlan, out: Path, epoch: float,
+              release) -> BabblingNode | None:
+        """The run's babbling node once a babble rule of ``plan`` needs one (at the start, or
+        when the live page adds one): ``babbler`` itself when it runs already (it learns the new
+        rules), a new one started, or None."""
+        if not cls.needed(plan):
+            return babbler
+        if babbler is not None:
+            babbler.bus.wire.add(plan.faults.wire, plan.faults.dominant)
+            return babbler
+        babbler = cls(plan, out, epoch, release)
+        babbler.start()
+        return babbler
+
     @staticmethod
     def needed(plan: RunPlan) -> bool:
         """Whether a babble rule of the plan brings its own node."""

@@ -17,6 +17,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from hil.faults import kills
 from hil.running.plan import RunPlan
 from hil.running.realtime import protocol
 
@@ -96,6 +97,20 @@ class BoardProcesses:
         else:
             self.replacements.append(child)
         return child
+
+    def adopt(self, plan: RunPlan, epoch: float, release: float | None) -> None:
+        """The plan with the live page's rules: every process is told its faults; a kill with
+        a restart gets its replacement now (imported and waiting when its time comes), started
+        with the new plan and told the run's start and release."""
+        self.plan_line = protocol.plan_line(plan)
+        self.tell_all(protocol.faults_line(plan.faults))
+        have = {(c.name, c.instance) for c in self.all()}
+        for name, instance in kills.restarts(plan.faults.outages):
+            if (name, instance) not in have:
+                child = self.start(name, instance)
+                child.tell(protocol.start_line(epoch))
+                if release is not None:
+                    child.tell(protocol.release_line(release))
 
     def joined(self, child: Child) -> None:
         """A replacement sent its first frame: it is the board's process from now on."""

@@ -11,16 +11,18 @@ the answers (so was the tap, which is why it reads its own socket, filtered to i
 
 from __future__ import annotations
 
+import queue
 import threading
 import time
 from collections.abc import Callable
+from concurrent.futures import Future
 from pathlib import Path
 
 import can_dbc
 from hil.diag import ECU_NAMES
 from hil.diag.bus import BusTester
 from hil.diag.client import read_fault_memories
-from hil.diag.requests import answer, not_sent
+from hil.diag.requests import DiagRequest, DiagStep, answer, not_sent
 from hil.evidence.run_folder import logs_dir
 from hil.running.plan import RunPlan
 from hil.running.realtime.host import GUEST_PRIORITY, use_scheduling
@@ -40,6 +42,7 @@ class RunTester:
         self.dtcs: dict[str, list | str] | None = None
         self.finished = False
         self._steps = list(plan.scenario.diag)
+        self._asked: queue.Queue[tuple[DiagStep, Future]] = queue.Queue()  # the live page's
         self._stop = threading.Event()  # the run stopped: no more requests
         self._read = threading.Event()  # the ride ended: the requests left, then the read
         self._thread = threading.Thread(target=self._run, name="tester", daemon=True)
@@ -51,6 +54,7 @@ class RunTester:
             release = self.release()
             if release is not None:
                 self._due(release, time.monotonic() - self.epoch)
+            self._answer_asked(release)
             if self._read.is_set() and not self._steps:
                 ecus = [b for b in ECU_NAMES if b in self.plan.emulated]
                 self.dtcs = read_fault_memories(self.tester.client, ecus, release)
@@ -62,6 +66,30 @@ class RunTester:
             result = answer(self.tester.client, self._steps.pop(0), release)
             result["answered_at_s"] = round(time.monotonic() - self.epoch - release, 4)
             self.answers.append(result)
+
+    def ask(self, board: str, text: str) -> Future:
+        """A request the live page asks now (``hil.diag.requests``' grammar; a bad one raises
+        ``DiagRequestError``); the future's result is its record, as a [[diag]] step's, which
+        summary.json keeps with theirs."""
+        done: Future = Future()
+        t = time.monotonic() - self.epoch - (self.release() or 0.0)
+        step = DiagStep(round(max(0.0, t), 4), board, DiagRequest.parse(text))
+        if self.finished:
+            done.set_result(not_sent(step, "the run has ended"))
+        else:
+            self._asked.put((step, done))
+        return done
+
+    def _answer_asked(self, release: float | None) -> None:
+        while not self._stop.is_set():
+            try:
+                step, done = self._asked.get_nowait()
+            except queue.Empty:
+                return
+            result = answer(self.tester.client, step, release)
+            result["asked_from"] = "page"
+            self.answers.append(result)
+            done.set_result(result)
 
     def sent_by_message(self) -> dict[str, int]:
         """The frames it put on the wire, per message: bus.log must have them all."""
@@ -77,5 +105,8 @@ class RunTester:
         self._thread.join()
         self.answers.extend(not_sent(step, "the run stopped before its time") for step in self._steps)
         self._steps.clear()
+        while not self._asked.empty():  # asked as the run ended: said so, never left waiting
+            step, done = self._asked.get_nowait()
+            done.set_result(not_sent(step, "the run has ended"))
         self.tester.close()
         return (self.dtcs if read else None), self.answers

@@ -1,6 +1,6 @@
 """A supervised node's side of the orchestrator's lines on its stdin (``hil.running.realtime.
-protocol``): the run's plan first, then ``start EPOCH`` once and ``release T`` when the plant
-lets go.
+protocol``): the run's plan first, then ``start EPOCH`` once, ``release T`` when the plant
+lets go, and ``faults DATA`` whenever the live page adds a fault rule.
 
 The plan is read before anything else, synchronously: the node is built from it. The rest is
 read by one thread, which is the only writer of what it learns (the epoch, the release); the
@@ -13,6 +13,7 @@ import threading
 import time
 from typing import TextIO
 
+from hil.faults.plan import FaultPlan
 from hil.running.plan import RunPlan
 from hil.running.realtime import protocol
 from hil.signals import StopSignals
@@ -26,6 +27,7 @@ class SupervisorLink:
         self.plan: RunPlan = protocol.read_plan(stdin)
         self.epoch: float | None = None
         self._release: float | None = None
+        self._faults: FaultPlan | None = None  # the newest plan of faults, not taken yet
         self._started = threading.Event()
         self.gone = False
         threading.Thread(target=self._read, name="supervisor-link", daemon=True).start()
@@ -36,13 +38,20 @@ class SupervisorLink:
             if command is None:
                 continue
             what, value = command
-            if what == "start" and self.epoch is None:
+            if what == "start" and self.epoch is None and isinstance(value, float):
                 self.epoch = value
                 self._started.set()
-            elif what == "release":
+            elif what == "release" and isinstance(value, float):
                 self._release = value
+            elif what == "faults" and isinstance(value, FaultPlan):
+                self._faults = value
         self.gone = True
         self._started.set()  # EOF: the orchestrator is gone
+
+    def take_faults(self) -> FaultPlan | None:
+        """The fault plan the orchestrator sent last, once (None: nothing new since)."""
+        faults, self._faults = self._faults, None
+        return faults
 
     def release(self) -> float | None:
         """The plant's release (board time), once the orchestrator passed it on."""

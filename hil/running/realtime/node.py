@@ -157,7 +157,7 @@ class _Node:
         """Where this board's injected faults go: its own fault log, merged into faults.log by
         `run`; a record that stays empty when nothing of the plan acts at this board."""
         setup = self.setup
-        if setup.out is not None and self.plan.faults.acts_at(setup.board):
+        if setup.out is not None and (self.plan.faults.acts_at(setup.board) or self.plan.live):
             self.fault_log = self.files.enter_context(
                 open(logs_dir(setup.out) / f"faults-{setup.board}.log", "a", encoding="utf-8"))
         return FaultRecord(self.fault_log, iface_label(self._bus_spec))
@@ -247,12 +247,20 @@ class _Node:
             epoch=epoch if epoch is not None else time.monotonic(), release=self._release(),
             faults=self.plan.faults, record=self.fault_record, limit=self.limit,
             journal=self.journal, collector=self.collector, power=power, power_cycle=self._power_cycle,
+            live=self.plan.live,
             controller=ControllerBusSpec(self.controller, self._io_ids(), self.plan.bitrate,
                                          self._bus_spec.interface == "udp_multicast")
             if self.controller is not None else None))
         if epoch is None:  # stopped (or orphaned) before the start
             runner.stop.set()
         return runner
+
+    def adopt(self, faults) -> None:
+        """The fault plan with the live page's rules: this power-up's outage (a kill the page
+        added) and the rules that act here, from the next tick."""
+        _, self.ends = kills.life(faults.outages, self.setup.board, self.setup.instance)
+        if self.runner is not None:
+            self.runner.adopt(faults, self.ends.down_s if self.ends is not None else None)
 
     def _io_ids(self) -> frozenset[int]:
         return frozenset(m.frame_id for m in self.plan.db.messages if can_dbc.is_io(m))
@@ -332,6 +340,8 @@ class _PeriodHooks:
         node, runner = self.node, self.runner
         if node.stop_requested.stopped:
             runner.stop.set()
+        if node.link is not None and (faults := node.link.take_faults()) is not None:
+            node.adopt(faults)
         if not self.joined_told and runner.first_sent_at is not None:
             _emit(protocol.Joined(round(runner.first_sent_at, 6)))  # the restart's first frame
             self.joined_told = True
@@ -339,7 +349,9 @@ class _PeriodHooks:
             self._scenario_clock(self.clock)
         if node.link is not None and time.monotonic() >= self.next_status:
             self.next_status += STATUS_INTERVAL_S
-            _emit(runner.stats.status(node.setup.board, sum(node.fault_record.injected.values())))
+            c = node.controller
+            _emit(runner.stats.status(node.setup.board, sum(node.fault_record.injected.values()),
+                                      f"{c.state} (TEC {c.tec}, REC {c.rec})" if c is not None else None))
 
     def _scenario_clock(self, clock: ScenarioClock) -> None:
         """The plant knows the release first-hand: it tells the orchestrator, which tells the

@@ -58,7 +58,7 @@ STATUS_EVERY_S = 0.2  # the live status line's redraws
 class Orchestrator:
     def __init__(self, plan: RunPlan, out_dir: Path, record: Path | None = None,
                  ready_timeout_s: float = 120.0, stream=None,
-                 external_timeout_s: float = DEFAULT_TIMEOUT_S, listeners=()):
+                 external_timeout_s: float = DEFAULT_TIMEOUT_S, listeners=(), control=None):
         assert plan.bus is not None, "a real-time run needs a bus"
         self.plan, self.sc, self.spec, self.db = plan, plan.scenario, plan.bus, plan.db
         self.out = Path(out_dir)
@@ -74,6 +74,8 @@ class Orchestrator:
         self.wall_start: float | None = None
         self.listeners = tuple(listeners)  # more of the tap's listeners (run --watch's page)
         self.tester: RunTester | None = None  # the run's tester, once the boards have started
+        self.control = control  # the live page's (hil.drive.control.RunControl), or None
+        self.babbler: BabblingNode | None = None
 
     @property
     def injected(self) -> list[dict]:
@@ -93,23 +95,21 @@ class Orchestrator:
     def _run(self) -> dict:
         logs_dir(self.out)
         tap: Tap | None = None
-        babbler: BabblingNode | None = None
         read: tuple[dict[str, list | str] | None, list[dict]] = (None, [])
         stopped_because = "not started"
         try:
             self._spawn()
             self._wait_ready()
-            self._say_scheduling()
+            if (note := scheduling_note(self.boards.up.values())) is not None:
+                self._say(note)
             tap = Tap(self.out, self.spec, self.db, [self.seats.watch, *self.listeners])
             self._start()
-            if BabblingNode.needed(self.plan):
-                assert self.events.epoch is not None
-                babbler = BabblingNode(self.plan, self.out, self.events.epoch,
-                                       lambda: self.events.release_time)
-                babbler.start()
-            assert self.events.epoch is not None  # set by _start
-            self.tester = RunTester(self.plan, self.out, self.events.epoch,
-                                    lambda: self.events.release_time)
+            epoch, release = self.events.epoch, lambda: self.events.release_time
+            assert epoch is not None  # set by _start
+            self.babbler = BabblingNode.bring(None, self.plan, self.out, epoch, release)
+            self.tester = RunTester(self.plan, self.out, epoch, release)
+            if self.control is not None:
+                self.control.attach(self)
             stopped_because = self._supervise(tap.monitor)
             if stopped_because in ("fell", "scenario complete"):  # the ECUs are still up
                 self._say("reading the ECUs' fault memory (UDS) ...")
@@ -123,13 +123,15 @@ class Orchestrator:
         finally:
             if self.tester is not None and not self.tester.finished:
                 read = self.tester.finish(read=False)
+            if self.control is not None:
+                self.control.detach(self._say)
             stop_time = time.monotonic()
             self.boards.stop(STOP_GRACE_S)
             self.events.drain()  # the last protocol lines (exit reports) the readers queued
             self.boards.reports_from_files()
             if tap is not None:
                 tap.stop()
-            babbled = babbler.stop() if babbler is not None else None
+            babbled = self.babbler.stop() if self.babbler is not None else None
             self._say("writing bus.log from the boards' journals ...")
             evidence = write_bus_log(self.out, self.record)
             summary = summarise_realtime(self._record(evidence, tap, stop_time, stopped_because,
@@ -146,6 +148,16 @@ class Orchestrator:
             self.boards.start(name)
         for name, instance in kills.restarts(self.plan.faults.outages):
             self.boards.start(name, instance)
+
+    def add_faults(self, texts: list[str]) -> None:
+        """Rules the live page adds (in this thread), placed as the scenario's (a ScenarioError
+        refuses them, nothing changed), then sent to every node (``BoardProcesses.adopt``)."""
+        plan, events = self.plan.with_faults(texts, "the page's fault"), self.events
+        self.plan, self.sc, events.outages = plan, plan.scenario, plan.faults.outages
+        assert events.epoch is not None  # the page drives a started run
+        self.boards.adopt(plan, events.epoch, events.release_time)
+        self.babbler = BabblingNode.bring(self.babbler, plan, self.out, events.epoch,
+                                          lambda: events.release_time)
 
     def _wait_ready(self) -> None:
         deadline = time.monotonic() + self.ready_timeout_s
@@ -205,14 +217,6 @@ class Orchestrator:
             babbler=babbled, dtcs=read[0], diag=read[1],
             tester_sent=self.tester.sent_by_message() if self.tester is not None else {})
 
-    def _say_scheduling(self) -> None:
-        """One line when a board could not have SCHED_FIFO (the control boards' reason)."""
-        notes = [c.ready.scheduling_note for c in self.boards.up.values()
-                 if c.ready is not None and c.ready.scheduling_note]
-        if notes:
-            self._say(f"boards run under the normal scheduler: {notes[0]}; a busy host may then "
-                      "stall them (a host overrun, named in the verdict)")
-
     def _say(self, text: str) -> None:
         print(text, file=self.stream, flush=True)
 
@@ -229,8 +233,10 @@ class Orchestrator:
         next_draw = 0.0
         while True:
             self.stop_signals.raise_if_stopped()
-            if events.next(0.05):
+            if events.next(0.02 if self.control is not None else 0.05):  # the page: more often
                 events.drain()
+            if self.control is not None:
+                self.control.serve()
             ended = self._ended(epoch)
             if ended is not None:
                 return ended
@@ -295,3 +301,13 @@ class Orchestrator:
         if release is not None and now > epoch + release + self.sc.duration_s + FINISH_SLACK_S:
             raise RunError("the plant did not finish its scenario in time; "
                            f"see {self.out / 'logs' / 'plant.log'}")
+
+
+def scheduling_note(children) -> str | None:
+    """One line when a board could not have SCHED_FIFO (the control boards' reason)."""
+    notes = [c.ready.scheduling_note for c in children
+             if c.ready is not None and c.ready.scheduling_note]
+    if not notes:
+        return None
+    return (f"boards run under the normal scheduler: {notes[0]}; a busy host may then stall them "
+            "(a host overrun, named in the verdict)")

@@ -3,10 +3,11 @@
 A node writes one line per event on its stdout, ``@escooter KIND {json}``; everything else it
 prints is ignored. The orchestrator writes on the node's stdin first ``plan DATA`` (the run's
 ``RunPlan``, pickled and base64-encoded: the node runs on the plan the orchestrator checked, not
-on text to parse again), then ``start EPOCH`` (once) and ``release T`` (the plant's release,
-board time). Each event is a dataclass here; ``encode`` and ``decode`` (and ``plan_line`` and
-``read_plan``) are the only places that know the wire spelling, so a field read on one side
-was written on the other.
+on text to parse again), then ``start EPOCH`` (once), ``release T`` (the plant's release,
+board time) and, in a run driven from the live page, ``faults DATA`` (the fault plan with the
+rules the page added, pickled like the plan). Each event is a dataclass here; ``encode`` and
+``decode`` (and ``plan_line``, ``read_plan``, ``faults_line``) are the only places that know the
+wire spelling, so a field read on one side was written on the other.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from firmware.boards.master import MasterReport
 from plant.board import PlantReport
 
 if TYPE_CHECKING:
+    from hil.faults.plan import FaultPlan
     from hil.running.plan import RunPlan
 
 PREFIX = "@escooter"  # marks the protocol's lines on a node's stdout
@@ -62,6 +64,7 @@ class Status:
     longest_stall_ms: float
     host_overruns: int
     faults_injected: int
+    can_state: str | None  # its emulated CAN controller's: "error-active (TEC 0, REC 0)"
 
 
 @dataclass(frozen=True)
@@ -224,8 +227,17 @@ def release_line(t: float) -> str:
     return f"release {t!r}"
 
 
-def parse_command(line: str) -> tuple[str, float] | None:
-    """An orchestrator's line on stdin: ("start", epoch) or ("release", t); None otherwise."""
+def faults_line(faults: FaultPlan) -> str:
+    """The run's fault plan again, with the rules the live page added (pickled, as the plan)."""
+    return "faults " + base64.b64encode(pickle.dumps(faults)).decode("ascii")
+
+
+def parse_command(line: str) -> tuple[str, float] | tuple[str, FaultPlan] | None:
+    """An orchestrator's line on stdin: ("start", epoch), ("release", t) or ("faults",
+    FaultPlan); None otherwise."""
+    word, _, data = line.strip().partition(" ")
+    if word == "faults" and data:
+        return "faults", pickle.loads(base64.b64decode(data))
     parts = line.split()
     if len(parts) == 2 and parts[0] in ("start", "release"):
         try:

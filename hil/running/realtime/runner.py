@@ -74,11 +74,12 @@ class DeadlineStats:
     def __post_init__(self) -> None:
         self.lateness = array.array("d")
 
-    def status(self, board: str, faults_injected: int) -> Status:
+    def status(self, board: str, faults_injected: int, can_state: str | None = None) -> Status:
         """Cheap enough to report from inside the loop (no percentiles: their first numpy call
         alone stalled the loop by ~30 ms)."""
         return Status(board, self.periods, self.misses, self.skipped,
-                      round(self.longest_stall_s * 1e3, 3), self.overrun_count, faults_injected)
+                      round(self.longest_stall_s * 1e3, 3), self.overrun_count, faults_injected,
+                      can_state)
 
     def report(self) -> HostFigures:
         late = np.frombuffer(self.lateness, dtype=float) if len(self.lateness) else np.zeros(1)
@@ -141,6 +142,7 @@ class RunnerSetup:
     controller: ControllerBusSpec | None = None  # its CAN controller over a transport without one
     power: Power = Power()
     power_cycle: Callable[[], Board] | None = None  # a fresh board after an ECUReset
+    live: bool = False  # the live page may add rules: the fault layer is there from the start
     clock: Callable[[], float] = time.monotonic
     wall: Callable[[], float] = time.time
 
@@ -174,9 +176,11 @@ class NodeRunner:
         self.stalls: tuple[stalls.Stall, ...] = ()
         if setup.faults is not None:
             self.bus = setup.faults.layer(self.bus, setup.name, db, clock=lambda: self.now,
-                                          release=setup.release, record=setup.record)
+                                          release=setup.release, record=setup.record,
+                                          live=setup.live)
             self.stalls = tuple(s for s in setup.faults.stalls if s.board == setup.name)
         self.fault_bus = self.bus if isinstance(self.bus, FaultBus) else None
+        self.cut_after_s = setup.power.cut_after_s  # a kill the live page adds moves it
         self.limit = setup.limit
         self.overrun_gap_s = setup.limit.overrun_gap_s(board.period_s) if setup.limit else float("inf")
         self.stop = threading.Event()
@@ -204,10 +208,27 @@ class NodeRunner:
 
     def _power_cut(self) -> float | None:
         """Board time of the power cut, once the release it counts from is known."""
-        after, release = self.setup.power.cut_after_s, self.release()
+        after, release = self.cut_after_s, self.release()
         if after is None or release is None:
             return None
         return release + after
+
+    def adopt(self, faults: FaultPlan, cut_after_s: float | None) -> None:
+        """The run's fault plan again with the rules the live page added (between ticks, in
+        the loop's thread): the new ones act at this board from now; ``cut_after_s``: the power
+        cut of this power-up as the plan's outages now say."""
+        name = self.setup.name
+        if self.fault_bus is not None:
+            have = self.fault_bus.rule_indices
+            self.fault_bus.add([t for t in faults.at(name) if t.rule.index not in have])
+        if self.controller_bus is not None:
+            self.controller_bus.wire.add(faults.wire, faults.dominant)
+            known = {t.rule.index for t in self.controller_bus.silences}
+            self.controller_bus.silences.extend(
+                t for t in faults.targets if t.rule.kind == "silence" and t.rule.message is None
+                and t.board == name and t.rule.index not in known)
+        self.stalls = tuple(s for s in faults.stalls if s.board == name)
+        self.cut_after_s = cut_after_s
 
     def _send(self, frames) -> None:
         for msg in frames:
