@@ -31,7 +31,7 @@ from hil.canbus.busload import frame_bits
 from hil.running.lockstep import run_lockstep
 from hil.running.plan import RunPlan
 from hil.watch.live import LiveView
-from tests.cli import ROOT, escooter, escooter_cmd, refused, run_cmd, udp_bus
+from tests.cli import ROOT, escooter, escooter_cmd, read_summary, refused, run_cmd, udp_bus
 from tests.processes import READY_WAIT_S, Proc, pids_with, reap
 
 DB = can_dbc.default_database()
@@ -652,3 +652,64 @@ def test_run_watch_in_headless_chromium_the_plots_grow_while_the_run_goes(tmp_pa
     assert injected and int(injected.group(1)) > 0, text
     assert shot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and shot.stat().st_size > 50_000
     assert pids_with(str(tmp_path)) == []
+
+
+@pytest.mark.realtime
+def test_the_panel_in_headless_chromium_drives_the_run_and_its_ride_replays_in_lockstep(tmp_path):
+    """The panel as a user drives it: the lean slider moved, and the speed rises in bus.log;
+    "Drop sensors 300 ms" pressed, and faults.log and the page show the rule; "Save this ride",
+    and the ride rides again in lockstep with the same verdict."""
+    pytest.importorskip("bokeh")
+    from hil.bench import browser as chromium
+    from hil.bench.panel_latency import wait_released
+
+    if (reason := chromium.missing()) is not None:
+        pytest.skip(reason)
+    out = tmp_path / "run"
+    with chromium.HeadlessChromium() as browser:
+        # 45 s: beside five boards on two cores the browser needs 10 to 20 s to load the page.
+        run = Proc(run_cmd(out, udp_bus(), "--scenario", "rest_10s", "--duration", "45", "--watch"))
+        try:
+            assert run.wait_for("live view: http://127.0.0.1:", 60), run.stderr
+            browser.open(LIVE_VIEW.search(run.stderr).group(1))
+            wait_released(browser)
+            browser.set_value("lean", 3.0)
+            time.sleep(2.0)
+            browser.set_value("lean", 0.0)
+            browser.click("Drop sensors 300 ms")
+            deadline = time.monotonic() + 20
+            while "fault 1: drop message=PLANT_SENSORS" not in (text := browser.text()):
+                assert time.monotonic() < deadline, text
+                time.sleep(0.2)
+            browser.click("Save this ride")
+            while "ride saved: " not in (text := browser.text()):
+                assert time.monotonic() < deadline, text
+                time.sleep(0.2)
+            rc = run.proc.wait(120)
+        finally:
+            run.proc.kill()
+            run.proc.wait()
+    assert rc in (0, 3), run.stderr[-2000:]  # stayed up, or the host could not keep real time
+    bench, speed = DB.get_message_by_name("BENCH_RIDER"), DB.get_message_by_name("MASTER_HMI")
+    frames = read_frames(out / "bus.log")
+    leaned = next(m.timestamp for m in frames if m.arbitration_id == bench.frame_id
+                  and bench.decode(m.data)["Lean"] == 3.0)
+    speeds = [(m.timestamp, speed.decode(m.data)["Speed"]) for m in frames
+              if m.arbitration_id == speed.frame_id]
+    before = max(abs(v) for t, v in speeds if leaned - 1.0 <= t < leaned)
+    after = max(v for t, v in speeds if leaned <= t < leaned + 3.0)
+    # rest_10s stands still (a few cm/s); 3 deg of lean for 2 s rolls it forward at 0.3 m/s
+    # and more (0.5 measured) before the master brings it back under the rider.
+    assert before < 0.1 and after > 0.3, (before, after)
+    drops = [line for line in (out / "faults.log").read_text().splitlines() if " rule 1 " in line]
+    assert drops and all(" drop " in line for line in drops)
+    s = read_summary(out)
+    assert s["faults"][0]["fault"].startswith("drop message=PLANT_SENSORS start_s=")
+    assert s["faults"][0]["injected"] == len(drops)
+    if s["verdict"] == "host overrun":
+        return  # the real-time ride was the host's: nothing to compare the replay with
+    replay = subprocess.run(escooter_cmd("run", "--lockstep", "--scenario", out / "ride.toml",
+                                         "--out", tmp_path / "replay"),
+                            capture_output=True, text=True, timeout=300)
+    assert replay.returncode in (0, 1), replay.stderr[-2000:]
+    assert read_summary(tmp_path / "replay")["verdict"] == s["verdict"]

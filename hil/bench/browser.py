@@ -94,6 +94,19 @@ def missing() -> str | None:
     return None
 
 
+# Every element matching a selector, in the document and in every shadow root below it (Bokeh
+# renders its widgets in shadow DOM).
+_DEEP_JS = """
+function deep(root, sel, out) {
+  for (const el of root.querySelectorAll('*')) {
+    if (el.matches(sel)) { out.push(el); }
+    if (el.shadowRoot) { deep(el.shadowRoot, sel, out); }
+  }
+  return out;
+}
+"""
+
+
 class HeadlessChromium:
     """``with HeadlessChromium() as browser: browser.open(url) ...``; the browser quits at the
     end, whatever happened."""
@@ -171,6 +184,29 @@ class HeadlessChromium:
         browser = self.driver.execute_script("return (performance.timeOrigin + performance.now()) / 1000;")
         after = time.time()
         return float(browser) - 0.5 * (before + after)
+
+    def click(self, label: str) -> float:
+        """Click the page's button labelled ``label`` as a user does (a DOM click, through the
+        widgets' shadow roots); returns when it was clicked, on the browser's clock (s since the
+        epoch). KeyError when the page has no such button."""
+        at = self.driver.execute_script(_DEEP_JS + """
+            const b = deep(document, 'button', []).find(e => e.textContent.trim() === arguments[0]);
+            if (!b) { return null; }
+            const at = (performance.timeOrigin + performance.now()) / 1000;
+            b.click();
+            return at;""", label)
+        if at is None:
+            raise KeyError(f"no button {label!r} on the page")
+        return float(at)
+
+    def set_value(self, name: str, value) -> None:
+        """Set the value of the page's widget named ``name`` (a slider, a text field), as a
+        user's drag or typing does: the change goes to the server."""
+        found = self.driver.execute_script(
+            "const m = Bokeh.documents[0].get_model_by_name(arguments[0]);"
+            "if (!m) { return false; } m.value = arguments[1]; return true;", name, value)
+        if not found:
+            raise KeyError(f"no widget {name!r} on the page")
 
     def screenshot(self, path) -> None:
         self.driver.save_screenshot(str(path))

@@ -69,9 +69,9 @@ class Panel:
         doc.js_on_event(DocumentReady, CustomJS(args={"lean": self.lean, "bar": self.bar},
                                                 code=KEYS_JS))
         self.force = NumericInput(value=300, low=-2000, high=2000, title="push force (N, + forward)",
-                                  width=150)
+                                  name="push-force", width=150)
         self.duration = NumericInput(value=0.2, low=0.01, high=2.55, mode="float",
-                                     title="push duration (s)", width=150)
+                                     title="push duration (s)", name="push-duration", width=150)
         push = self._button("Push", "push", self._push, "primary")
         faults = [self._button("Drop sensors 300 ms", "drop-sensors", partial(self._fault, SENSOR_DROP))]
         for board in MOTORS:
