@@ -230,3 +230,34 @@ def test_a_run_driven_from_the_page_is_on_record_and_its_saved_ride_replays_in_l
     # the bench sent it) and the real-time run has the transport's jitter. The bounds leave 4x
     # for a loaded host.
     assert rms < 0.1 and worst < 0.3
+
+
+def test_a_recorded_log_gets_no_panel_and_a_driven_run_does():
+    """watch --log builds its page without a control: nothing on it can drive anything."""
+    pytest.importorskip("bokeh")
+    from bokeh.document import Document
+
+    from hil.drive.control import RunControl
+    from hil.watch.live import LiveView
+    from hil.watch.page import make_application
+
+    def page(control):
+        doc = Document()
+        make_application(LiveView(DB), "t", control=control).handlers[0].modify_document(doc)
+        return doc
+
+    assert page(None).select_one({"name": "lean"}) is None
+    assert page(None).select_one({"name": "drop-sensors"}) is None
+    driven = page(RunControl())
+    assert driven.select_one({"name": "lean"}) is not None
+    assert driven.select_one({"name": "drop-sensors"}) is not None
+
+
+def test_the_panel_refuses_what_it_cannot_do_in_one_line_without_a_run():
+    from hil.drive.control import RunControl
+
+    control = RunControl()
+    assert control.set_rider(lean_deg=1.0) is None and control.push(100.0, 0.1) is None
+    assert control.fault("drop message=PLANT_SENSORS").result(1) == "no run is going: nothing to inject into"
+    assert control.diag("master", "read-dtc").result(1)["response"] == "no run is going"
+    assert control.save() is None

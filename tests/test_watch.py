@@ -681,6 +681,11 @@ def test_the_panel_in_headless_chromium_drives_the_run_and_its_ride_replays_in_l
             while "fault 1: drop message=PLANT_SENSORS" not in (text := browser.text()):
                 assert time.monotonic() < deadline, text
                 time.sleep(0.2)
+            # the page's fault table: the rule as the run took it, and what it did so far
+            table = re.compile(r"drop message=PLANT_SENSORS start_s=\S+ end_s=\S+ (\d+)")
+            while not ((m := table.search(text := browser.text())) and int(m.group(1)) > 0):
+                assert time.monotonic() < deadline, text
+                time.sleep(0.2)
             browser.click("Save this ride")
             while "ride saved: " not in (text := browser.text()):
                 assert time.monotonic() < deadline, text
