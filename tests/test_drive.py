@@ -208,6 +208,9 @@ def test_a_run_driven_from_the_page_is_on_record_and_its_saved_ride_replays_in_l
     # On the bus and in bus.log: the bench's frames (the change, then every 100 ms).
     bench = [line for line in (out / "bus.log").read_text().splitlines() if f" {BENCH.frame_id:03X}#" in line]
     assert len(bench) >= 10
+    # ... each of them: the bench's own count is held against bus.log, as a board's is
+    assert s["frames_sent_by_message"]["BENCH_RIDER"] == len(bench)
+    assert s["frames_not_recorded"] == {}
     # The rules on record as the scenario's are; the drop's frames inside its window.
     rules = {f["rule"]: f for f in s["faults"]}
     start, end = (float(w.split("=")[1]) for w in rules[1]["fault"].split()[2:4])

@@ -667,8 +667,9 @@ def test_the_panel_in_headless_chromium_drives_the_run_and_its_ride_replays_in_l
         pytest.skip(reason)
     out = tmp_path / "run"
     with chromium.HeadlessChromium() as browser:
-        # 45 s: beside five boards on two cores the browser needs 10 to 20 s to load the page.
-        run = Proc(run_cmd(out, udp_bus(), "--scenario", "rest_10s", "--duration", "45", "--watch"))
+        # 60 s: beside five boards on two cores the browser needs 10 to 20 s to load the page,
+        # beside a CPU hog more; what the test does after takes 10 s at most.
+        run = Proc(run_cmd(out, udp_bus(), "--scenario", "rest_10s", "--duration", "60", "--watch"))
         try:
             assert run.wait_for("live view: http://127.0.0.1:", 60), run.stderr
             browser.open(LIVE_VIEW.search(run.stderr).group(1))
@@ -677,7 +678,7 @@ def test_the_panel_in_headless_chromium_drives_the_run_and_its_ride_replays_in_l
             time.sleep(2.0)
             browser.set_value("lean", 0.0)
             browser.click("Drop sensors 300 ms")
-            deadline = time.monotonic() + 20
+            deadline = time.monotonic() + 40
             while "fault 1: drop message=PLANT_SENSORS" not in (text := browser.text()):
                 assert time.monotonic() < deadline, text
                 time.sleep(0.2)

@@ -4,6 +4,7 @@ update and every tab streams the same rows (hil.watch.page.Dashboard)."""
 from __future__ import annotations
 
 import asyncio
+import math
 
 import pytest
 
@@ -136,6 +137,7 @@ def test_the_server_advances_the_grid_by_itself_from_its_start_to_its_stop():
 
     before, ticks, later = asyncio.run(serve())
     assert 1 <= ticks - before <= 7 and later == ticks  # at most one per UPDATE_MS
-    assert grid.total == 2 * round(0.5 / BUCKET_S) - 2  # the last bucket is not complete yet
+    # 500 frames, the newest at t = 0.499 s: every bucket before the newest's is complete
+    assert grid.total == 2 * math.floor(0.499 / BUCKET_S)
     for page in dashboard.pages:
         assert list(page.fast.source.data["t"]) == list(grid.t)

@@ -21,12 +21,12 @@ import can_dbc
 from hil.evidence.run_folder import logs_dir
 from hil.running.plan import RunPlan
 from hil.running.realtime.journal import TxJournal, journal_path
+from hil.running.realtime.report import BENCH as NODE
 from hil.transport.candump import iface_label
 from hil.transport.edge import EdgeBus
 from hil.transport.spec import open_bus
 from plant.rider import MESSAGE
 
-NODE = "bench"
 PUSH_COUNT_MODULO = 256  # PushCount is 8 bits
 
 

@@ -59,6 +59,7 @@ class RunControl:
         self.inputs: list[RiderInput] = []  # the rider's, in the order sent
         self.rules: list[str] = []  # the page's rules as the run took them (their windows set)
         self.saved: Path | None = None
+        self.bench_sent: dict[str, int] = {}  # what the last run's bench sent, per message
 
     # -- the page's side ------------------------------------------------------------------------
     @property
@@ -138,6 +139,7 @@ class RunControl:
         """A run has started (its boards have their start time)."""
         with self._lock:
             self.run, self.inputs, self.rules, self.saved = run, [], [], None
+            self.bench_sent = {}
             self.bench = BenchRiderNode(run.plan, run.out)
 
     def serve(self) -> None:
@@ -171,6 +173,7 @@ class RunControl:
             self.run = self.bench = None
         if bench is not None:
             bench.stop()
+            self.bench_sent = {bench.message.name: bench.sent} if bench.sent else {}
         while not self._requests.empty():  # asked too late: said so, never left waiting
             self._requests.get_nowait()[1].set_result("the run has ended")
         if run is None or not (self.inputs or self.rules):

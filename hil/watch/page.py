@@ -3,12 +3,14 @@
 Each browser tab is one Bokeh session with a document of its own, a ``Page``. The server runs
 one periodic job for all of them (``Dashboard.tick``): every ``UPDATE_MS`` it advances the
 shared ``Grid`` once (``Grid`` takes what is new from ``LiveView.take_new`` and puts every series
-on one 20 ms grid, keeping each bucket's lowest and highest point), then each page streams the
+on one 40 ms grid, keeping each bucket's lowest and highest point), then each page streams the
 rows it has not shown into its one ColumnDataSource (``stream(..., rollover=...)``: the browser
 keeps the last window only), moves its x range to the newest frame, ``window_s`` wide, and every
 ``STATUS_EVERY`` updates rewrites the tables and the slow plots. The page is drawn to be cheap
-to repaint twelve times a second beside a real-time run on two cores: the browser gets a fifth
-of a 500 Hz line's points, one message per update, and no canvas legend.
+to repaint twelve times a second beside a real-time run on two cores: the browser gets a tenth
+of a 500 Hz line's points, one message per update, and no canvas legend. (A fifth, a 20 ms grid,
+kept up for the first 20 s only: once the window was full, BokehJS redrawing 2 500 rows of 16
+lines fell seconds behind, 3.8 s at the 95th percentile of a 40 s run; a 40 ms grid, 0.4 s.)
 """
 
 from __future__ import annotations
@@ -36,7 +38,7 @@ from hil.watch.tables import table
 
 UPDATE_MS = 80  # 12.5 updates/s: at least 10 in every second, whatever the jitter
 DEFAULT_WINDOW_S = 20.0
-BUCKET_S = 0.02  # min/max decimation: at most 100 points/s per line reach the browser
+BUCKET_S = 0.04  # min/max decimation: at most 50 points/s per line reach the browser
 CLOCK_SOURCE = "page-clock"
 HOLD_CYCLES = 3  # a line without a new point holds its last value this many cycles, then breaks
 STATUS_EVERY = 5  # the tables and the slow plots are redrawn every fifth update (2.5 Hz)
@@ -105,9 +107,9 @@ class Grid:
     lines the server spent a third of a core on Bokeh's per-stream machinery, the browser as
     much again on the messages).
 
-    Time is cut into buckets of ``bucket_s`` (20 ms); each bucket becomes two rows, at a quarter
+    Time is cut into buckets of ``bucket_s`` (40 ms); each bucket becomes two rows, at a quarter
     and three quarters of it. A series with points in the bucket gives its lowest and its
-    highest, in time order (min/max decimation: a 500 Hz line keeps its spikes at 100 points/s);
+    highest, in time order (min/max decimation: a 500 Hz line keeps its spikes at 50 points/s);
     one without holds its last value for ``HOLD_CYCLES`` of its message's cycle (a 10 Hz
     message draws a step), then NaN: the line breaks where its frames stopped. A bucket is
     complete once a frame newer than it has come. Only the server's IOLoop thread uses it."""

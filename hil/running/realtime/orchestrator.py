@@ -215,7 +215,8 @@ class Orchestrator:
             external_report=self.seats.report(self.wall_start) if self.external else {},
             external_missing=self.seats.missing,
             babbler=babbled, dtcs=read[0], diag=read[1],
-            tester_sent=self.tester.sent_by_message() if self.tester is not None else {})
+            tester_sent=self.tester.sent_by_message() if self.tester is not None else {},
+            bench_sent=self.control.bench_sent if self.control is not None else {})
 
     def _say(self, text: str) -> None:
         print(text, file=self.stream, flush=True)

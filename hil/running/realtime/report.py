@@ -23,6 +23,8 @@ from hil.running.realtime.protocol import HostFigures, NodeReport, Ready, Timeou
 from hil.scenarios.scenario import Scenario
 from plant.board import PlantReport
 
+BENCH = "bench"  # the live page's bench node (hil.drive.bench), by its journal's name
+
 COMPLETED = ("scenario complete", "fell")  # stopped_because of a run that ran to its end
 
 
@@ -52,6 +54,7 @@ class RunRecord:
     dtcs: dict[str, list | str] | None = None  # the ECUs' fault memories, read after the ride
     diag: list[dict] = field(default_factory=list)  # the answers to the [[diag]] requests
     tester_sent: dict[str, int] = field(default_factory=dict)  # the run's tester's frames, per message
+    bench_sent: dict[str, int] = field(default_factory=dict)  # the live page's bench's, per message
 
 
 class _ReportsOverruns(Protocol):
@@ -155,6 +158,8 @@ def _accounted(run: RunRecord, merged: MergeCounts, names: dict[int, str]
     sent_by = {n: r.sent for n, r in run.reports.items() if r is not None}
     if run.tester_sent:
         sent_by[TESTER] = run.tester_sent
+    if run.bench_sent:
+        sent_by[BENCH] = run.bench_sent
     not_recorded, foreign = merged.account(sent_by, names)
     theirs = {m.name for b in run.external.values() for m in (*b.sends, *b.answers)}
     from_external = {m: n for m, n in foreign.items() if m in theirs}
@@ -174,7 +179,8 @@ def _evidence(run: RunRecord, overruns: list[dict], merged: MergeCounts, not_rec
               foreign: dict[str, int], names: dict[int, str]) -> RealtimeEvidence:
     reports, window = run.reports, run.window_s
     sent: dict[str, int] = {}
-    for counts in [r.sent for r in reports.values() if r is not None] + [run.tester_sent]:
+    for counts in [r.sent for r in reports.values() if r is not None] + [run.tester_sent,
+                                                                         run.bench_sent]:
         for name, n in counts.items():
             sent[name] = sent.get(name, 0) + n
     return RealtimeEvidence(
