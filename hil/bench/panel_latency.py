@@ -1,11 +1,12 @@
 """How long does an input on the page take to reach the bus? `run --watch`, its page open in
 headless Chromium, the panel's Push button clicked again and again.
 
-    python -m hil.bench.panel_latency [--clicks 20] [--duration 70] [--screenshot FILE]
+    python -m hil.bench.panel_latency [--clicks 20] [--after 0] [--duration 70] [--screenshot FILE]
 
 Each click is timed in the browser, on its clock, just before the DOM click; its BENCH_RIDER
 frame is the first in bus.log with the click's PushCount (the bench journals each frame as it
-sends it). Latency = the frame's timestamp minus the click's, the two clocks' offset taken out
+sends it). The clicks start ``--after`` seconds after the release (30: once the page's 20 s window is full,
+its steady state). Latency = the frame's timestamp minus the click's, the two clocks' offset taken out
 (the same machine: microseconds). The click goes over Bokeh's websocket to the server, whose
 callback sends the frame at once. Printed: the median, the 90th percentile and the worst, with
 the goal (a median under 100 ms on 2 cores). ``--screenshot FILE`` saves the page with the
@@ -52,7 +53,7 @@ def push_frames(bus_log: Path) -> dict[int, float]:
     return first
 
 
-def measure(clicks: int, duration_s: float, screenshot: Path | None) -> list[float]:
+def measure(clicks: int, duration_s: float, screenshot: Path | None, after_s: float = 0.0) -> list[float]:
     with tempfile.TemporaryDirectory(prefix="escooter-panel-") as tmp, \
             chromium.HeadlessChromium() as browser:
         run = Run(Path(tmp) / "run", 500, duration_s)
@@ -60,6 +61,7 @@ def measure(clicks: int, duration_s: float, screenshot: Path | None) -> list[flo
         try:
             browser.open(run.url())
             wait_released(browser)
+            time.sleep(after_s)
             browser.set_value("push-force", 20)  # a nudge: the scooter stays where it is
             browser.set_value("push-duration", 0.05)
             time.sleep(0.5)
@@ -86,14 +88,17 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--clicks", type=int, default=20)
     ap.add_argument("--duration", type=float, default=70.0, help="the run's (s)")
+    ap.add_argument("--after", type=float, default=0.0, help="s after the release the clicks start")
     ap.add_argument("--screenshot", type=Path, default=None, help="the page, as PNG")
     args = ap.parse_args(argv)
     if (reason := chromium.missing()) is not None:
         print(f"panel_latency: {reason}", file=sys.stderr)
         return 2
-    latencies = sorted(1e3 * x for x in measure(args.clicks, args.duration, args.screenshot))
+    latencies = sorted(1e3 * x for x in measure(args.clicks, args.duration, args.screenshot,
+                                                           args.after))
     p90 = latencies[min(len(latencies) - 1, round(0.9 * (len(latencies) - 1)))]
-    print(f"click to its first frame on the bus, {len(latencies)} clicks: median "
+    print(f"click to its first frame on the bus, {len(latencies)} clicks from {args.after:g} s "
+          f"after the release: median "
           f"{statistics.median(latencies):.1f} ms, 90th percentile {p90:.1f} ms, worst "
           f"{latencies[-1]:.1f} ms ({GOAL})")
     return 0
