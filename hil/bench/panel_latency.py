@@ -31,6 +31,15 @@ from hil.bench.watch_keeps_up import Run
 from plant.rider import MESSAGE
 
 GOAL = "goal: a median under 100 ms on 2 cores"
+# Every websocket message the page sends, stamped on the browser's clock (s since the epoch).
+WS_PROBE_JS = """
+window.__wsSends = [];
+const send = WebSocket.prototype.send;
+WebSocket.prototype.send = function (data) {
+  window.__wsSends.push((performance.timeOrigin + performance.now()) / 1000);
+  return send.call(this, data);
+};
+"""
 CLICK_EVERY_S = 0.4  # four BENCH_RIDER cycles apart: a click's frame is never a repetition
 
 
@@ -65,6 +74,7 @@ def measure(clicks: int, duration_s: float, screenshot: Path | None, after_s: fl
             browser.set_value("push-force", 20)  # a nudge: the scooter stays where it is
             browser.set_value("push-duration", 0.05)
             time.sleep(0.5)
+            browser.driver.execute_script(WS_PROBE_JS)
             offset = browser.clock_offset_s()
             for _ in range(clicks):
                 clicked.append(browser.click("Push") - offset)
@@ -76,7 +86,10 @@ def measure(clicks: int, duration_s: float, screenshot: Path | None, after_s: fl
                 browser.set_value("lean", 0.0)
         finally:
             run.wait()
+            sends = [float(x) - offset for x in browser.driver.execute_script("return window.__wsSends;")]
         frames = push_frames(Path(tmp) / "run" / "bus.log")
+        gaps = [min((w for w in sends if w >= at), default=float("nan")) - at for at in clicked]
+        print("click -> websocket send, ms:", sorted(round(1e3 * g, 1) for g in gaps))
     missing = [k for k in range(1, clicks + 1) if k not in frames]
     if missing:
         raise RuntimeError(f"no BENCH_RIDER frame for click(s) {missing} in bus.log; the run "
