@@ -349,9 +349,10 @@ def test_dump_follows_replay_over_udp_multicast(fig7_run, spawn, tmp_path):
     assert decoded.returncode == 0, decoded.stderr
     db = can_dbc.default_database()
     names = {db.get_message_by_frame_id(m.arbitration_id).name for m in recorded}
-    # every message but EMERGENCY (never in FAULT) and the diagnostics (the tester's read comes
-    # at the end, after this burst)
-    assert names == {m.name for m in db.messages if not can_dbc.is_diag(m)} - {"EMERGENCY"}
+    # every message but EMERGENCY (never in FAULT), BENCH_RIDER (only while the live page
+    # drives a run) and the diagnostics (the tester's read comes at the end, after this burst)
+    assert names == {m.name for m in db.messages if not can_dbc.is_diag(m)} - {"EMERGENCY",
+                                                                                "BENCH_RIDER"}
     text = decoded.stdout.decode()
     for name in names:
         assert f"{name}(" in text, name

@@ -238,9 +238,11 @@ def test_dump_of_a_live_run_decodes_every_message(tmp_path, reaper):
     assert lines.count("\n") == expected
     decoded = subprocess.run([sys.executable, "-m", "cantools", "decode", str(can_dbc.DBC_PATH)],
                              input=lines, capture_output=True, text=True, timeout=300).stdout
-    # every control message, and the diagnostic frames the run's tester exchanged at the end
-    # (none with the killed motor slave, none functional)
-    assert {m.name for m in DB.messages if not can_dbc.is_diag(m)} <= set(s["frames_by_message"])
+    # every control message (BENCH_RIDER is sent only while the live page drives a run), and
+    # the diagnostic frames the run's tester exchanged at the end (none with the killed motor
+    # slave, none functional)
+    assert {m.name for m in DB.messages if not can_dbc.is_diag(m)} - {"BENCH_RIDER"} \
+        <= set(s["frames_by_message"])
     assert {"DIAG_MASTER_REQ", "DIAG_MASTER_RESP", "DIAG_MOTOR_L_REQ"} <= set(s["frames_by_message"])
     for name in s["frames_by_message"]:
         assert f"{name}(" in decoded, name
