@@ -654,6 +654,16 @@ def test_run_watch_in_headless_chromium_the_plots_grow_while_the_run_goes(tmp_pa
     assert pids_with(str(tmp_path)) == []
 
 
+def _skip_if_the_page_stands_still(text: str, limit_s: float = 10.0) -> None:
+    """A page this far behind the bus (its newest frame's wall time against now) is a host too
+    loaded for a browser beside the run (beside a CPU hog on 2 cores it stood still): its panel
+    cannot be judged, and the test says so instead of failing the code."""
+    t = re.search(r"bus time t = ([\d.]+) s \(t = 0: the first frame, timestamp ([\d.]+)\)", text)
+    if t is not None and (behind := time.time() - float(t.group(2)) - float(t.group(1))) > limit_s:
+        pytest.skip(f"the page is {behind:.0f} s behind the bus: this host is too loaded for a "
+                    "browser beside the run")
+
+
 @pytest.mark.realtime
 def test_the_panel_in_headless_chromium_drives_the_run_and_its_ride_replays_in_lockstep(tmp_path):
     """The panel as a user drives it: the lean slider moved, and the speed rises in bus.log;
@@ -666,10 +676,12 @@ def test_the_panel_in_headless_chromium_drives_the_run_and_its_ride_replays_in_l
     if (reason := chromium.missing()) is not None:
         pytest.skip(reason)
     out = tmp_path / "run"
-    with chromium.HeadlessChromium() as browser:
-        # 60 s: beside five boards on two cores the browser needs 10 to 20 s to load the page,
-        # beside a CPU hog more; what the test does after takes 10 s at most.
-        run = Proc(run_cmd(out, udp_bus(), "--scenario", "rest_10s", "--duration", "60", "--watch"))
+    # A small window: beside a CPU hog the browser has half a core, and painting the page at its
+    # full size fell behind until its websocket stood still.
+    with chromium.HeadlessChromium(window=(1000, 700)) as browser:
+        # 120 s: beside five boards on two cores the browser needs 10 to 20 s to load the page
+        # and do what the test asks; beside a CPU hog it was still at it after 60 s.
+        run = Proc(run_cmd(out, udp_bus(), "--scenario", "rest_10s", "--duration", "120", "--watch"))
         try:
             assert run.wait_for("live view: http://127.0.0.1:", 60), run.stderr
             browser.open(LIVE_VIEW.search(run.stderr).group(1))
@@ -678,20 +690,21 @@ def test_the_panel_in_headless_chromium_drives_the_run_and_its_ride_replays_in_l
             time.sleep(2.0)
             browser.set_value("lean", 0.0)
             browser.click("Drop sensors 300 ms")
-            deadline = time.monotonic() + 40
+            deadline = time.monotonic() + 80
             while "fault 1: drop message=PLANT_SENSORS" not in (text := browser.text()):
+                _skip_if_the_page_stands_still(text)
                 assert time.monotonic() < deadline, text
-                time.sleep(0.2)
+                time.sleep(1.0)  # each look at the page costs the browser too
             # the page's fault table: the rule as the run took it, and what it did so far
             table = re.compile(r"drop message=PLANT_SENSORS start_s=\S+ end_s=\S+ (\d+)")
             while not ((m := table.search(text := browser.text())) and int(m.group(1)) > 0):
                 assert time.monotonic() < deadline, text
-                time.sleep(0.2)
+                time.sleep(1.0)  # each look at the page costs the browser too
             browser.click("Save this ride")
             while "ride saved: " not in (text := browser.text()):
                 assert time.monotonic() < deadline, text
-                time.sleep(0.2)
-            rc = run.proc.wait(120)
+                time.sleep(1.0)  # each look at the page costs the browser too
+            rc = run.proc.wait(180)
         finally:
             run.proc.kill()
             run.proc.wait()
