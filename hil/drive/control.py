@@ -20,12 +20,13 @@ import math
 import queue
 import threading
 import time
+from collections.abc import Callable
 from concurrent.futures import Future
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from hil.drive.bench import BenchRiderNode
+from hil.drive.bench import BenchRiderNode, Sent
 from hil.errors import EscooterError
 from hil.scenarios.scenario import Scenario
 from hil.scenarios.writer import to_toml
@@ -62,48 +63,44 @@ class RunControl:
         self.bench_sent: dict[str, int] = {}  # what the last run's bench sent, per message
 
     # -- the page's side ------------------------------------------------------------------------
-    @property
-    def driving(self) -> bool:
-        return self.run is not None and self.bench is not None
-
-    def scenario_time(self) -> float | None:
-        """Seconds since the plant's release (None: no run, or not released yet)."""
+    def _released_at(self) -> float | None:
+        """The plant's release on the monotonic clock (None: no run, or not released yet)."""
         run = self.run
         if run is None or run.events.epoch is None or run.events.release_time is None:
             return None
-        return time.monotonic() - run.events.epoch - run.events.release_time
+        return run.events.epoch + run.events.release_time
+
+    def scenario_time(self) -> float | None:
+        """Seconds since the plant's release (None: no run, or not released yet)."""
+        released = self._released_at()
+        return None if released is None else time.monotonic() - released
 
     def set_rider(self, lean_deg: float | None = None, handlebar_deg: float | None = None) -> float | None:
         """New lean or handlebar, on the bus now; the monotonic time it went (None: no run)."""
-        with self._lock:
-            if self.bench is None:
-                return None
-            sent = self.bench.set(lean_deg, handlebar_deg)
-            self.inputs.append(RiderInput(self._at(sent.at), *sent[1:]))
-            return sent.at
+        return self._ride(lambda bench: bench.set(lean_deg, handlebar_deg))
 
     def push(self, force_n: float, duration_s: float) -> float | None:
+        return self._ride(lambda bench: bench.push(force_n, duration_s))
+
+    def _ride(self, send: Callable[[BenchRiderNode], Sent]) -> float | None:
+        """A frame of the bench's, sent and kept in the ride at its scenario time (0 before the
+        release: it acts from it); the monotonic time it went (None: no run)."""
         with self._lock:
             if self.bench is None:
                 return None
-            sent = self.bench.push(force_n, duration_s)
-            self.inputs.append(RiderInput(self._at(sent.at), *sent[1:]))
+            sent = send(self.bench)
+            released = self._released_at()
+            at = 0.0 if released is None else max(0.0, sent.at - released)
+            self.inputs.append(RiderInput(at, sent.lean_deg, sent.handlebar_deg, sent.push))
             return sent.at
-
-    def _at(self, monotonic: float) -> float:
-        run = self.run
-        if run is None or run.events.epoch is None or run.events.release_time is None:
-            return 0.0
-        return max(0.0, monotonic - run.events.epoch - run.events.release_time)
 
     def fault(self, text: str) -> Future:
         """A fault rule (``--fault``'s grammar) for the running run; the future's result is the
         line the page shows (the rule as taken, or why it was refused)."""
-        done: Future = Future()
         if self.run is None:
-            done.set_result("no run is going: nothing to inject into")
-        else:
-            self._requests.put((text, done))
+            return _answered("no run is going: nothing to inject into")
+        done: Future = Future()
+        self._requests.put((text, done))
         return done
 
     def diag(self, board: str, request: str) -> Future:
@@ -111,15 +108,11 @@ class RunControl:
         record (``hil.diag.requests.answer``), or a refusal's."""
         run = self.run
         if run is None or run.tester is None:
-            done: Future = Future()
-            done.set_result({"request": request, "ok": False, "response": "no run is going"})
-            return done
+            return _answered({"request": request, "ok": False, "response": "no run is going"})
         try:
             return run.tester.ask(board, request)
         except EscooterError as exc:
-            done = Future()
-            done.set_result({"request": request, "ok": False, "response": f"refused: {exc}"})
-            return done
+            return _answered({"request": request, "ok": False, "response": f"refused: {exc}"})
 
     def boards(self) -> list[tuple[str, str, int, int]]:
         """Each node as it last said (once a second): its CAN controller's state, deadline
@@ -192,6 +185,13 @@ class RunControl:
             inputs = list(self.inputs)
         self.saved = save_ride(run.sc, inputs, run.out / RIDE_TOML)
         return self.saved
+
+
+def _answered(result) -> Future:
+    """A request answered at once (no run to carry it out)."""
+    done: Future = Future()
+    done.set_result(result)
+    return done
 
 
 def windowed(text: str, start_s: float) -> str:

@@ -87,14 +87,12 @@ class FaultBus(can.BusABC):
 
     def add(self, targets) -> None:
         """More rules at this board (the live page's, while the run goes); each draws from its
-        own stream, as if it had been there from the start."""
+        own stream, as if it had been there from the start. A target it has already is kept as
+        it is (its stream goes on), so the whole plan can be handed over again."""
+        have = {(a.rule.index, a.target.direction) for a in (*self._tx, *self._rx)}
         for t in targets:
-            if t.board == self.board:
+            if t.board == self.board and (t.rule.index, t.direction) not in have:
                 (self._tx if t.direction == "tx" else self._rx).append(_Active(t, self.seed))
-
-    @property
-    def rule_indices(self) -> set[int]:
-        return {a.rule.index for a in (*self._tx, *self._rx)}
 
     # -- the wire ---------------------------------------------------------------------------
     def send(self, msg: can.Message, timeout: float | None = None) -> None:

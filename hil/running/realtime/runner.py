@@ -219,8 +219,7 @@ class NodeRunner:
         cut of this power-up as the plan's outages now say."""
         name = self.setup.name
         if self.fault_bus is not None:
-            have = self.fault_bus.rule_indices
-            self.fault_bus.add([t for t in faults.at(name) if t.rule.index not in have])
+            self.fault_bus.add(faults.at(name))
         if self.controller_bus is not None:
             self.controller_bus.wire.add(faults.wire, faults.dominant)
             known = {t.rule.index for t in self.controller_bus.silences}
