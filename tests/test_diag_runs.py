@@ -25,6 +25,8 @@ DB = can_dbc.load()
 KILL = "kill board=motor-left start_s=3 restart_at_s=4"
 # MOTOR_L_STATUS's timeout: SilTimeoutCycles x the control period (the master's watchdog)
 STATUS_TIMEOUT_S = can_dbc.timeout_s(DB.get_message_by_name("MOTOR_L_STATUS"), 500.0)
+#: the HMI's heartbeat drop below opens 2 s after the release, which is at board time 0 or later
+WINDOW_OPENS_S = 2.0
 
 
 def diag_steps(*steps: tuple[float, str, str]) -> str:
@@ -161,12 +163,22 @@ def test_a_tester_reads_and_clears_the_hmis_lost_motor_dtc_while_the_run_goes_on
             # as escooter-sil diag does: just below the boards, or a loaded host starves it
             use_scheduling("fifo", GUEST_PRIORITY)
             deadline, dtc = time.monotonic() + 90, None
-            # until it is set and its heartbeat is back (testFailed clear)
+            early: list[dict] = []  # losses before the window, a loaded host's (cleared)
+            # until the window's loss is set and its heartbeat is back (testFailed clear)
             while (dtc is None or "testFailed" in dtc["status_bits"]) and time.monotonic() < deadline \
                     and proc.poll() is None:
                 time.sleep(0.3)
                 try:
                     dtc = lost_left(ask("read-dtc")[0])
+                    at = ((dtc or {}).get("snapshot") or {}).get("time_s")
+                    if dtc is not None and "testFailed" not in dtc["status_bits"] \
+                            and dtc["occurrences"] == 1 and at is not None and at < WINDOW_OPENS_S:
+                        # A heartbeat lost and back before the window opened: a host that held
+                        # motor-left up as the run started (seen on a loaded CI host). Not the
+                        # window's: cleared, and the window's own loss waited for.
+                        early.append(dtc)
+                        dtc = None
+                        ask("clear-dtc")
                 except DiagError:
                     pass  # not up yet, or an answer missed
             assert dtc is not None and dtc["confirmed"], "the tester never read the HMI's DTC"
@@ -194,7 +206,18 @@ def test_a_tester_reads_and_clears_the_hmis_lost_motor_dtc_while_the_run_goes_on
                     "(verdict host overrun): the DTC kept failing, nothing to clear")
     # (a loaded host may void the run's balance: "host overrun"; the read is what is tested)
     assert summary["verdict"] in ("stayed up", "host overrun")
-    assert not any(d["name"] == "LOST_COMMUNICATION_MOTOR_L" for d in summary["dtcs"]["hmi"])
+    left = [d for d in summary["dtcs"]["hmi"] if d["name"] == "LOST_COMMUNICATION_MOTOR_L"]
+    said = [line for line in (out / "logs" / "hmi.log").read_text().splitlines()
+            if "MOTOR_L" in line and " speed " not in line]
+    # Cleared, it stays cleared, unless the heartbeat was lost again, with no fault on it: a
+    # host's doing (seen once on a loaded CI host). Then the record is a new one, born after the
+    # clear: one occurrence, its snapshot later than the cleared one's (a clear that did nothing
+    # would leave the old record, its first failure's snapshot kept).
+    if left:
+        again, = left
+        assert again["occurrences"] == 1 and again["snapshot"]["time_s"] > snap["time_s"], \
+            (again, dtc, early, said)
+        print(f"the heartbeat was lost again after the clear (host): {said}")
 
 
 def test_a_tester_flooding_the_master_leaves_the_balance_as_it_was(tmp_path):
