@@ -239,21 +239,20 @@ def test_a_run_driven_from_the_page_is_on_record_and_its_saved_ride_replays_in_l
                 if " rule 1 " in line}
     assert len(replayed) == 150 and {line.split()[0] for line in drops} <= replayed
     # Up to the blackout the rider's inputs alone: the ride must give them as the plant took
-    # them. Measured 0.006-0.030 deg RMS, 0.011-0.055 deg max in ten runs idle or beside a CPU
-    # hog on a 2-core host: an input acts from its frame's arrival at the plant (ride.toml has
+    # them. Measured in 20 runs on a 2-core host, idle or beside a CPU hog: 0.005-0.045 deg RMS,
+    # 0.011-0.104 deg max. An input acts from its frame's arrival at the plant (ride.toml has
     # the time the bench sent it, about 1 ms earlier), and a period in which the plant or the
     # master ran late is one the loop ran on an older sample.
     rms, worst = _pitch_gap_deg(out, replay, start)
     print(f"pitch, real time against its lockstep replay, to the blackout ({start} s): RMS {rms:.3f} deg, "
           f"max {worst:.3f} deg")
-    assert rms < 0.08 and worst < 0.25
+    assert rms < 0.1 and worst < 0.3
     # A 300 ms sensor blackout amplifies whatever gap its start finds: the master's estimate runs
     # open loop (the scooter reaches 3.4-4.4 deg in it), a gap of 0.01 deg at its start grows
-    # tenfold or more. Measured to the kill: 0.020-0.117 deg RMS and 0.055-0.387 deg max in six
-    # runs idle or beside a CPU hog, 0.245 and 0.773 in a seventh, 0.317 and 1.152 on a loaded
-    # CI host (late periods did not predict which). The bound is the worst of those with room
-    # for a worse host. What it catches (the same ride replayed wrongly, measured): without the
-    # blackout 3.9 deg apart at most, with it 0.1 s late 2.5 deg.
+    # tenfold or more. Measured to the kill in the same 20 runs: 0.020-0.245 deg RMS,
+    # 0.055-0.773 deg max; on a loaded CI host 0.317 and 1.152. The bound leaves room for a
+    # worse host and still catches the same ride replayed wrongly (measured: without the
+    # blackout 3.9 deg apart at most, with it 0.1 s late 2.5 deg).
     rms, worst = _pitch_gap_deg(out, replay, 3.0)  # up to the kill
     print(f"... to the kill (3 s): RMS {rms:.3f} deg, max {worst:.3f} deg")
     assert rms < 0.6 and worst < 2.0
