@@ -654,14 +654,36 @@ def test_run_watch_in_headless_chromium_the_plots_grow_while_the_run_goes(tmp_pa
     assert pids_with(str(tmp_path)) == []
 
 
-def _skip_if_the_page_stands_still(text: str, limit_s: float = 10.0) -> None:
-    """A page this far behind the bus (its newest frame's wall time against now) is a host too
-    loaded for a browser beside the run (beside a CPU hog on 2 cores it stood still): its panel
-    cannot be judged, and the test says so instead of failing the code."""
-    t = re.search(r"bus time t = ([\d.]+) s \(t = 0: the first frame, timestamp ([\d.]+)\)", text)
-    if t is not None and (behind := time.time() - float(t.group(2)) - float(t.group(1))) > limit_s:
-        pytest.skip(f"the page is {behind:.0f} s behind the bus: this host is too loaded for a "
-                    "browser beside the run")
+class _PageLag:
+    """How far the page is behind the bus (its newest frame's wall time against now). Behind by
+    more than ``limit_s`` for ``patience_s`` on end, the page stands still: a host too loaded
+    for a browser beside the run (beside a CPU hog on 2 cores it did). Its panel cannot be
+    judged there, and the test says so instead of failing the code; so too when the page is
+    that far behind as the test's time runs out. A page that falls behind for a while and
+    catches up is waited for (in one whole .ci/run, idle, a page was 11 s behind after its
+    load)."""
+
+    PATTERN = re.compile(r"bus time t = ([\d.]+) s \(t = 0: the first frame, timestamp ([\d.]+)\)")
+
+    def __init__(self, limit_s: float = 10.0, patience_s: float = 30.0):
+        self.limit_s, self.patience_s = limit_s, patience_s
+        self.behind_since: float | None = None
+        self.worst_s = 0.0
+
+    def check(self, text: str, deadline: float) -> None:
+        """Fails the test past ``deadline`` (monotonic) unless the page is behind: skips then."""
+        now, t = time.monotonic(), self.PATTERN.search(text)
+        behind = 0.0 if t is None else time.time() - float(t.group(2)) - float(t.group(1))
+        self.worst_s = max(self.worst_s, behind)
+        if behind <= self.limit_s:
+            self.behind_since = None
+            assert now < deadline, text
+            return
+        if self.behind_since is None:
+            self.behind_since = now
+        if now - self.behind_since > self.patience_s or now >= deadline:
+            pytest.skip(f"the page stood {behind:.0f} s behind the bus for {now - self.behind_since:.0f} s: "
+                        "this host is too loaded for a browser beside the run")
 
 
 @pytest.mark.realtime
@@ -690,20 +712,20 @@ def test_the_panel_in_headless_chromium_drives_the_run_and_its_ride_replays_in_l
             time.sleep(2.0)
             browser.set_value("lean", 0.0)
             browser.click("Drop sensors 300 ms")
-            deadline = time.monotonic() + 80
+            deadline, lag = time.monotonic() + 80, _PageLag()
             while "fault 1: drop message=PLANT_SENSORS" not in (text := browser.text()):
-                _skip_if_the_page_stands_still(text)
-                assert time.monotonic() < deadline, text
+                lag.check(text, deadline)
                 time.sleep(1.0)  # each look at the page costs the browser too
             # the page's fault table: the rule as the run took it, and what it did so far
             table = re.compile(r"drop message=PLANT_SENSORS start_s=\S+ end_s=\S+ (\d+)")
             while not ((m := table.search(text := browser.text())) and int(m.group(1)) > 0):
-                assert time.monotonic() < deadline, text
+                lag.check(text, deadline)
                 time.sleep(1.0)  # each look at the page costs the browser too
             browser.click("Save this ride")
             while "ride saved: " not in (text := browser.text()):
-                assert time.monotonic() < deadline, text
+                lag.check(text, deadline)
                 time.sleep(1.0)  # each look at the page costs the browser too
+            print(f"the page was {lag.worst_s:.1f} s behind the bus at worst")
             rc = run.proc.wait(180)
         finally:
             run.proc.kill()
