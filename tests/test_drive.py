@@ -159,6 +159,11 @@ def _drive(control, actions: list) -> None:
         action(control)
 
 
+def _injections(run_dir, rule: int) -> list[str]:
+    """The lines of a run's faults.log that one rule wrote (an injection each)."""
+    return [line for line in (run_dir / "faults.log").read_text().splitlines() if f" rule {rule} " in line]
+
+
 def _pitch_gap_deg(a_dir, b_dir, until_s: float) -> tuple[float, float]:
     """RMS and largest difference of the true pitch of two runs up to ``until_s`` (deg)."""
     from hil.evidence.states import read_states
@@ -215,7 +220,7 @@ def test_a_run_driven_from_the_page_is_on_record_and_its_saved_ride_replays_in_l
     rules = {f["rule"]: f for f in s["faults"]}
     start, end = (float(w.split("=")[1]) for w in rules[1]["fault"].split()[2:4])
     assert end - start == pytest.approx(0.3)
-    drops = [line for line in (out / "faults.log").read_text().splitlines() if " rule 1 " in line]
+    drops = _injections(out, rule=1)
     # Every drop inside the window (faults.log has board time; the window counts from the
     # release), at most its 150 periods' frames. Not all of them: on a loaded host the rule can
     # reach the master after its window has opened (beside a CPU hog: 117 of 150).
@@ -235,8 +240,7 @@ def test_a_run_driven_from_the_page_is_on_record_and_its_saved_ride_replays_in_l
     assert r["verdict"] == s["verdict"], (r["verdict"], s["verdict"])
     # The replay dropped every period the real-time run dropped (all 150 of its window; the
     # real-time run fewer when the rule reached the master late).
-    replayed = {line.split()[0] for line in (replay / "faults.log").read_text().splitlines()
-                if " rule 1 " in line}
+    replayed = {line.split()[0] for line in _injections(replay, rule=1)}
     assert len(replayed) == 150 and {line.split()[0] for line in drops} <= replayed
     # Up to the blackout the rider's inputs alone: the ride must give them as the plant took
     # them. Measured in 20 runs on a 2-core host, idle or beside a CPU hog: 0.005-0.045 deg RMS,

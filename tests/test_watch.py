@@ -665,13 +665,21 @@ class _PageLag:
 
     PATTERN = re.compile(r"bus time t = ([\d.]+) s \(t = 0: the first frame, timestamp ([\d.]+)\)")
 
-    def __init__(self, limit_s: float = 10.0, patience_s: float = 30.0):
-        self.limit_s, self.patience_s = limit_s, patience_s
+    def __init__(self, deadline: float, limit_s: float = 10.0, patience_s: float = 30.0):
+        self.deadline, self.limit_s, self.patience_s = deadline, limit_s, patience_s
         self.behind_since: float | None = None
         self.worst_s = 0.0
 
-    def check(self, text: str, deadline: float) -> None:
-        """Fails the test past ``deadline`` (monotonic) unless the page is behind: skips then."""
+    def wait_for(self, browser, found) -> None:
+        """Looks at the page once a second (each look costs the browser too) until
+        ``found(text)``."""
+        while not found(text := browser.text()):
+            self.check(text)
+            time.sleep(1.0)
+
+    def check(self, text: str) -> None:
+        """Fails the test past the deadline (monotonic) unless the page is behind: skips then."""
+        deadline = self.deadline
         now, t = time.monotonic(), self.PATTERN.search(text)
         behind = 0.0 if t is None else time.time() - float(t.group(2)) - float(t.group(1))
         self.worst_s = max(self.worst_s, behind)
@@ -712,19 +720,13 @@ def test_the_panel_in_headless_chromium_drives_the_run_and_its_ride_replays_in_l
             time.sleep(2.0)
             browser.set_value("lean", 0.0)
             browser.click("Drop sensors 300 ms")
-            deadline, lag = time.monotonic() + 80, _PageLag()
-            while "fault 1: drop message=PLANT_SENSORS" not in (text := browser.text()):
-                lag.check(text, deadline)
-                time.sleep(1.0)  # each look at the page costs the browser too
+            lag = _PageLag(deadline=time.monotonic() + 80)
+            lag.wait_for(browser, lambda text: "fault 1: drop message=PLANT_SENSORS" in text)
             # the page's fault table: the rule as the run took it, and what it did so far
             table = re.compile(r"drop message=PLANT_SENSORS start_s=\S+ end_s=\S+ (\d+)")
-            while not ((m := table.search(text := browser.text())) and int(m.group(1)) > 0):
-                lag.check(text, deadline)
-                time.sleep(1.0)  # each look at the page costs the browser too
+            lag.wait_for(browser, lambda text: (m := table.search(text)) is not None and int(m.group(1)) > 0)
             browser.click("Save this ride")
-            while "ride saved: " not in (text := browser.text()):
-                lag.check(text, deadline)
-                time.sleep(1.0)  # each look at the page costs the browser too
+            lag.wait_for(browser, lambda text: "ride saved: " in text)
             print(f"the page was {lag.worst_s:.1f} s behind the bus at worst")
             rc = run.proc.wait(180)
         finally:
